@@ -1,0 +1,230 @@
+"""Scenarios as typed data files: path, ground, disturbances, initial state, length, seed.
+
+A scenario is a TOML file decoded into :class:`Scenario` (unknown fields are errors; every error names the
+file, the field and the reason). The shipped files (this folder) reproduce the paper's §5 runs:
+``step_dry``, ``step_wet``, ``line_dry``, ``line_wet`` and ``mu_step``. Disturbance levels follow
+model-audit §4 (D1-D5).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+from pathlib import Path as FsPath
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+from uarr.shared import paths
+from uarr.shared.config import ConfigError, load_toml
+from uarr.shared.model.steering import Actuator
+from uarr.shared.model.tyres import TyreForm
+
+SCENARIO_DIR = FsPath(__file__).parent
+
+Pos = Annotated[float, Meta(gt=0.0)]
+NonNeg = Annotated[float, Meta(ge=0.0)]
+Mu = Annotated[float, Meta(ge=0.0, le=1.5)]
+
+
+class _S(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class LinePath(_S, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="line", tag_field="kind"):
+    """Straight line y = y0 from x0, driven forward (the paper's step runs use y0 = 2 from (0, 0))."""
+
+    y0_m: float = 0.0
+    x0_m: float = 0.0
+    length_m: Pos = 100.0
+
+
+class StepPath(_S, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="step", tag_field="kind"):
+    """y = 0 before x_step, y = offset after it."""
+
+    offset_m: float
+    x_step_m: float = 0.0
+    length_m: Pos = 100.0
+
+
+class PolylinePath(_S, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="polyline", tag_field="kind"):
+    """Points from a CSV file (``x_m,y_m[,direction]``), relative to the scenario file."""
+
+    file: str
+
+
+class ShuttlePath(_S, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="shuttle", tag_field="kind"):
+    """Compaction shuttle lanes: forward and reverse pass per lane, lanes offset by drum width - overlap."""
+
+    length_m: Pos
+    lanes: Annotated[int, Meta(ge=1, le=100)]
+    overlap_m: NonNeg = 0.15
+    x0_m: float = 0.0
+    y0_m: float = 0.0
+    lane_direction: Literal[1, -1] = 1
+    transition_m: Pos = 12.0
+
+
+PathSpec = LinePath | StepPath | PolylinePath | ShuttlePath
+
+
+class Region(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A rectangle of the site (earth frame) with its own mean adhesion; later regions win."""
+
+    mu: Mu
+    x_min_m: float = -math.inf
+    x_max_m: float = math.inf
+    y_min_m: float = -math.inf
+    y_max_m: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (self.x_min_m < self.x_max_m and self.y_min_m < self.y_max_m):
+            raise ValueError("x_min_m: the region is empty (need x_min_m < x_max_m and y_min_m < y_max_m)")
+
+
+class Ground(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Adhesion of the site: a mean, regions, a seeded spatial field (D2) and per-contact anisotropy."""
+
+    mu_nominal: Mu = 0.8
+    regions: list[Region] = []
+    variation: Annotated[float, Meta(ge=0.0, le=0.5)] = 0.0  # sigma_mu relative (dry 0.05, wet 0.10)
+    correlation_m: Pos = 1.0
+    anisotropy: tuple[Pos, Pos, Pos] = (1.0, 1.0, 1.0)  # factor on mu under drum, rear left, rear right
+    mu_min: Mu = 0.05
+    mu_max: Mu = 1.0
+    # Rolling resistance is a property of the soil: None keeps the parameter file's (dry) values.
+    rolling_resistance_front: NonNeg | None = None
+    rolling_resistance_rear: NonNeg | None = None
+
+
+class Disturbance(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Seeded disturbance fields of model-audit §4 (all off by default)."""
+
+    lateral_sigma: Annotated[float, Meta(ge=0.0, le=0.5)] = 0.0  # D1: sigma_d, as a fraction of m g
+    lateral_correlation_m: Pos = 2.0
+    load_sigma: Annotated[float, Meta(ge=0.0, le=0.5)] = 0.0  # D3: F_z (1 + sigma xi)
+    load_correlation_m: Pos = 0.5
+    crossfall_grade: Annotated[float, Meta(ge=-0.3, le=0.3)] = 0.0  # D4: rise per metre
+    crossfall_direction_deg: float = 90.0  # direction of the rise in the earth frame (90 = towards +Y)
+
+
+class Initial(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_deg: float = 0.0
+    delta_deg: Annotated[float, Meta(ge=-35.0, le=35.0)] = 0.0
+    speed_mps: Annotated[float, Meta(ge=-3.0, le=3.0)] | None = None  # None: the scenario's speed
+
+
+class SensorSpec(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Sensors of the paper's platform (§2.1) with rates [Hz], noise (1 sigma) and latency [s] (D5)."""
+
+    noise: bool = True
+    ins_rate_hz: Pos = 50.0
+    ins_latency_s: NonNeg = 0.010
+    ins_position_m: NonNeg = 0.01
+    ins_heading_deg: NonNeg = 0.1
+    ins_velocity_mps: NonNeg = 0.02
+    imu_rate_hz: Pos = 100.0
+    imu_latency_s: NonNeg = 0.005
+    imu_accel_mps2: NonNeg = 0.05
+    imu_accel_lowpass_hz: Pos = 10.0
+    imu_gyro_dps: NonNeg = 0.2
+    wheel_rate_hz: Pos = 50.0
+    wheel_latency_s: NonNeg = 0.005
+    wheel_speed_rel: NonNeg = 0.002
+    articulation_rate_hz: Pos = 100.0
+    articulation_latency_s: NonNeg = 0.002
+    articulation_deg: NonNeg = 0.05
+    pressure_rate_hz: Pos = 100.0
+    pressure_latency_s: NonNeg = 0.002
+    pressure_pa: NonNeg = 0.05e6
+
+
+class OpenLoop(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Scripted inputs for ``uarr sim`` (model checks): piecewise-linear steering-wheel angle vs time."""
+
+    steer_wheel_deg: list[tuple[float, float]] = msgspec.field(
+        default_factory=lambda: [(0.0, 0.0)]
+    )  # (t_s, angle_deg) knots, t ascending
+
+    def __post_init__(self) -> None:
+        ts = [k[0] for k in self.steer_wheel_deg]
+        if not ts or any(b <= a for a, b in itertools.pairwise(ts)):
+            raise ValueError("steer_wheel_deg: needs at least one knot and strictly ascending times")
+
+
+class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One simulated run."""
+
+    name: str
+    description: str = ""
+    seed: Annotated[int, Meta(ge=0)] = 0
+    speed_mps: Annotated[float, Meta(ge=-3.0, le=3.0)] = 0.8333  # 3 km/h
+    length_m: Pos = 40.0  # run ends when the drum has progressed this far along the path
+    time_limit_s: Pos | None = None  # default: 3 x length / |speed| + 10 s
+    actuator: Actuator = "S1"
+    tyre: TyreForm = "mu_scaled"
+    dt_s: Annotated[float, Meta(gt=0.0, le=0.002)] = 0.002  # integration step: >= 500 Hz
+    substeps: Annotated[int, Meta(ge=1, le=50)] = 5  # integration steps per simulator tick (10 ms)
+    path: PathSpec = LinePath()
+    ground: Ground = Ground()
+    disturbance: Disturbance = Disturbance()
+    initial: Initial = Initial()
+    sensors: SensorSpec = SensorSpec()
+    open_loop: OpenLoop = OpenLoop()
+    source: str = ""  # file the scenario was read from (set by the loader)
+
+    @property
+    def tick_s(self) -> float:
+        return self.dt_s * self.substeps
+
+    @property
+    def max_time_s(self) -> float:
+        if self.time_limit_s is not None:
+            return self.time_limit_s
+        return 3.0 * self.length_m / max(abs(self.speed_mps), 0.1) + 10.0
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenario files shipped with the package."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_file: str | os.PathLike[str]) -> Scenario:
+    """Load a scenario by shipped name (``step_dry``) or by file path; errors name file, field, reason."""
+    text = os.fspath(name_or_file)
+    path = FsPath(text)
+    if not path.suffix and not path.exists():
+        path = SCENARIO_DIR / f"{text}.toml"
+        if not path.exists():
+            raise ConfigError(text, "$", f"no such scenario; shipped: {', '.join(shipped_scenarios())}")
+    sc = load_toml(path, Scenario)
+    return msgspec.structs.replace(sc, source=str(path))
+
+
+def build_path(scenario: Scenario) -> paths.Path:
+    """The reference path of a scenario."""
+
+    spec = scenario.path
+    match spec:
+        case LinePath():
+            return paths.line(y0_m=spec.y0_m, x0_m=spec.x0_m, length_m=spec.length_m)
+        case StepPath():
+            return paths.step(offset_m=spec.offset_m, x_step_m=spec.x_step_m, length_m=spec.length_m)
+        case PolylinePath():
+            base = FsPath(scenario.source).parent if scenario.source else FsPath.cwd()
+            return paths.from_csv(base / spec.file)
+        case ShuttlePath():
+            return paths.shuttle(
+                length_m=spec.length_m,
+                lanes=spec.lanes,
+                overlap_m=spec.overlap_m,
+                x0_m=spec.x0_m,
+                y0_m=spec.y0_m,
+                lane_direction=spec.lane_direction,
+                transition_m=spec.transition_m,
+            )
+    raise AssertionError(f"unhandled path spec {spec!r}")  # pragma: no cover
