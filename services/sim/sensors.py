@@ -1,5 +1,5 @@
 """The sensors of the paper's platform (§2.1): integrated navigation, IMU, wheel speeds, articulation
-angle, steering load pressure. Rates, noise and latency from the scenario's :class:`SensorSpec` (D5).
+angle, steering-motor encoder and load pressure. Rates, noise and latency from the scenario's :class:`SensorSpec` (D5).
 
 Pure: the suite is fed the true plant at every simulator tick and returns the readings that were sampled
 then, each with its sample stamp and the time it becomes available (stamp + latency). Seeded noise.
@@ -13,54 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from uarr.shared.model.dynamics import IPX, IY
+from uarr.shared.readings import (
+    ArticulationReading,
+    ImuReading,
+    InsReading,
+    Reading,
+    SteeringReading,
+    WheelReading,
+)
 from uarr.shared.scenarios import SensorSpec
-
-
-@dataclass(frozen=True, slots=True)
-class InsReading:
-    """Integrated navigation on the front frame: drum CG position, heading, drum-frame velocity."""
-
-    stamp_s: float
-    x_m: float
-    y_m: float
-    yaw_rad: float
-    vx_mps: float
-    vy_mps: float
-
-
-@dataclass(frozen=True, slots=True)
-class ImuReading:
-    """IMU at the drum CG, drum frame: accelerations (10 Hz low-passed) and yaw rate."""
-
-    stamp_s: float
-    ax_mps2: float
-    ay_mps2: float
-    yaw_rate_radps: float
-
-
-@dataclass(frozen=True, slots=True)
-class WheelReading:
-    stamp_s: float
-    drum_radps: float
-    rear_left_radps: float
-    rear_right_radps: float
-
-
-@dataclass(frozen=True, slots=True)
-class ArticulationReading:
-    stamp_s: float
-    delta_rad: float
-
-
-@dataclass(frozen=True, slots=True)
-class PressureReading:
-    """Load pressure P3 - P4 of the steering cylinders (pressure transducers on both lines)."""
-
-    stamp_s: float
-    load_pressure_pa: float
-
-
-Reading = InsReading | ImuReading | WheelReading | ArticulationReading | PressureReading
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +113,11 @@ class SensorSuite:
             )
             out.append(Delivery(t_s + sp.articulation_latency_s, r))
         if s["press"].due(t_s):
-            r = PressureReading(t_s, float(y[IY["load_pressure_pa"]] + self._n(sp.pressure_pa, 1)[0]))
+            n = self._n(1.0, 2)
+            r = SteeringReading(
+                t_s,
+                float(x[IPX["steer_wheel_rad"]] + math.radians(sp.steer_encoder_deg) * n[0]),
+                float(y[IY["load_pressure_pa"]] + sp.pressure_pa * n[1]),
+            )
             out.append(Delivery(t_s + sp.pressure_latency_s, r))
         return out

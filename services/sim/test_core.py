@@ -11,9 +11,9 @@ import pytest
 from uarr.services.sim.core import Command, SimCore, SimulationError
 from uarr.services.sim.ground import GroundModel, RandomField
 from uarr.services.sim.openloop import run_open_loop
-from uarr.services.sim.sensors import ArticulationReading, ImuReading, InsReading, PressureReading, WheelReading
 from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
+from uarr.shared.readings import ArticulationReading, ImuReading, InsReading, SteeringReading, WheelReading
 from uarr.shared.scenarios import Disturbance, Ground, OpenLoop, Region, load_scenario
 
 P = default_params()
@@ -89,7 +89,7 @@ def test_sensor_rates_latencies_and_noise() -> None:
         (ImuReading, sp.imu_rate_hz, sp.imu_latency_s),
         (WheelReading, sp.wheel_rate_hz, sp.wheel_latency_s),
         (ArticulationReading, sp.articulation_rate_hz, sp.articulation_latency_s),
-        (PressureReading, sp.pressure_rate_hz, sp.pressure_latency_s),
+        (SteeringReading, sp.pressure_rate_hz, sp.pressure_latency_s),
     ):
         stamps = np.array([r.stamp_s for r in got[cls]])
         assert abs(len(stamps) - 20.0 * rate) <= 2, f"{cls.__name__}: {len(stamps)} readings in 20 s"

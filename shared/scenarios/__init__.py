@@ -141,6 +141,7 @@ class SensorSpec(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     pressure_rate_hz: Pos = 100.0
     pressure_latency_s: NonNeg = 0.002
     pressure_pa: NonNeg = 0.05e6
+    steer_encoder_deg: NonNeg = 0.1
 
 
 class OpenLoop(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
