@@ -50,6 +50,64 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from uarr.services.experiment.paper import PAPER_SCENARIOS, matrix_jobs, results, run_matrix
+    from uarr.services.experiment.report import write_report
+
+    if args.which != "paper":  # pragma: no cover - argparse restricts the choices
+        raise SystemExit(f"unknown experiment {args.which!r}")
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    scenarios = [s.strip() for s in args.scenarios.split(",")] if args.scenarios else list(PAPER_SCENARIOS)
+    n = len(matrix_jobs(scenarios, controllers, seeds=args.seeds, actuator=args.actuator))
+    with tqdm(total=n, desc="closed-loop runs", unit="run") as bar:
+        logs = run_matrix(
+            scenarios, controllers, seeds=args.seeds, actuator=args.actuator, workers=args.workers, progress=bar.update
+        )
+    res = results(logs)
+    out = Path(args.out)
+    files = write_report(logs, res, out)
+    print(f"wrote {len(files)} files to {out}: results.json, report.md and {len(files) - 2} plots")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from uarr.services.experiment.calibrate import calibrate
+
+    def show(scale: float, rmse: float) -> None:
+        print(f"  scale {scale:7.3f}: HCC (nominal mu) high-region RMSE {rmse:.3f} cm", flush=True)
+
+    cal = calibrate(target_cm=args.target_cm, seeds=args.seeds, progress=show)
+    print(
+        f"calibrated: scale {cal.scale:.3f} -> lateral_sigma dry {cal.dry_sigma:.4f}, wet {cal.wet_sigma:.4f} "
+        f"(RMSE {cal.rmse_cm:.3f} cm over {cal.seeds} seeds)"
+    )
+    print(
+        json.dumps({"scale": cal.scale, "dry_sigma": cal.dry_sigma, "wet_sigma": cal.wet_sigma, "rmse_cm": cal.rmse_cm})
+    )
+    return 0
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    """Compile (and cache) the NMPC's rollouts, so that start-up loads them at once."""
+    import time
+
+    from uarr.services.control.nmpc import Nmpc, NmpcConfig
+    from uarr.shared.model.codegen import cache_dir
+    from uarr.shared.model.params import default_params, load_params
+
+    params = load_params(args.params) if args.params else default_params()
+    for actuator in ("S1", "S2"):
+        for tyre in ("mu_scaled", "classical"):
+            t0 = time.perf_counter()
+            m = Nmpc(params, NmpcConfig(), tyre, actuator)  # type: ignore[arg-type]
+            how = "compiled" if m.compiled else "interpreted"
+            print(f"NMPC {actuator}/{tyre}: {how} in {time.perf_counter() - t0:.1f} s")
+    print(f"cache: {cache_dir()}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uarr", description="Autonomy stack for unmanned articulated road rollers.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -63,6 +121,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_scenarios)
+
+    s = sub.add_parser("experiment", help="run the paper's experiments in-process and write results and a report")
+    s.add_argument("which", choices=["paper"])
+    s.add_argument("--out", required=True, help="output folder (results.json, report.md, PNG plots)")
+    s.add_argument("--controllers", default="hcc,lqr,pid", help="comma-separated: hcc, lqr, pid, hcc_mu")
+    s.add_argument("--scenarios", default="", help="comma-separated subset (default: the paper's five)")
+    s.add_argument("--actuator", choices=["S1", "S2"], help="override the scenarios' actuator model")
+    s.add_argument("--seeds", type=int, default=1, help="seeds per scenario (seed k = the file's seed + k)")
+    s.add_argument("--workers", type=int, default=2, help="parallel processes")
+    s.set_defaults(func=_cmd_experiment)
+
+    s = sub.add_parser("calibrate", help="find the disturbance level that gives the paper's 2.6 cm (mu_step, high)")
+    s.add_argument("--seeds", type=int, default=5)
+    s.add_argument("--target-cm", type=float, default=2.6162)
+    s.set_defaults(func=_cmd_calibrate)
+
+    s = sub.add_parser("build", help="compile and cache the NMPC's rollouts (ahead of deployment)")
+    s.add_argument("--params", help="vehicle parameter file")
+    s.set_defaults(func=_cmd_build)
     return p
 
 

@@ -42,7 +42,18 @@ class UpperOutput:
     solve_time_s: float = 0.0
     iterations: int = 0
     plan: np.ndarray | None = field(default=None, repr=False)  # predicted body states (N+1, 8), if any
+    plan_dt_s: float = 0.0  # spacing of the plan's nodes
+    stamp_s: float = 0.0  # time of the state the output was computed from (node 0 of the plan)
     errors: PathErrors | None = None  # path errors at the state the output was computed from
+
+    def planned_rate(self, t_s: float) -> float:
+        """The plan's articulation rate at ``t_s`` (linear between nodes; delta_rate_radps without a plan)."""
+        if self.plan is None or self.plan_dt_s <= 0.0:
+            return self.delta_rate_radps
+        tau = max(t_s - self.stamp_s, 0.0) / self.plan_dt_s
+        i = min(int(tau), self.plan.shape[0] - 2)
+        f = min(tau - i, 1.0)
+        return float((1.0 - f) * self.plan[i, 7] + f * self.plan[i + 1, 7])
 
 
 class UpperController(Protocol):

@@ -27,6 +27,10 @@ from uarr.shared.state import VehicleState
 class SensingConfig:
     delta_alpha: float = 0.25  # alpha-beta gains of the articulation-rate filter (at the sensor's 100 Hz)
     delta_beta: float = 0.02
+    # Velocity filter: drum-frame velocities propagated with the IMU (v' = a + (w vy, -w vx)) and corrected
+    # by the navigation's velocity; a per-axis Kalman filter (random-walk model error, variance per IMU step).
+    velocity_process_var: float = 0.002**2  # (m/s)^2 per IMU sample: accelerometer noise and bias drift
+    velocity_meas_var: float = 0.02**2  # the navigation's velocity noise (D5)
     max_extrapolation_s: float = 0.1  # pose older than this is not extrapolated further
 
 
@@ -42,6 +46,9 @@ class Sensing:
         self._delta = 0.0
         self._delta_rate = 0.0
         self._delta_stamp: float | None = None
+        self._v: list[float] | None = None  # filtered vx, vy
+        self._v_var = [0.0, 0.0]
+        self._v_stamp = 0.0
         self.counts: dict[str, int] = {"ins": 0, "imu": 0, "wheels": 0, "articulation": 0, "steering": 0}
 
     def update(self, r: Reading) -> None:
@@ -49,9 +56,11 @@ class Sensing:
         match r:
             case InsReading():
                 self._ins = r
+                self._velocity_update(r)
                 self.counts["ins"] += 1
             case ImuReading():
                 self._imu = r
+                self._velocity_predict(r)
                 self.counts["imu"] += 1
             case WheelReading():
                 self._wheels = r
@@ -62,6 +71,31 @@ class Sensing:
             case SteeringReading():
                 self._steer = r
                 self.counts["steering"] += 1
+
+    def _velocity_predict(self, r: ImuReading) -> None:
+        if self._v is None:
+            return
+        dt = r.stamp_s - self._v_stamp
+        if dt <= 0.0:
+            return
+        vx, vy = self._v
+        w = r.yaw_rate_radps
+        self._v = [vx + (r.ax_mps2 + w * vy) * dt, vy + (r.ay_mps2 - w * vx) * dt]
+        q = self.config.velocity_process_var
+        self._v_var = [v + q for v in self._v_var]
+        self._v_stamp = r.stamp_s
+
+    def _velocity_update(self, r: InsReading) -> None:
+        if self._v is None:
+            self._v = [r.vx_mps, r.vy_mps]
+            self._v_var = [self.config.velocity_meas_var] * 2
+            self._v_stamp = r.stamp_s
+            return
+        rv = self.config.velocity_meas_var
+        for i, z in enumerate((r.vx_mps, r.vy_mps)):
+            k = self._v_var[i] / (self._v_var[i] + rv)
+            self._v[i] += k * (z - self._v[i])
+            self._v_var[i] *= 1.0 - k
 
     def _articulation(self, r: ArticulationReading) -> None:
         if self._delta_stamp is None:
@@ -90,8 +124,9 @@ class Sensing:
         dt = min(max(t_s - ins.stamp_s, 0.0), self.config.max_extrapolation_s)
         w = imu.yaw_rate_radps
         yaw_mid = ins.yaw_rad + 0.5 * w * dt
-        x = ins.x_m + (ins.vx_mps * math.cos(yaw_mid) - ins.vy_mps * math.sin(yaw_mid)) * dt
-        y = ins.y_m + (ins.vx_mps * math.sin(yaw_mid) + ins.vy_mps * math.cos(yaw_mid)) * dt
+        vx, vy = self._v if self._v is not None else (ins.vx_mps, ins.vy_mps)
+        x = ins.x_m + (vx * math.cos(yaw_mid) - vy * math.sin(yaw_mid)) * dt
+        y = ins.y_m + (vx * math.sin(yaw_mid) + vy * math.cos(yaw_mid)) * dt
         d_dt = min(max(t_s - self._delta_stamp, 0.0), self.config.max_extrapolation_s)
         steer = self._steer
         wheels = (
@@ -105,13 +140,11 @@ class Sensing:
             y_m=y,
             yaw_rad=math.remainder(ins.yaw_rad + w * dt, math.tau),
             delta_rad=self._delta + self._delta_rate * d_dt,
-            vx_mps=ins.vx_mps,
-            vy_mps=ins.vy_mps,
+            vx_mps=vx,
+            vy_mps=vy,
             yaw_rate_radps=w,
             delta_rate_radps=self._delta_rate,
             steer_wheel_rad=steer.steer_wheel_rad if steer else 0.0,
             load_pressure_pa=steer.load_pressure_pa if steer else 0.0,
-            wheel_speed_radps=(wheels.drum_radps, wheels.rear_left_radps, wheels.rear_right_radps)
-            if wheels
-            else (0.0, 0.0, 0.0),
+            wheel_speed_radps=wheels or (0.0, 0.0, 0.0),
         )

@@ -127,19 +127,25 @@ class BodyTerms:
     kappas: ca.SX
     wheel_speeds: ca.SX  # peripheral speed / radius [rad/s] of drum, rear left, rear right
     rear: ca.SX  # [w2, vx2, vy2]
+    joint_torque: ca.SX  # the joint torque (given, or the one a prescribed delta'' requires)
 
 
 def body_terms(
     x: ca.SX,
-    joint_torque_nm: ca.SX,
+    joint_torque_nm: ca.SX | None,
     wheel_speed_mps: ca.SX,
     w: ca.SX,
     q: ca.SX,
     params: VehicleParams,
     *,
     tyre: TyreForm = "mu_scaled",
+    joint_accel_radps2: ca.SX | None = None,
 ) -> BodyTerms:
     """Symbolic body dynamics for a joint torque (acting + on the drum, - on the rear body) and a drive speed.
+
+    With ``joint_accel_radps2`` given instead of the torque (``joint_torque_nm=None``), the articulation is
+    driven kinematically (a hydraulically locked, flow-metering actuator) and the same four rows are solved
+    for [vx1', vy1', w1', M_j]: the torque the prescribed delta'' requires.
 
     ``wheel_speed_mps`` is the hydrostatic drive's peripheral speed: the drum turns at w_f R_f = v_w and the
     rear axle carrier at the same speed, split by an open differential with equal slip on both wheels,
@@ -206,7 +212,7 @@ def body_terms(
     f_y2 = f1x * s + f1y * c + f2y  # ... along y2
     f1_y2 = f1x * s + f1y * c  # drum force along y2
 
-    mj = joint_torque_nm
+    mj = joint_torque_nm if joint_torque_nm is not None else ca.SX(0)  # placeholder when prescribed (rhs w/o M)
     a_mat = ca.SX(4, 4)
     a_mat[0, 0], a_mat[0, 1], a_mat[0, 2] = mt * c, -mt * s, mr * lf2 * s
     a_mat[1, 0], a_mat[1, 1], a_mat[1, 2], a_mat[1, 3] = mt * s, mt * c, -mr * (lf2 * c + lr2), mr * lr2
@@ -218,8 +224,17 @@ def body_terms(
         n1j - mf * lf2 * vx1 * w1 + mj,
         lr2 * f1_y2 + n2 - mf * lr2 * w1 * (vx1 * c - vy1 * s) - mj,
     )
-    acc = ca.solve(a_mat, rhs)
-    dvx1, dvy1, dw1, ddd = acc[0], acc[1], acc[2], acc[3]
+    if joint_accel_radps2 is None:
+        acc = ca.solve(a_mat, rhs)
+        dvx1, dvy1, dw1, ddd = acc[0], acc[1], acc[2], acc[3]
+    else:
+        if joint_torque_nm is not None:
+            raise ValueError("give either the joint torque or the joint acceleration, not both")
+        # unknowns [vx1', vy1', w1', M]: the torque enters rows 3 (+) and 4 (-), delta'' moves to the rhs
+        a_pres = ca.horzcat(a_mat[:, 0:3], ca.vertcat(0, 0, -1, 1))
+        sol = ca.solve(a_pres, rhs - a_mat[:, 3] * joint_accel_radps2)
+        dvx1, dvy1, dw1, mj = sol[0], sol[1], sol[2], sol[3]
+        ddd = joint_accel_radps2
     xdot = ca.vertcat(
         vx1 * ca.cos(psi1) - vy1 * ca.sin(psi1),
         vx1 * ca.sin(psi1) + vy1 * ca.cos(psi1),
@@ -240,6 +255,7 @@ def body_terms(
         kappas=ca.vertcat(kf, k1, k2),
         wheel_speeds=ca.vertcat(ws_drum / b.drum_radius_m, ws_left / b.wheel_radius_m, ws_right / b.wheel_radius_m),
         rear=ca.vertcat(w2, vx2, vy2),
+        joint_torque=mj,
     )
 
 
@@ -289,8 +305,8 @@ def _plant_terms(
     z = xp[N_X : N_X + N_ACT]
     v_w = xp[N_X + N_ACT]
     delta, dd = xb[3], xb[7]
-    dz, m_j, m_extra = actuator_rates(z, u[0], delta, dd, params, actuator=actuator)
-    joint = m_j + m_extra + bumper_torque(delta, dd, params)
+    dz, m_j, p_cyl = actuator_rates(z, u[0], delta, dd, params, actuator=actuator)
+    joint = m_j + bumper_torque(delta, dd, params)
     bt = body_terms(xb, joint, v_w, w, q, params, tyre=tyre)
     xdot = ca.vertcat(bt.xdot, dz, drive_rate(v_w, u[1], params))
     y = ca.vertcat(
@@ -302,7 +318,7 @@ def _plant_terms(
         bt.kappas,
         m_j,
         joint,
-        z[3],
+        p_cyl,
         bt.wheel_speeds,
         bt.rear,
     )

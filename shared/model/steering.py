@@ -109,10 +109,11 @@ def actuator_rates(
     *,
     actuator: Actuator,
 ) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """Right-hand side of the actuator state and the torques it puts on the joint.
+    """Right-hand side of the actuator state, the cylinders' torque on the joint and their load pressure.
 
-    Returns ``(dz, M_j, M_extra)``: M_j is the cylinders' torque (bounded by the capacity), M_extra the S1
-    flow-limit emulation (zero for S2, where the flow limit is physical).
+    Returns ``(dz, M_j, P_cyl)``. M_j is bounded by the capacity a cos(delta) A_e (P_s - P_T). In S1 it
+    includes the flow-limit emulation: a flow-starved cylinder loses pressure, so the limit shows in the
+    pressure the transducers read (P_cyl = M_j / (a cos(delta) A_e)), not as a separate hidden torque.
     """
     theta_f, dtheta_f, theta_m, p_l = z[0], z[1], z[2], z[3]
     h = params.hydraulics
@@ -123,8 +124,9 @@ def actuator_rates(
     if actuator == "S1":
         dp_l = (s1_pressure_map(theta_f, params) - p_l) / params.s1.pressure_lag_s
         dtheta_m = ca.SX(0.0)
-        rate_lim = math.radians(params.s1.rate_limit_dps)
-        m_extra = -params.s1.flow_limit_damping_nmspr * (ddelta_radps - _sat(ddelta_radps, rate_lim))
+        cap = h.torque_capacity_nm * ca.cos(delta_rad)
+        m_j = ca.fmin(ca.fmax(m_j + s1_flow_limit_torque(ddelta_radps, params), -cap), cap)
+        p_cyl = m_j / displacement
     elif actuator == "S2":
         phi = theta_f - theta_m
         phi_max = math.radians(h.valve_stop_deg)
@@ -148,11 +150,17 @@ def actuator_rates(
         leak = (2.0 * h.leak_internal_m3pspa + h.leak_motor_m3pspa) * p_l
         q_relief = h.relief_gain_m3pspa * ca.sign(p_l) * ca.fmax(ca.fabs(p_l) - h.pressure_max_pa, 0.0)
         dp_l = 4.0 * h.bulk_modulus_pa / h.total_volume_m3 * (q_cyl - displacement * ddelta_radps - leak - q_relief)
-        m_extra = ca.SX(0.0)
+        p_cyl = p_l
     else:  # pragma: no cover
         raise ValueError(f"unknown actuator {actuator!r}; expected one of {ACTUATORS}")
     dz = ca.vertcat(dtheta_f, ddtheta_f, dtheta_m, dp_l)
-    return dz, m_j, m_extra
+    return dz, m_j, p_cyl
+
+
+def s1_flow_limit_torque(ddelta_radps: ca.SX, params: VehicleParams) -> ca.SX:
+    """S1's emulation of the pump's flow limit: a damping c_f on the articulation rate above 5.5 deg/s."""
+    rate_lim = math.radians(params.s1.rate_limit_dps)
+    return -params.s1.flow_limit_damping_nmspr * (ddelta_radps - _sat(ddelta_radps, rate_lim))
 
 
 def bumper_torque(delta_rad: ca.SX, ddelta_radps: ca.SX, params: VehicleParams) -> ca.SX:

@@ -1,0 +1,62 @@
+"""NMPC solve time in closed loop, per solver configuration, and the production scheme's deviation from the
+IPOPT-converged closed loop.
+
+Runs the same seeded closed loop (scenario ``step_dry``, the 2 m step, by default shortened to 25 m) with
+the NMPC solved by: ``rti`` (production: one Gauss-Newton SQP iteration with DAQP per period, compiled
+rollout), ``sqp`` (the same iterated to convergence) and ``ipopt`` (exact-Hessian interior point, the
+converged reference). Reports median / p99 / max solve time per configuration and max |dy| of the drum
+path against the IPOPT loop.
+
+Usage: python bench/nmpc.py [--length 25] [--scenario step_dry] [--actuator S1]
+Last line: one JSON object. Goal (issue 3): production p99 <= 2 ms at N >= 30, within 1 cm of IPOPT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import msgspec
+import numpy as np
+
+from uarr.services.control.nmpc import NmpcConfig
+from uarr.services.experiment.runner import run_closed_loop
+from uarr.shared.scenarios import load_scenario
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="step_dry")
+    ap.add_argument("--length", type=float, default=25.0, help="metres of path per run")
+    ap.add_argument("--actuator", default="S1", choices=["S1", "S2"])
+    ap.add_argument("--solvers", default="rti,sqp,ipopt")
+    a = ap.parse_args()
+    sc = msgspec.structs.replace(load_scenario(a.scenario), length_m=a.length, actuator=a.actuator)
+    cfg0 = NmpcConfig()
+    out: dict[str, object] = {"scenario": sc.name, "actuator": a.actuator, "horizon": cfg0.horizon, "period_s": cfg0.period_s}
+    logs = {}
+    for solver in a.solvers.split(","):
+        log = run_closed_loop(sc, "hcc", nmpc=NmpcConfig(solver=solver))  # type: ignore[arg-type]
+        st = log.solve_time_s[1:] * 1e3  # the first solve includes the one-off set-up (terminal Riccati)
+        med, p99, mx = (float(v) for v in (np.median(st), np.percentile(st, 99), st.max()))
+        fallbacks = int(np.sum(log.status >= 2))
+        print(f"{solver:6s}: {st.size} solves, median {med:.3f} ms, p99 {p99:.3f} ms, max {mx:.3f} ms, "
+              f"iterations median {np.median(log.iterations):.0f}, fallbacks {fallbacks}")
+        out[solver] = {"median_ms": round(med, 3), "p99_ms": round(p99, 3), "max_ms": round(mx, 3), "fallbacks": fallbacks}
+        logs[solver] = log
+    if "ipopt" in logs:
+        ref = logs["ipopt"]
+        for solver, log in logs.items():
+            n = min(log.x.shape[0], ref.x.shape[0])
+            dev = float(np.max(np.abs(log.x[:n, 1] - ref.x[:n, 1])))
+            out[solver]["max_dev_m"] = round(dev, 5)  # type: ignore[index]
+            print(f"{solver:6s}: max |dy| against the IPOPT closed loop {100 * dev:.3f} cm over {n} ticks")
+    prod = out["rti"]
+    assert isinstance(prod, dict)
+    out["p99_ms"] = prod["p99_ms"]
+    out["max_dev_m"] = prod.get("max_dev_m")
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

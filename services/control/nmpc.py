@@ -1,0 +1,611 @@
+"""NMPC upper layer (paper §4.2, eqs 20-24 as corrected in model-audit §3.6). Pure: arrays in, plans out.
+
+Prediction model: the shared 4-DOF body with Dugoff tyres (``uarr.shared.model.dynamics.body_terms``),
+one mu per contact as a parameter, the passive joint torques of the plant (bump stops, line losses) and a
+first-order lag from the commanded articulation torque M_j* to the torque the lower layer delivers
+(state ``M``, time constant ``torque_lag_s``). State x = [X, Y, psi1, delta, vx1, vy1, w1, delta', M],
+input u = M_j*.
+
+Cost (eq 20, with the paper's "x_ref - x" read as path errors): sum over the horizon of
+``q_lat e_y^2 + q_head e_psi^2 + r M*^2 + r_d (dM*)^2`` plus a terminal cost from the discrete Riccati
+solution of the model linearised about straight driving (so that a horizon of a few metres still sees
+the whole manoeuvre). Constraints: |M*| <= min(170 kNm, 35.9 cos(delta) kNm) (E19), |delta| <= 35 deg
+(eq 22), |delta'| <= 5.5 deg/s (eq 23), |w1| <= margin mu g / vx1 (eq 24 with E18); the state
+constraints are softened by slacks with an exact (L1 + L2) penalty, so a measured state slightly
+outside them never makes the problem infeasible.
+
+Solvers (``solver``):
+
+* ``rti`` (production): a real-time iteration (Diehl 2005) of Gauss-Newton SQP in single shooting: one
+  linearisation of the rollout per period (a single CasADi call), condensing, one dense QP (DAQP).
+* ``sqp``: the same iterated to convergence (Gauss-Newton SQP).
+* ``ipopt``: the full nonlinear program solved by IPOPT to tight tolerance: the converged reference.
+
+Every solve returns a :class:`NmpcResult` with its status, iterations and time; a failed solve falls
+back to the previous plan shifted by one period, then to holding the articulation, and says so.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from uarr.shared.model.codegen import compiled
+from uarr.shared.model.dynamics import N_Q, N_W, N_X, body_terms, kinematic_radius_m, nominal_q
+from uarr.shared.model.evaluator import Evaluator
+from uarr.shared.model.params import VehicleParams
+from uarr.shared.model.steering import Actuator, bumper_torque
+from uarr.shared.model.tyres import TyreForm
+
+Solver = Literal["rti", "sqp", "ipopt"]
+SOLVERS: tuple[Solver, ...] = ("rti", "sqp", "ipopt")
+NX = N_X + 1  # body + delivered torque
+IM = N_X  # index of the actuator state: delivered torque (S1) or commanded articulation rate (S2)
+NP = 6  # model parameters: mu (3), drive speed, lateral disturbance forces (2)
+
+
+@dataclass(frozen=True, slots=True)
+class NmpcConfig:
+    """Tuning and structure of the NMPC. Weights follow Bryson's rule (1 / acceptable value^2)."""
+
+    # 10 Hz, 40 intervals: a 4 s (4 m at 1 m/s) horizon. The articulation-rate limit makes steering slow;
+    # with 2 s the plan could not see far enough to stop in time (nominal 2 m step: 41 % overshoot at
+    # 0.05 s x 40, 15 % at 0.05 s x 60, 1.5 % at 0.1 s x 40).
+    period_s: float = 0.1
+    horizon: int = 40
+    substeps: int = 4  # RK4 steps per interval (25 ms: tyre modes at -30..-50 1/s stay well resolved)
+    torque_lag_s: float = 0.10  # S1: delivered torque as seen by the upper layer (SOSMC + pressure lag)
+    # S2 (flow-metering orbitrol): the input is the articulation rate; it reaches the joint through the
+    # rate tracker and motor (first lag) and the line's compliance (second lag).
+    rate_cmd_lag_s: float = 0.03
+    rate_lag_s: float = 0.07
+    rate_scale_radps: float = math.radians(5.5)  # Bryson scales of the S2 input and its change per period
+    rate_step_radps: float = math.radians(0.25)
+    lateral_m: float = 0.05  # Bryson scales of the cost
+    heading_rad: float = 0.02
+    torque_nm: float = 35.0e3
+    torque_step_nm: float = 0.3e3  # per period: a smooth torque (the note's 2 kNm per 50 ms rang the joint)
+    terminal_scale: float = 1.0  # multiplies the Riccati terminal cost
+    torque_max_nm: float = 170.0e3  # eq 21
+    # The S1 path slews torque only as fast as the steering motor turns the wheel through the map:
+    # dM/dt <= dM/dtheta (max at 0: 35.9 kNm / 60 deg) x 210 deg/s = 126 kNm/s; keep a margin.
+    torque_slew_nmps: float = 80.0e3
+    delta_max_rad: float = math.radians(35.0)  # eq 22
+    delta_rate_max_radps: float = math.radians(5.5)  # eq 23
+    rate_margin: float = 0.9  # plan within 90 % of it: constraint tightening against the actuator's kink
+    yaw_margin: float = 0.85  # eq 24: |w1| <= margin mu g / vx1
+    slack_l2: float = (
+        1.0e7  # penalty of the state-constraint slacks (cost per unit^2 of the slack, a fraction of the limit)
+    )
+    slack_l1: float = 1.0e7  # exact penalty: above any multiplier seen, so the slack is 0 whenever feasible
+    solver: Solver = "rti"
+    sqp_max_iter: int = 20
+    sqp_tol: float = 1e-6  # stop when the input step is below this fraction of the torque scale
+    ipopt_tol: float = 1e-8
+    mu_floor: float = 0.05
+    # Offset-free MPC (Pannocchia & Rawlings 2003): constant lateral disturbance forces at the drum CG and
+    # the rear axle, estimated from the one-period prediction error of v_y1 and w1 (crossfall, drift).
+    disturbance_gain: float = 0.1  # fraction of the innovation taken per period (time constant ~ 1 s)
+    disturbance_max_g: float = 0.05  # |d| <= this x m g per body
+    compile: bool = True  # compile the rollout to C (cached; see shared/model/codegen.py)
+
+
+@dataclass(frozen=True, slots=True)
+class NmpcResult:
+    """The outcome of one solve. ``ok`` False means the shell must not trust ``u`` beyond the fallback."""
+
+    torque_nm: float  # M_j* to apply now
+    plan_u: np.ndarray  # (N,) planned M_j*
+    plan_x: np.ndarray  # (N+1, NX) predicted states
+    ok: bool
+    status: str  # "ok" | "max_iter" | "fallback_shifted" | "fallback_hold"
+    reason: str
+    iterations: int
+    solve_time_s: float
+    cost: float = float("nan")
+    max_violation: float = 0.0  # largest constraint violation of the planned trajectory (un-slacked units)
+
+
+@dataclass
+class _Problem:
+    """Per-solve data."""
+
+    x0: np.ndarray
+    ref: np.ndarray  # (N+1, 3): x, y, yaw of the reference at each node
+    p: np.ndarray  # model parameters: mu (3), v_w
+    u_prev: float
+    mu_min: float
+
+
+def _rk4(f: ca.Function, x: ca.SX, u: ca.SX, p: ca.SX, h: float, n: int) -> ca.SX:
+    for _ in range(n):
+        k1 = f(x, u, p)
+        k2 = f(x + 0.5 * h * k1, u, p)
+        k3 = f(x + 0.5 * h * k2, u, p)
+        k4 = f(x + h * k3, u, p)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+@dataclass
+class Nmpc:
+    """The NMPC. ``solve`` is the only entry point; it keeps the previous plan for warm starts."""
+
+    params: VehicleParams
+    config: NmpcConfig = field(default_factory=NmpcConfig)
+    tyre: TyreForm = "mu_scaled"
+    actuator: Actuator = "S1"
+
+    def __post_init__(self) -> None:
+        c = self.config
+        if c.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {c.solver!r}")
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u")
+        p = ca.SX.sym("p", NP)  # mu_f, mu_r1, mu_r2, v_w, lateral disturbance at the drum CG, at the rear axle
+        w = ca.vertcat(p[0:3], ca.DM.ones(3), p[4], p[5], ca.DM.zeros(N_W - 8))
+        q = ca.SX(ca.DM(nominal_q(self.params)))
+        assert q.numel() == N_Q
+        # The plant's S1 flow-limit emulation (c_f = 6e6 N m s/rad, eigenvalue ~ -600 1/s) is too stiff for
+        # the prediction's 25 ms steps; the planner keeps clear of it instead (rate constraint tightened by
+        # ``rate_margin``), so the prediction never enters the region where the two differ.
+        if self.actuator == "S1":
+            joint = x[IM] + bumper_torque(x[3], x[7], self.params)
+            bt = body_terms(x[0:N_X], joint, p[3], w, q, self.params, tyre=self.tyre)
+            xdot = ca.vertcat(bt.xdot, (u - x[IM]) / c.torque_lag_s)
+        else:  # S2: the joint is driven kinematically; the hydraulics supply whatever torque that takes
+            accel = (x[IM] - x[7]) / c.rate_lag_s
+            bt = body_terms(x[0:N_X], None, p[3], w, q, self.params, tyre=self.tyre, joint_accel_radps2=accel)
+            xdot = ca.vertcat(bt.xdot, (u - x[IM]) / c.rate_cmd_lag_s)
+        f = ca.Function("f", [x, u, p], [xdot])
+        h = c.period_s / c.substeps
+        x_next = _rk4(f, x, u, p, h, c.substeps)
+        a_mat = ca.jacobian(x_next, x)
+        b_mat = ca.jacobian(x_next, u)
+        self._f_step = ca.Function("F", [x, u, p], [x_next])
+        n = c.horizon
+        # One call: rollout of the horizon and the sensitivities along it (single shooting).
+        xs = ca.SX.sym("x0", NX)
+        us = ca.SX.sym("U", 1, n)
+        ps = ca.SX.sym("P", NP)
+        fj = ca.Function("Fj", [x, u, p], [x_next, ca.densify(a_mat), ca.densify(b_mat)])
+        roll = fj.mapaccum("roll", n, [0], [0])
+        xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP)
+        xk, ak, bk = roll(xm, um, ca.repmat(pm, 1, n))
+        rollout = ca.Function("uarr_nmpc_rollout", [xm, um, pm], [xk, ca.densify(ak), ca.densify(bk)])
+        rollout, self.compiled = compiled(rollout, enabled=c.compile)
+        self._rollout = Evaluator(rollout)
+        self._sim = Evaluator(
+            ca.Function("sim", [xs, us, ps], [self._f_step.mapaccum("sim", n, [0], [0])(xs, us, ca.repmat(ps, 1, n))])
+        )
+        nv = n + 2  # du (n) and two slacks (rate, yaw)
+        nc = 8 * n  # delta; delta' up/down; w1 up/down; torque capacity up/down (nodes 1..n); torque slew
+        self._nv, self._nc = nv, nc
+        self._qp = ca.conic(
+            "nmpc_qp",
+            "daqp",
+            {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)},
+            {"error_on_fail": False},
+        )
+        self._qp_eval = Evaluator(self._qp)
+        self._qp_zero = [np.zeros(self._qp.nnz_in(i)) for i in range(7, self._qp.n_in())]
+        self._terminal_cache: dict[tuple[float, float, float], np.ndarray] = {}
+        self._ipopt: ca.Function | None = None
+        self._u_guess: np.ndarray | None = None
+        self._last: NmpcResult | None = None
+        self._last_p: np.ndarray | None = None
+        self.disturbance_n = np.zeros(2)
+        xd, ud, pd = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", NP)
+        x1 = self._f_step(xd, ud, pd)
+        self._sens_d = Evaluator(ca.Function("sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))]))
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def u_scale(self) -> float:
+        """Bryson scale of the input: torque [N m] (S1) or articulation rate [rad/s] (S2)."""
+        c = self.config
+        return c.torque_nm if self.actuator == "S1" else c.rate_scale_radps
+
+    @property
+    def u_step(self) -> float:
+        c = self.config
+        return c.torque_step_nm if self.actuator == "S1" else c.rate_step_radps
+
+    @property
+    def u_max(self) -> float:
+        c = self.config
+        return c.torque_max_nm if self.actuator == "S1" else c.delta_rate_max_radps * c.rate_margin
+
+    def reset(self) -> None:
+        self._u_guess = None
+        self._last = None
+        self._last_p = None
+        self.disturbance_n = np.zeros(2)
+
+    def _update_disturbance(self, x_meas: np.ndarray) -> None:
+        """One step of the disturbance observer: d += gain * (dx/dd)^-1 (measured - predicted) on (v_y1, w1)."""
+        last, p_last = self._last, self._last_p
+        c = self.config
+        if last is None or not last.ok or p_last is None or c.disturbance_gain <= 0.0:
+            return
+        (jd,) = self._sens_d(last.plan_x[0], float(last.plan_u[0]), p_last)
+        b = jd.reshape(2, NX).T[[5, 6]]  # d(vy1, w1)_{k+1} / d(d_f, d_r)
+        nu = x_meas[[5, 6]] - last.plan_x[1, [5, 6]]
+        try:
+            step = np.linalg.solve(b, nu)
+        except np.linalg.LinAlgError:
+            return
+        b_ = self.params.body
+        lim = c.disturbance_max_g * b_.gravity_mps2 * np.array([b_.mass_front_kg, b_.mass_rear_kg])
+        self.disturbance_n = np.clip(self.disturbance_n + c.disturbance_gain * step, -lim, lim)
+
+    def predict(self, x0: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Simulate the prediction model over the horizon: (N+1, NX)."""
+        (xs,) = self._sim(x0, u, p)
+        return np.vstack([x0, xs.reshape(self.config.horizon, NX)])
+
+    def _rollout_arrays(
+        self, x0: np.ndarray, u: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.config.horizon
+        xk, ak, bk = self._rollout(x0, u, p)
+        xs = np.vstack([x0, xk.reshape(n, NX)])  # column-major (NX, n) -> rows are nodes
+        a = ak.reshape(n, NX, NX).transpose(0, 2, 1)  # (n, NX, NX): a[k] = dx_{k+1}/dx_k
+        b = bk.reshape(n, NX)  # (n, NX): b[k] = dx_{k+1}/du_k
+        return xs, a, b
+
+    def terminal_weight(self, mu: np.ndarray, v_w: float) -> np.ndarray:
+        """Riccati terminal cost (NX x NX, in the error coordinates of the terminal node) at straight driving."""
+        key = (round(float(np.min(mu)), 2), round(float(np.mean(mu)), 2), round(v_w, 1))
+        hit = self._terminal_cache.get(key)
+        if hit is not None:
+            return hit
+        c = self.config
+        x_op = np.zeros(NX)
+        x_op[4] = v_w
+        p = np.array([*mu, v_w, 0.0, 0.0])
+        # the operating point's vx settles slightly below v_w (rolling resistance slip): a few steps suffice
+        for _ in range(200):
+            x_op = np.asarray(self._f_step(x_op, 0.0, p)).ravel()
+            x_op[[0, 1, 2, 3, 5, 6, 7, IM]] = 0.0
+        xs = ca.SX.sym("x", NX)
+        us = ca.SX.sym("u")
+        fx = self._f_step(xs, us, p)
+        a = np.array(ca.Function("a", [xs, us], [ca.jacobian(fx, xs)])(x_op, 0.0))
+        b = np.array(ca.Function("b", [xs, us], [ca.jacobian(fx, us)])(x_op, 0.0))
+        # error coordinates z = [e_y, e_psi, vy, w1, delta, delta', M] along a straight path (X dropped)
+        keep = [1, 2, 5, 6, 3, 7, IM]
+        az = a[np.ix_(keep, keep)]
+        bz = b[keep]
+        qz = np.diag([1.0 / c.lateral_m**2, 1.0 / c.heading_rad**2, 0.0, 0.0, 0.0, 0.0, 0.0])
+        rz = np.array([[1.0 / self.u_scale**2]])
+        pz = scipy.linalg.solve_discrete_are(az, bz, qz, rz)
+        pz = 0.5 * (pz + pz.T) * c.terminal_scale
+        full = np.zeros((NX, NX))
+        full[np.ix_(keep, keep)] = pz
+        self._terminal_cache[key] = full
+        return full
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        x0: np.ndarray,
+        *,
+        ref_xyyaw: np.ndarray,
+        mu: np.ndarray,
+        drive_speed_mps: float,
+        u_prev: float,
+    ) -> NmpcResult:
+        """One NMPC period.
+
+        Parameters
+        ----------
+        x0 : (NX,) measured state: body states and the delivered torque M [N m].
+        ref_xyyaw : (N+1, 3) reference points (x, y, body yaw) at the horizon's nodes.
+        mu : (3,) adhesion under drum, rear left, rear right used by the prediction.
+        drive_speed_mps : the drive's peripheral speed over the horizon.
+        u_prev : the torque command applied in the last period (for the rate penalty).
+        """
+        t0 = time.perf_counter()
+        c = self.config
+        n = c.horizon
+        mu_c = np.maximum(np.asarray(mu, dtype=float), c.mu_floor)
+        ref = np.array(ref_xyyaw, dtype=float)
+        # unwrap the reference yaw next to the measured yaw
+        ref[:, 2] = x0[2] + np.remainder(ref[:, 2] - x0[2] + math.pi, 2 * math.pi) - math.pi
+        prob = _Problem(
+            np.asarray(x0, float),
+            ref,
+            np.array([*mu_c, drive_speed_mps, *self.disturbance_n]),
+            float(u_prev),
+            float(np.min(mu_c)),
+        )
+        if not np.all(np.isfinite(prob.x0)) or not np.all(np.isfinite(ref)) or not np.all(np.isfinite(prob.p)):
+            return self._fallback(prob, "non-finite input to the NMPC", t0, 0)
+        self._update_disturbance(prob.x0)
+        prob.p[4:6] = self.disturbance_n
+        self._last_p = prob.p.copy()
+        if self._u_guess is None:
+            u = np.full(n, float(np.clip(u_prev, -self.u_max, self.u_max)))
+        else:
+            u = np.append(self._u_guess[1:], self._u_guess[-1])
+        try:
+            if c.solver == "ipopt":
+                return self._solve_ipopt(prob, u, t0)
+            return self._solve_sqp(prob, u, t0, max_iter=1 if c.solver == "rti" else c.sqp_max_iter)
+        except (RuntimeError, np.linalg.LinAlgError, ValueError) as exc:  # numerical failure: reported as data
+            return self._fallback(prob, f"{type(exc).__name__}: {exc}", t0, 0)
+
+    def _qp_data(self, prob: _Problem, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Condensed Gauss-Newton QP at the rollout of ``u``: H, g, A, lba, uba, lbx, ubx, and the rollout."""
+        c = self.config
+        n = c.horizon
+        xs, a, b = self._rollout_arrays(prob.x0, u, prob.p)
+        # sensitivities S[k, j] = dx_k / du_j (k = 0..n), lower block-triangular
+        sens = np.zeros((n + 1, n, NX))
+        for k in range(1, n + 1):
+            sens[k] = sens[k - 1] @ a[k - 1].T
+            sens[k, k - 1] += b[k - 1]
+        self._sens = sens
+        # residuals: path errors at nodes 1..n (weights sqrt), inputs, input rate, terminal
+        sy, spsi = 1.0 / c.lateral_m, 1.0 / c.heading_rad
+        yaw_p = prob.ref[:, 2]
+        snp, csp = np.sin(yaw_p), np.cos(yaw_p)
+        ex = xs[:, 0] - prob.ref[:, 0]
+        ey = xs[:, 1] - prob.ref[:, 1]
+        e_lat = -ex * snp + ey * csp
+        e_head = xs[:, 2] - yaw_p
+        # Jacobians of the errors w.r.t. du, nodes 1..n-1 in the stage cost, node n in the terminal
+        j_lat = -snp[:, None] * sens[:, :, 0] + csp[:, None] * sens[:, :, 1]
+        j_head = sens[:, :, 2]
+        rows_r = []
+        rows_j = []
+        rows_r.append(sy * e_lat[1:n])
+        rows_j.append(sy * j_lat[1:n])
+        rows_r.append(spsi * e_head[1:n])
+        rows_j.append(spsi * j_head[1:n])
+        ru = 1.0 / self.u_scale
+        rows_r.append(ru * u)
+        rows_j.append(ru * np.eye(n))
+        rd = 1.0 / self.u_step
+        du_res = np.diff(np.concatenate([[prob.u_prev], u]))
+        dmat = np.eye(n) - np.eye(n, k=-1)
+        rows_r.append(rd * du_res)
+        rows_j.append(rd * dmat)
+        # terminal: z = [e_lat, e_head, vy, w1, delta, delta', M] at node n
+        pt = self.terminal_weight(prob.p[0:3], float(prob.p[3]))
+        keep = [1, 2, 5, 6, 3, 7, IM]
+        z = xs[n].copy()
+        z[1], z[2] = e_lat[n], e_head[n]
+        jz = sens[n].T.copy()  # (NX, n)
+        jz[1], jz[2] = j_lat[n], j_head[n]
+        lz = np.linalg.cholesky(pt[np.ix_(keep, keep)] + 1e-12 * np.eye(len(keep))).T
+        rows_r.append(lz @ z[keep])
+        rows_j.append(lz @ jz[keep])
+        r = np.concatenate(rows_r)
+        jac = np.vstack(rows_j)
+        h = np.zeros((self._nv, self._nv))
+        g = np.zeros(self._nv)
+        h[:n, :n] = jac.T @ jac
+        g[:n] = jac.T @ r
+        # slacks (scaled by the rate and yaw-rate limits): exact penalty
+        h[n, n] = h[n + 1, n + 1] = 2.0 * c.slack_l2
+        g[n] = g[n + 1] = c.slack_l1
+        cost = 0.5 * float(r @ r)
+        # constraints at nodes 1..n, linear in du (states: x + S du); rows are (A, lb, ub)
+        s1 = sens[1:]  # (n, n, NX): s1[k-1, j, i] = d x_{k,i} / d u_j
+        x1 = xs[1:]
+        inf = np.full(n, np.inf)
+        rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+        def block(a_du: np.ndarray, slack_col: int | None = None, slack_coeff: np.ndarray | None = None) -> np.ndarray:
+            out = np.zeros((n, self._nv))
+            out[:, :n] = a_du
+            if slack_col is not None and slack_coeff is not None:
+                out[:, slack_col] = slack_coeff
+            return out
+
+        # |delta| <= delta_max (hard)
+        rows.append((block(s1[:, :, 3]), -c.delta_max_rad - x1[:, 3], c.delta_max_rad - x1[:, 3]))
+        # |delta'| <= lim (1 + s_rate): delta' - lim s <= lim and delta' + lim s >= -lim
+        rl = np.full(n, c.delta_rate_max_radps * c.rate_margin)
+        rows.append((block(s1[:, :, 7], n, -rl), -inf, rl - x1[:, 7]))
+        rows.append((block(s1[:, :, 7], n, rl), -rl - x1[:, 7], inf))
+        # |w1| <= margin mu g / vx (1 + s_yaw)
+        vx = np.maximum(np.abs(x1[:, 4]), 0.3)
+        wl = c.yaw_margin * prob.mu_min * self.params.body.gravity_mps2 / vx
+        # rows whose bound is twice the kinematic maximum |v| / R_min(35 deg) cannot bind: left unbounded
+        w_kin = vx / kinematic_radius_m(c.delta_max_rad, self.params)
+        wl = np.where(wl > 2.0 * w_kin, np.inf, wl)
+        wl_slack = np.where(np.isfinite(wl), wl, 0.0)
+        rows.append((block(s1[:, :, 6], n + 1, -wl_slack), -inf, wl - x1[:, 6]))
+        rows.append((block(s1[:, :, 6], n + 1, wl_slack), -wl - x1[:, 6], inf))
+        # |u_k| <= min(170 kNm, cap cos(delta_{k+1})), linearised in delta: u + du + cap sin(d) dd <= cap cos(d)
+        cap = self.params.hydraulics.torque_capacity_nm
+        cosd, sind = np.cos(x1[:, 3]), np.sin(x1[:, 3])
+        capk = np.minimum(c.torque_max_nm, cap * cosd)
+        dcap = np.where(cap * cosd < c.torque_max_nm, cap * sind, 0.0)[:, None] * s1[:, :, 3]
+        # torque slew: |u_k - u_{k-1}| <= slew Ts (u_{-1} = the command applied last period)
+        du_now = np.diff(np.concatenate([[prob.u_prev], u]))
+        step_lim = np.full(n, c.torque_slew_nmps * c.period_s)
+        if self.actuator == "S1":
+            rows.append((block(np.eye(n) + dcap), -inf, capk - u))
+            rows.append((block(np.eye(n) - dcap), -capk - u, inf))
+            rows.append((block(dmat), -step_lim - du_now, step_lim - du_now))
+        else:  # S2: the input is a rate, bounded below by lbx/ubx; keep the layout with free rows
+            zero = np.zeros((n, self._nv))
+            rows += [(zero, -inf, inf), (zero, -inf, inf), (zero, -inf, inf)]
+        am = np.vstack([r[0] for r in rows])
+        lba = np.concatenate([r[1] for r in rows])
+        uba = np.concatenate([r[2] for r in rows])
+        lbx = np.concatenate([-self.u_max - u, [0.0, 0.0]])
+        ubx = np.concatenate([self.u_max - u, [1e3, 1e3]])
+        return h, g, am, lba, uba, lbx, ubx, xs, np.array([cost])
+
+    def _solve_sqp(self, prob: _Problem, u: np.ndarray, t0: float, *, max_iter: int) -> NmpcResult:
+        c = self.config
+        n = c.horizon
+        it = 0
+        status = "ok"
+        xs = np.zeros((n + 1, NX))
+        cost = float("nan")
+        for it in range(1, max_iter + 1):
+            h, g, am, lba, uba, lbx, ubx, xs, extra = self._qp_data(prob, u)
+            cost = float(extra[0])
+            out = self._qp_eval(h.ravel(order="F"), g, am.ravel(order="F"), lba, uba, lbx, ubx, *self._qp_zero)
+            # The buffer interface has no solver stats: judge the QP by its answer (finite, primal feasible).
+            sol = out[0].copy()
+            if not np.all(np.isfinite(sol)):
+                return self._fallback(prob, "QP failed: non-finite step", t0, it)
+            ax = am @ sol
+            tol = 1e-6 * (1.0 + np.abs(np.where(np.isfinite(uba), uba, 0.0)))
+            if np.any(ax > uba + tol) or np.any(ax < lba - tol) or np.any(sol > ubx + 1e-6) or np.any(sol < lbx - 1e-6):
+                worst = float(max(np.max(ax - uba), np.max(lba - ax), np.max(sol - ubx), np.max(lbx - sol)))
+                return self._fallback(prob, f"QP failed: infeasible (hard constraints missed by {worst:.3g})", t0, it)
+            du = sol[:n]
+            u = u + du
+            xs = xs + np.einsum("kji,j->ki", self._sens, du)  # linear prediction of the new plan (RTI)
+            if max_iter > 1 and float(np.max(np.abs(du))) < c.sqp_tol * self.u_scale:
+                break
+        else:
+            if max_iter > 1:
+                status = "max_iter"
+        return self._result(prob, u, xs, status, "", it, t0, cost)
+
+    def _result(
+        self, prob: _Problem, u: np.ndarray, xs: np.ndarray, status: str, reason: str, it: int, t0: float, cost: float
+    ) -> NmpcResult:
+        viol = self.violation(xs, u, prob.mu_min)
+        self._u_guess = u.copy()
+        res = NmpcResult(
+            torque_nm=float(u[0]),
+            plan_u=u.copy(),
+            plan_x=xs,
+            ok=True,
+            status=status,
+            reason=reason,
+            iterations=it,
+            solve_time_s=time.perf_counter() - t0,
+            cost=cost,
+            max_violation=viol,
+        )
+        self._last = res
+        return res
+
+    def violation(self, xs: np.ndarray, u: np.ndarray, mu_min: float) -> float:
+        """Largest violation of the hard constraints (delta, torque capacity) of a plan, in their units'
+        fraction of the limit (0 = feasible)."""
+        c = self.config
+        d = np.abs(xs[1:, 3]) / c.delta_max_rad - 1.0
+        if self.actuator == "S1":
+            cap = np.minimum(c.torque_max_nm, self.params.hydraulics.torque_capacity_nm * np.cos(xs[1:, 3]))
+        else:
+            cap = np.full(u.size, self.u_max)
+        t = np.abs(u) / cap - 1.0
+        return float(max(0.0, d.max(), t.max()))
+
+    def _fallback(self, prob: _Problem, reason: str, t0: float, it: int) -> NmpcResult:
+        """Shifted previous plan if there is one, else hold: keep the delivered torque, zero articulation rate."""
+        c = self.config
+        n = c.horizon
+        last = self._last
+        if last is not None and last.ok:
+            u = np.append(last.plan_u[1:], last.plan_u[-1])
+            xs = np.vstack([last.plan_x[1:], last.plan_x[-1:]])
+            res = NmpcResult(float(u[0]), u, xs, False, "fallback_shifted", reason, it, time.perf_counter() - t0)
+            self._last = NmpcResult(res.torque_nm, u, xs, False, res.status, reason, it, res.solve_time_s)
+            self._u_guess = u
+            return res
+        # hold: S1 keeps the delivered torque, S2 stops the articulation (zero rate: the lock holds it)
+        hold = float(prob.x0[IM]) if self.actuator == "S1" and np.isfinite(prob.x0[IM]) else 0.0
+        u = np.full(n, hold)
+        xs = np.repeat(np.nan_to_num(prob.x0)[None, :], n + 1, axis=0)
+        xs[:, 7] = 0.0
+        self._u_guess = None
+        self._last = None
+        return NmpcResult(hold, u, xs, False, "fallback_hold", reason, it, time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ IPOPT reference
+    def _build_ipopt(self) -> ca.Function:
+        """Multiple shooting, exact Hessian, expanded to SX: the converged reference (not real-time)."""
+        c = self.config
+        n = c.horizon
+        xv = ca.SX.sym("X", NX, n)
+        uv = ca.SX.sym("U", n)
+        x0 = ca.SX.sym("x0", NX)
+        ref = ca.SX.sym("ref", n + 1, 3)
+        pp = ca.SX.sym("p", NP)
+        up = ca.SX.sym("u_prev")
+        pterm = ca.SX.sym("P", NX, NX)
+        mu_min = ca.SX.sym("mu_min")
+        f_map = self._f_step.map(n)
+        prev = ca.horzcat(x0, xv[:, : n - 1])
+        gap = f_map(prev, uv.T, ca.repmat(pp, 1, n)) - xv
+        cost = ca.SX(0)
+        g = [ca.vec(gap)]
+        lb = [np.zeros(NX * n)]
+        ub = [np.zeros(NX * n)]
+        cap = self.params.hydraulics.torque_capacity_nm
+        for k in range(1, n + 1):
+            xk = xv[:, k - 1]
+            e_lat = -(xk[0] - ref[k, 0]) * ca.sin(ref[k, 2]) + (xk[1] - ref[k, 1]) * ca.cos(ref[k, 2])
+            e_head = xk[2] - ref[k, 2]
+            if k < n:
+                cost += (e_lat / c.lateral_m) ** 2 + (e_head / c.heading_rad) ** 2
+            else:  # same index layout as the terminal weight (positions 1, 2 carry e_lat, e_head)
+                zf = ca.vertcat(0, e_lat, e_head, xk[3], 0, xk[5], xk[6], xk[7], xk[8])
+                cost += ca.bilin(pterm, zf, zf)
+            vx = ca.fmax(ca.fabs(xk[4]), 0.3)
+            rate_lim = c.delta_rate_max_radps * c.rate_margin
+            g += [xk[3] / c.delta_max_rad, xk[7] / rate_lim, xk[6] / (c.yaw_margin * mu_min * 9.81 / vx)]
+            u_lim = ca.fmin(c.torque_max_nm, cap * ca.cos(xk[3])) if self.actuator == "S1" else self.u_max
+            g += [uv[k - 1] / u_lim]
+            lb += [-np.ones(4)]
+            ub += [np.ones(4)]
+        du = ca.diff(ca.vertcat(up, uv))
+        cost += ca.sumsqr(uv / self.u_scale) + ca.sumsqr(du / self.u_step)
+        nlp: dict[str, Any] = {
+            "x": ca.vertcat(ca.vec(xv), uv),
+            "p": ca.vertcat(x0, ca.vec(ref), pp, up, ca.vec(pterm), mu_min),
+            "f": 0.5 * cost,
+            "g": ca.vertcat(*g),
+        }
+        self._ipopt_bounds = (np.concatenate(lb), np.concatenate(ub))
+        opts: dict[str, Any] = {
+            "ipopt": {"tol": c.ipopt_tol, "print_level": 0, "max_iter": 300, "sb": "yes"},
+            "print_time": False,
+            "error_on_fail": False,
+        }
+        return ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+
+    def _solve_ipopt(self, prob: _Problem, u: np.ndarray, t0: float) -> NmpcResult:
+        c = self.config
+        n = c.horizon
+        if self._ipopt is None:
+            self._ipopt = self._build_ipopt()
+        pt = self.terminal_weight(prob.p[0:3], float(prob.p[3]))
+        pvec = np.concatenate(
+            [prob.x0, prob.ref.ravel(order="F"), prob.p, [prob.u_prev], pt.ravel(order="F"), [prob.mu_min]]
+        )
+        lbg, ubg = (b.copy() for b in self._ipopt_bounds)
+        # the first node's rate follows from the measured state: it may sit beyond the limit already
+        first_rate = NX * n + 1
+        lbg[first_rate], ubg[first_rate] = -np.inf, np.inf
+        xs_guess = self.predict(prob.x0, u, prob.p)[1:]
+        w0 = np.concatenate([xs_guess.T.ravel(order="F"), u])
+        lbx = np.concatenate([np.full(NX * n, -np.inf), np.full(n, -self.u_max)])
+        ubx = np.concatenate([np.full(NX * n, np.inf), np.full(n, self.u_max)])
+        sol = self._ipopt(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        stats = self._ipopt.stats()
+        if not stats.get("success", False):
+            return self._fallback(prob, f"IPOPT: {stats.get('return_status')}", t0, int(stats.get("iter_count", 0)))
+        wsol = np.asarray(sol["x"]).ravel()
+        u = wsol[NX * n :]
+        xs = np.vstack([prob.x0, wsol[: NX * n].reshape(n, NX)])
+        return self._result(prob, u, xs, "ok", "", int(stats.get("iter_count", 0)), t0, float(sol["f"]))

@@ -1,0 +1,152 @@
+"""NMPC: the real-time scheme converges to IPOPT's optimum, plans respect the constraints, failures are data."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uarr.services.control.nmpc import IM, NX, Nmpc, NmpcConfig
+from uarr.shared import paths
+from uarr.shared.model.params import default_params
+
+P = default_params()
+MU = np.full(3, 0.8)
+
+
+def _problem(nmpc: Nmpc, *, y0_m: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    c = nmpc.config
+    x0 = np.zeros(NX)
+    x0[4] = 1.0
+    s = np.arange(c.horizon + 1) * c.period_s * 1.0
+    x, y, yaw = paths.line(y0_m=y0_m, length_m=100.0).sample(s)
+    return x0, np.column_stack([x, y, yaw])
+
+
+@pytest.mark.parametrize("actuator", ["S1", "S2"])
+def test_converged_sqp_equals_ipopt(actuator: str) -> None:
+    """Gauss-Newton SQP (the RTI iterated) and IPOPT (exact Hessian) reach the same optimum."""
+    sols = {}
+    for solver in ("sqp", "ipopt"):
+        m = Nmpc(P, NmpcConfig(solver=solver, horizon=20), actuator=actuator)  # type: ignore[arg-type]
+        x0, ref = _problem(m)
+        r = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0)
+        assert r.ok and r.status == "ok", r.reason
+        sols[solver] = r
+    a, b = sols["sqp"], sols["ipopt"]
+    scale = np.max(np.abs(b.plan_u))
+    assert np.max(np.abs(a.plan_u - b.plan_u)) < 1e-4 * scale
+    assert a.cost == pytest.approx(b.cost, rel=1e-6)
+
+
+def _nominal_loop(nmpc: Nmpc, seconds: float, *, y0_m: float = 2.0) -> list:
+    """Close the loop on the NMPC's own model (no mismatch): the plans and the states."""
+    c = nmpc.config
+    path = paths.line(y0_m=y0_m, length_m=200.0)
+    x = np.zeros(NX)
+    x[4] = 1.0
+    p = np.array([*MU, 1.006, 0.0, 0.0])
+    u_prev = 0.0
+    out = []
+    for _ in range(int(seconds / c.period_s)):
+        pe = path.project(x[0], x[1], x[2])
+        s = pe.progress_m + np.arange(c.horizon + 1) * c.period_s
+        xr, yr, yawr = path.sample(s)
+        r = nmpc.solve(x, ref_xyyaw=np.column_stack([xr, yr, yawr]), mu=MU, drive_speed_mps=1.006, u_prev=u_prev)
+        out.append((x.copy(), r))
+        u_prev = r.torque_nm
+        x = np.asarray(nmpc._f_step(x, u_prev, p)).ravel()
+    return out
+
+
+@pytest.mark.parametrize("actuator", ["S1", "S2"])
+def test_plans_respect_the_constraints_and_the_step_settles(actuator: str) -> None:
+    m = Nmpc(P, NmpcConfig(), actuator=actuator)  # type: ignore[arg-type]
+    c = m.config
+    loop = _nominal_loop(m, 30.0)
+    cap = P.hydraulics.torque_capacity_nm
+    worst_rate = worst_delta = worst_torque = 0.0
+    for _, r in loop:
+        assert r.ok, r.reason
+        xs = r.plan_x
+        worst_delta = max(worst_delta, float(np.max(np.abs(xs[1:, 3]))) / c.delta_max_rad)
+        worst_rate = max(worst_rate, float(np.max(np.abs(xs[1:, 7]))) / (c.delta_rate_max_radps * c.rate_margin))
+        if actuator == "S1":
+            worst_torque = max(worst_torque, float(np.max(np.abs(r.plan_u) / (cap * np.cos(xs[1:, 3])))))
+    # the RTI plan is the QP's linear prediction: the hard rows hold to the QP's tolerance (DAQP: 1e-6); the
+    # rate is a soft row (exact penalty), measured at most 1.00001 x its limit, i.e. 5e-5 deg/s over
+    assert worst_delta <= 1.0 + 1e-6
+    assert worst_rate <= 1.0 + 1e-4, f"planned rate reached {worst_rate:.6f} x the limit"
+    assert worst_torque <= 1.0 + 1e-6
+    final_x, _ = loop[-1]
+    assert abs(final_x[1] - 2.0) < 0.01, "the nominal loop should settle on the line"
+    lateral = np.array([x[1] - 2.0 for x, _ in loop])
+    assert float(lateral.max()) < 0.05 * 2.0, "nominal overshoot should stay under 5 %"
+
+
+def test_failed_qp_falls_back_to_the_shifted_plan_then_to_holding(monkeypatch: pytest.MonkeyPatch) -> None:
+    m = Nmpc(P, NmpcConfig())
+    x0, ref = _problem(m)
+    first = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0)
+    assert first.ok
+
+    def broken(*args: object) -> tuple[np.ndarray, ...]:
+        return (np.full(m._nv, np.nan),)
+
+    monkeypatch.setattr(m, "_qp_eval", broken)
+    x0[IM] = 1234.0
+    second = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=first.torque_nm)
+    assert not second.ok and second.status == "fallback_shifted"
+    assert "QP failed" in second.reason
+    assert second.torque_nm == pytest.approx(first.plan_u[1])
+    m.reset()
+    third = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0)
+    assert not third.ok and third.status == "fallback_hold"
+    assert third.torque_nm == pytest.approx(1234.0), "S1 hold keeps the delivered torque"
+    assert np.all(third.plan_x[:, 7] == 0.0), "hold: zero articulation rate"
+
+
+def test_non_finite_input_is_reported_not_raised() -> None:
+    m = Nmpc(P, NmpcConfig())
+    x0, ref = _problem(m)
+    x0[5] = math.nan
+    r = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0)
+    assert r.status == "fallback_hold" and "non-finite" in r.reason
+
+
+def test_s2_hold_stops_the_articulation() -> None:
+    m = Nmpc(P, NmpcConfig(), actuator="S2")
+    x0, ref = _problem(m)
+    x0[0] = math.inf
+    r = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.01)
+    assert r.status == "fallback_hold" and r.torque_nm == 0.0
+
+
+def test_terminal_weight_is_positive_semidefinite_and_cached() -> None:
+    m = Nmpc(P, NmpcConfig())
+    w1 = m.terminal_weight(MU, 1.0)
+    assert np.allclose(w1, w1.T)
+    assert float(np.linalg.eigvalsh(w1).min()) >= -1e-9 * float(np.abs(w1).max())
+    assert m.terminal_weight(MU, 1.0) is w1
+
+
+def test_disturbance_observer_removes_a_steady_offset() -> None:
+    """A constant lateral force the model does not know: the estimate converges to it (offset-free MPC)."""
+    m = Nmpc(P, NmpcConfig())
+    c = m.config
+    path = paths.line(y0_m=0.0, length_m=200.0)
+    x = np.zeros(NX)
+    x[4] = 1.0
+    true_d = np.array([1500.0, 700.0])  # ~ 1 % crossfall on both bodies
+    p_true = np.array([*MU, 1.006, *true_d])
+    u_prev = 0.0
+    for _ in range(int(40.0 / c.period_s)):
+        pe = path.project(x[0], x[1], x[2])
+        s = pe.progress_m + np.arange(c.horizon + 1) * c.period_s
+        xr, yr, yawr = path.sample(s)
+        r = m.solve(x, ref_xyyaw=np.column_stack([xr, yr, yawr]), mu=MU, drive_speed_mps=1.006, u_prev=u_prev)
+        u_prev = r.torque_nm
+        x = np.asarray(m._f_step(x, u_prev, p_true)).ravel()
+    assert np.allclose(m.disturbance_n, true_d, rtol=0.05), m.disturbance_n
+    assert abs(x[1]) < 0.005, f"steady lateral offset {x[1]:.4f} m"

@@ -1,0 +1,191 @@
+"""In-process closed loop: simulator -> sensing -> cascade -> simulator, seeded and deterministic.
+
+Used by ``uarr experiment``, the closed-loop tests and the benchmarks; it calls the same cores as the
+services do. Pure: returns arrays, writes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uarr.services.control.hcc import Cascade, HccUpper
+from uarr.services.control.lqr import LqrController
+from uarr.services.control.nmpc import NmpcConfig
+from uarr.services.control.pid import PidController
+from uarr.services.control.sosmc import RateTrackerS2, SosmcS1
+from uarr.services.control.types import LowerLayer, UpperController
+from uarr.services.sensing.core import Sensing
+from uarr.services.sim.core import Command, SimCore
+from uarr.shared.model.dynamics import IPX, IY, PLANT_X_NAMES
+from uarr.shared.model.params import VehicleParams, default_params
+from uarr.shared.paths import Path
+from uarr.shared.scenarios import Scenario, build_path
+
+CONTROLLERS = ("hcc", "lqr", "pid")
+NOMINAL_MU = 0.8  # what a controller without an adhesion estimate assumes (paper: "HCC (no mu)")
+
+STATUS_CODES = {"ok": 0, "max_iter": 1, "fallback_shifted": 2, "fallback_hold": 3, "not_ready": 4}
+
+
+def make_upper(
+    name: str, scenario: Scenario, params: VehicleParams, *, nmpc: NmpcConfig | None = None
+) -> UpperController:
+    """The upper layer called ``name`` for this scenario's actuator and speed."""
+    if name in ("hcc", "hcc_mu"):
+        return HccUpper(params, config=nmpc, tyre=scenario.tyre, actuator=scenario.actuator)
+    if name == "lqr":
+        return LqrController(params, actuator=scenario.actuator, speed_mps=scenario.speed_mps, tyre=scenario.tyre)
+    if name == "pid":
+        return PidController(params, actuator=scenario.actuator)
+    raise ValueError(f"unknown controller {name!r}; expected one of {(*CONTROLLERS, 'hcc_mu')}")
+
+
+def make_lower(scenario: Scenario, params: VehicleParams, *, tick_s: float) -> LowerLayer:
+    """The lower layer of the scenario's actuator (the same for every upper layer)."""
+    if scenario.actuator == "S1":
+        return SosmcS1(params, period_s=tick_s)
+    return RateTrackerS2(params, period_s=tick_s)
+
+
+@dataclass
+class RunLog:
+    """Everything a run produced, one row per simulator tick."""
+
+    scenario: str
+    controller: str
+    actuator: str
+    t_s: np.ndarray
+    x: np.ndarray  # plant truth (PLANT_X_NAMES)
+    mu_true: np.ndarray  # (n, 3)
+    mu_used: np.ndarray  # (n, 3): what the controller was given
+    lateral_m: np.ndarray  # truth drum-CG lateral error to the path
+    heading_rad: np.ndarray
+    progress_m: np.ndarray
+    steer_cmd_rad: np.ndarray
+    speed_cmd_mps: np.ndarray
+    mj_nm: np.ndarray  # true cylinder torque
+    mj_target_nm: np.ndarray  # torque target handed to the lower layer
+    rate_target_radps: np.ndarray
+    upper_t_s: np.ndarray  # one row per upper-layer period
+    solve_time_s: np.ndarray
+    status: np.ndarray  # STATUS_CODES
+    iterations: np.ndarray
+    completed: bool
+    wall_s: float
+    meta: dict[str, object] = field(default_factory=dict)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.x[:, PLANT_X_NAMES.index(name)]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Named arrays for ``numpy.savez`` (the recorder's and report's flat form)."""
+        out = {
+            k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray) and k not in ("x", "mu_true", "mu_used")
+        }
+        for i, n in enumerate(PLANT_X_NAMES):
+            out[n] = self.x[:, i]
+        for i, c in enumerate(("drum", "rear_left", "rear_right")):
+            out[f"mu_true_{c}"] = self.mu_true[:, i]
+            out[f"mu_used_{c}"] = self.mu_used[:, i]
+        return out
+
+
+MuSource = Callable[[float, object], np.ndarray]
+
+
+def run_closed_loop(
+    scenario: Scenario,
+    controller: str,
+    *,
+    params: VehicleParams | None = None,
+    nmpc: NmpcConfig | None = None,
+    upper: UpperController | None = None,
+) -> RunLog:
+    """Run ``controller`` on ``scenario`` until the drum has progressed ``length_m`` along the path (or the
+    time limit). mu for the controller: the nominal 0.8 (``hcc``, ``lqr``, ``pid``)."""
+    p = params or default_params()
+    sim = SimCore(scenario, params=p)
+    path: Path = build_path(scenario)
+    up = upper or make_upper(controller, scenario, p, nmpc=nmpc)
+    cascade = Cascade(up, make_lower(scenario, sim.params, tick_s=sim.tick_s), path, sim.tick_s)
+    sensing = Sensing()
+    n_max = math.ceil(scenario.max_time_s / sim.tick_s) + 1
+    x = np.empty((n_max, sim.x.size))
+    cols = {k: np.empty(n_max) for k in ("lat", "head", "prog", "steer", "speed", "mj", "mjt", "rt")}
+    mu_true = np.empty((n_max, 3))
+    mu_used = np.empty((n_max, 3))
+    up_t: list[float] = []
+    up_solve: list[float] = []
+    up_status: list[int] = []
+    up_iter: list[int] = []
+    mu_nominal = np.full(3, NOMINAL_MU)
+    started = False
+    hint: int | None = None
+    start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
+    completed = False
+    n = 0
+    t0 = time.perf_counter()
+    steer, v_cmd = 0.0, scenario.speed_mps
+    mj_t, r_t = 0.0, 0.0
+    while n < n_max:
+        if sensing.ready:
+            st = sensing.state(sim.t_s)
+            if not started:
+                cascade.reset(st)
+                started = True
+            out = cascade.step(st, mu=mu_nominal, speed_mps=scenario.speed_mps)
+            steer, v_cmd = out.steer_wheel_cmd_rad, out.speed_cmd_mps
+            if out.upper is not None:
+                up_t.append(sim.t_s)
+                up_solve.append(out.upper.solve_time_s)
+                up_status.append(STATUS_CODES.get(str(out.upper.status), 9))
+                up_iter.append(out.upper.iterations)
+            tgt = cascade.last_lower_target
+            if tgt is not None:
+                mj_t, r_t = tgt.torque_nm, tgt.delta_rate_radps
+        for d in sim.step(Command(steer, v_cmd)):
+            sensing.update(d.reading)
+        pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
+        hint = pe.index
+        x[n] = sim.x
+        mu_true[n] = sim.truth.mu
+        mu_used[n] = mu_nominal
+        c = cols
+        c["lat"][n], c["head"][n], c["prog"][n] = pe.lateral_m, pe.heading_rad, pe.progress_m - start
+        c["steer"][n], c["speed"][n] = steer, v_cmd
+        c["mj"][n] = sim.truth.y[IY["mj_nm"]]
+        c["mjt"][n], c["rt"][n] = mj_t, r_t
+        n += 1
+        if pe.progress_m - start >= scenario.length_m:
+            completed = True
+            break
+    wall = time.perf_counter() - t0
+    return RunLog(
+        scenario=scenario.name,
+        controller=controller,
+        actuator=scenario.actuator,
+        t_s=np.arange(1, n + 1) * sim.tick_s,
+        x=x[:n].copy(),
+        mu_true=mu_true[:n].copy(),
+        mu_used=mu_used[:n].copy(),
+        lateral_m=cols["lat"][:n].copy(),
+        heading_rad=cols["head"][:n].copy(),
+        progress_m=cols["prog"][:n].copy(),
+        steer_cmd_rad=cols["steer"][:n].copy(),
+        speed_cmd_mps=cols["speed"][:n].copy(),
+        mj_nm=cols["mj"][:n].copy(),
+        mj_target_nm=cols["mjt"][:n].copy(),
+        rate_target_radps=cols["rt"][:n].copy(),
+        upper_t_s=np.array(up_t),
+        solve_time_s=np.array(up_solve),
+        status=np.array(up_status, dtype=int),
+        iterations=np.array(up_iter, dtype=int),
+        completed=completed,
+        wall_s=wall,
+        meta={"delta_max_deg": math.degrees(float(np.max(np.abs(x[:n, IPX["delta_rad"]])))) if n else 0.0},
+    )

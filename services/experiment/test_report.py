@@ -1,0 +1,358 @@
+"""The paper matrix, its results dict and the report: a tiny real matrix (short step_dry and mu_step, HCC and
+PID, two workers) for the schema, the files and determinism; hand-made logs for exact values."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+
+from uarr.services.experiment.paper import (
+    PAPER,
+    PAPER_CROSS,
+    PAPER_SCENARIOS,
+    matrix_jobs,
+    ours,
+    results,
+    run_matrix,
+    trends,
+)
+from uarr.services.experiment.report import fmt, write_report
+from uarr.services.experiment.runner import RunLog
+from uarr.shared.metrics import Boxplot
+from uarr.shared.model.dynamics import IPX, N_PLANT_X
+from uarr.shared.scenarios import load_scenario
+
+REQUIRED = {
+    "lateral_rmse_cm",
+    "lateral_max_abs_cm",
+    "within_5cm_pct",
+    "within_10cm_pct",
+    "settle_x_m",
+    "overshoot_pct",
+    "regions",
+    "reach_x_m",
+    "mean_cm",
+    "over_10cm_pct",
+    "over_20cm_pct",
+    "boxplot",
+    "completed",
+    "solve_time_ms",
+    "fallbacks",
+    "delta_max_deg",
+}
+REGION_KEYS = {"lateral_rmse_cm", "error_min_cm", "error_max_cm"}
+BOX_KEYS = set(Boxplot.__slots__)
+FLOATS = ("lateral_rmse_cm", "lateral_max_abs_cm", "within_5cm_pct", "within_10cm_pct", "mean_cm")
+FLOATS += ("over_10cm_pct", "over_20cm_pct", "delta_max_deg")
+CONTROLLERS = ("hcc", "pid")
+
+
+def _short_step() -> Any:
+    return msgspec.structs.replace(load_scenario("step_dry"), length_m=12.0)
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[RunLog], dict[str, Any], list[Path], Path]:
+    done: list[int] = []
+    logs = run_matrix([_short_step(), "mu_step"], CONTROLLERS, seeds=1, workers=2, progress=done.append)
+    assert done == [1] * 4, "progress is called with 1 per finished run"
+    res = results(logs)
+    out = tmp_path_factory.mktemp("report")
+    return logs, res, write_report(logs, res, out), out
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_schema(res: dict[str, Any]) -> None:
+    assert set(res) == {"scenarios", "meta"}
+    assert list(res["scenarios"]) == ["step_dry", "mu_step"]
+    for s, per in res["scenarios"].items():
+        assert list(per) == list(CONTROLLERS)
+        for c, e in per.items():
+            assert set(e) >= REQUIRED, (s, c, REQUIRED - set(e))
+            for k in FLOATS:
+                assert _is_num(e[k]), (s, c, k, e[k])
+            assert e["completed"] is True
+            assert isinstance(e["fallbacks"], int) and not isinstance(e["fallbacks"], bool)
+            assert set(e["boxplot"]) == BOX_KEYS and all(_is_num(v) for v in e["boxplot"].values())
+            if c == "hcc":
+                assert set(e["solve_time_ms"]) == {"median", "p99", "max"}
+                assert 0 < e["solve_time_ms"]["median"] <= e["solve_time_ms"]["p99"] <= e["solve_time_ms"]["max"]
+            else:
+                assert e["solve_time_ms"] is None  # PID does not time a solve
+            if s == "step_dry":
+                assert e["regions"] == {}
+                assert _is_num(e["overshoot_pct"]) and _is_num(e["reach_x_m"])
+                assert e["settle_x_m"] is None or _is_num(e["settle_x_m"])
+            else:
+                assert e["settle_x_m"] is None and e["overshoot_pct"] is None and e["reach_x_m"] is None
+                assert set(e["regions"]) == {"high", "low"}
+                for r in e["regions"].values():
+                    assert set(r) == REGION_KEYS and all(_is_num(v) for v in r.values())
+                    assert r["error_min_cm"] <= r["error_max_cm"]
+    assert res["scenarios"]["step_dry"]["hcc"]["settle_x_m"] is not None, "HCC settles within 12 m"
+    meta = res["meta"]
+    assert meta["actuator"] == "S1" and meta["seeds"] == 1 and meta["controllers"] == list(CONTROLLERS)
+    lv = meta["scenario_levels"]
+    assert lv["step_dry"]["lateral_sigma"] == load_scenario("step_dry").disturbance.lateral_sigma
+    assert lv["step_dry"]["length_m"] == 12.0 and lv["step_dry"]["step_m"] == 2.0
+    assert lv["mu_step"]["mu_regions"] == [{"mu": 0.35, "x_min_m": 10.0, "x_max_m": None}]
+    assert lv["mu_step"]["regions"] == {"high": [0.0, 10.0], "low": [10.0, 30.0]}
+    comp = meta["mu_step_comparison"]
+    assert comp["range_reduction_pct"] is None and comp["rmse_reduction_pct"] is None  # no hcc_mu
+
+
+def test_results_schema(matrix: tuple[list[RunLog], dict[str, Any], list[Path], Path]) -> None:
+    _, res, _, out = matrix
+    _check_schema(res)
+    loaded = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    _check_schema(loaded)
+    assert loaded == res, "results.json round-trips the dict exactly"
+
+
+def test_results_deterministic(matrix: tuple[list[RunLog], dict[str, Any], list[Path], Path]) -> None:
+    logs, res, _, _ = matrix
+    again = results(logs)
+    assert again == res
+    assert json.dumps(again) == json.dumps(res), "same key order too"
+
+
+def test_pool_matches_in_process_run(matrix: tuple[list[RunLog], dict[str, Any], list[Path], Path]) -> None:
+    logs, _, _, _ = matrix
+    [solo] = run_matrix([_short_step()], ["pid"], workers=1)
+    pooled = next(g for g in logs if g.scenario == "step_dry" and g.controller == "pid")
+    assert np.array_equal(solo.lateral_m, pooled.lateral_m) and np.array_equal(solo.x, pooled.x)
+    assert [(g.scenario, g.controller) for g in logs] == [
+        ("step_dry", "hcc"),
+        ("step_dry", "pid"),
+        ("mu_step", "hcc"),
+        ("mu_step", "pid"),
+    ]
+
+
+def test_report_has_paper_numbers_and_ours(matrix: tuple[list[RunLog], dict[str, Any], list[Path], Path]) -> None:
+    _, res, _, out = matrix
+    md = (out / "report.md").read_text(encoding="utf-8")
+    for paper_number in ("11.8", "17.8", "2.6162", "15.9109", "13.3159", "20.62", "16.31", "78.9", "8.024", "4.97"):
+        assert paper_number in md, paper_number
+    assert "E33" in md and "E34" in md and "E31" in md and "E32" in md
+    assert "What should reproduce" in md
+    sc = res["scenarios"]
+    for v in (
+        sc["step_dry"]["hcc"]["reach_x_m"],
+        sc["step_dry"]["pid"]["overshoot_pct"],
+        sc["mu_step"]["hcc"]["regions"]["high"]["lateral_rmse_cm"],
+        sc["mu_step"]["pid"]["regions"]["low"]["lateral_rmse_cm"],
+    ):
+        assert f"| {fmt(v)} |" in md, v
+
+
+def test_figures_exist_and_are_images(matrix: tuple[list[RunLog], dict[str, Any], list[Path], Path]) -> None:
+    from matplotlib.image import imread
+
+    _, _, written, out = matrix
+    md = (out / "report.md").read_text(encoding="utf-8")
+    expected = {
+        f"{kind}_{s}.png" for kind in ("lateral", "distribution", "delta", "torque") for s in ("step_dry", "mu_step")
+    }
+    expected.add("mu_mu_step.png")
+    pngs = {p.name for p in written if p.suffix == ".png"}
+    assert pngs == expected
+    assert {p.name for p in written} == expected | {"results.json", "report.md"}
+    for name in sorted(expected):
+        p = out / name
+        assert p.stat().st_size > 10_000, name
+        img = imread(p)
+        assert img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 600, name
+        assert float(img[..., :3].std()) > 0.01, f"{name} is blank"
+        assert f"({name})" in md, f"{name} not in report.md"
+    assert md.count("*Figure ") == len(expected), "every figure captioned"
+
+
+# --------------------------------------------------------------------------------------------------------
+# hand-made logs with known figures
+# --------------------------------------------------------------------------------------------------------
+
+DX = 1.0 / 128.0  # exact in binary: region bounds fall on samples
+
+
+def _log(
+    scenario: str,
+    controller: str,
+    e: np.ndarray,
+    *,
+    mu_true: np.ndarray | None = None,
+    mu_used: float = 0.8,
+    delta_rad: float = 0.1,
+    solve_s: tuple[float, ...] = (),
+    status: tuple[int, ...] = (),
+    meta: dict[str, object] | None = None,
+) -> RunLog:
+    n = e.size
+    x = np.zeros((n, N_PLANT_X))
+    x[:, IPX["delta_rad"]] = delta_rad
+    z = np.zeros(n)
+    return RunLog(
+        scenario=scenario,
+        controller=controller,
+        actuator="S1",
+        t_s=np.arange(1, n + 1) * 0.01,
+        x=x,
+        mu_true=mu_true if mu_true is not None else np.full((n, 3), 0.8),
+        mu_used=np.full((n, 3), mu_used),
+        lateral_m=e,
+        heading_rad=z,
+        progress_m=np.arange(n) * DX,
+        steer_cmd_rad=z,
+        speed_cmd_mps=z + 1.0,
+        mj_nm=z,
+        mj_target_nm=z,
+        rate_target_radps=z,
+        upper_t_s=np.arange(len(solve_s)) * 0.1,
+        solve_time_s=np.array(solve_s, dtype=float),
+        status=np.array(status, dtype=int),
+        iterations=np.zeros(len(status), dtype=int),
+        completed=True,
+        wall_s=1.0,
+        meta=dict(meta or {}),
+    )
+
+
+def _step_errors(amplitude_m: float = 0.02) -> np.ndarray:
+    """-2 m, then -0.5 m, a 0.1 m overshoot (5 % of the 2 m step), then +-amplitude alternating from sample 1100."""
+    i = np.arange(2000)
+    alt = np.where(i % 2 == 0, amplitude_m, -amplitude_m)
+    return np.where(i < 500, -2.0, np.where(i < 1000, -0.5, np.where(i < 1100, 0.1, alt)))
+
+
+def _mu_errors(high: float, low_a: float, low_b: float) -> np.ndarray:
+    i = np.arange(3840)  # 30 m; the high region is samples < 1280 (10 m), 20 m at sample 2560
+    return np.where(i < 1280, high, np.where(i < 2560, low_a, low_b))
+
+
+def _mu_truth() -> np.ndarray:
+    i = np.arange(3840)
+    return np.repeat(np.where(i < 1280, 0.8, 0.35)[:, None], 3, axis=1)
+
+
+def test_results_of_hand_made_logs() -> None:
+    step = _log("step_dry", "hcc", _step_errors(), solve_s=(0.01, 0.02, 0.03), status=(0, 2, 3, 1))
+    hcc = _log("mu_step", "hcc", _mu_errors(0.01, 0.03, -0.04), mu_true=_mu_truth())
+    hcc_mu = _log("mu_step", "hcc_mu", _mu_errors(0.02, 0.015, -0.02), mu_true=_mu_truth(), mu_used=0.35)
+    res = results([step, hcc, hcc_mu])
+    e = res["scenarios"]["step_dry"]["hcc"]
+    x_reach = 1100 * DX
+    assert e["reach_x_m"] == x_reach and e["settle_x_m"] == x_reach
+    assert e["overshoot_pct"] == pytest.approx(5.0)
+    assert e["lateral_rmse_cm"] == pytest.approx(2.0) and e["lateral_max_abs_cm"] == pytest.approx(2.0)
+    assert e["within_5cm_pct"] == 100.0 and e["within_10cm_pct"] == 100.0
+    assert e["over_10cm_pct"] == 0.0 and e["over_20cm_pct"] == 0.0
+    assert e["mean_cm"] == pytest.approx(0.0, abs=1e-12)
+    box = e["boxplot"]
+    assert box["q1"] == pytest.approx(-2.0) and box["q3"] == pytest.approx(2.0)
+    assert box["median"] == pytest.approx(0.0, abs=1e-12) and box["mean"] == pytest.approx(0.0, abs=1e-12)
+    assert box["whisker_low"] == pytest.approx(-2.0) and box["whisker_high"] == pytest.approx(2.0)
+    assert e["regions"] == {}
+    assert e["solve_time_ms"] == pytest.approx({"median": 20.0, "p99": 29.8, "max": 30.0})
+    assert e["fallbacks"] == 2 and e["upper_solves"] == 3
+    assert e["delta_max_deg"] == pytest.approx(math.degrees(0.1))
+    assert e["modal_bin_pct"] == pytest.approx(50.0) and e["completed"] is True
+
+    m = res["scenarios"]["mu_step"]
+    assert list(m) == ["hcc", "hcc_mu"]
+    a, b = m["hcc"], m["hcc_mu"]
+    assert a["settle_x_m"] is None and a["overshoot_pct"] is None and a["reach_x_m"] is None
+    assert a["regions"]["high"] == pytest.approx({"lateral_rmse_cm": 1.0, "error_min_cm": 1.0, "error_max_cm": 1.0})
+    assert a["regions"]["low"] == pytest.approx(
+        {"lateral_rmse_cm": math.sqrt(12.5), "error_min_cm": -4.0, "error_max_cm": 3.0}
+    )
+    assert b["regions"]["low"] == pytest.approx(
+        {"lateral_rmse_cm": math.sqrt(12.5) / 2, "error_min_cm": -2.0, "error_max_cm": 1.5}
+    )
+    assert a["lateral_max_abs_cm"] == pytest.approx(4.0) and a["within_5cm_pct"] == 100.0
+    assert a["mu_estimate"]["low"]["drum"]["rmse"] == pytest.approx(0.45)
+    assert a["mu_estimate"]["high"]["rear_left"] == pytest.approx({"rmse": 0.0, "mean": 0.8, "true_mean": 0.8})
+    assert b["mu_estimate"]["low"]["rear_right"]["rmse"] == pytest.approx(0.0)
+    assert a["solve_time_ms"] is None and a["fallbacks"] == 0
+    comp = res["meta"]["mu_step_comparison"]
+    assert comp["range_reduction_pct"] == pytest.approx(50.0)
+    assert comp["rmse_reduction_pct"] == pytest.approx(50.0)
+    assert comp["rmse_reduction_cm"] == pytest.approx(math.sqrt(12.5) / 2)
+    assert ours(res, "mu_step", "hcc", "regions.low.max_abs_cm") == pytest.approx(4.0)
+    assert ours(res, "mu_step", "hcc", "regions.low.range_cm") == pytest.approx(7.0)
+    claims = {t.claim: t.holds for t in trends(res)}
+    assert claims["mu_step: hcc lowest RMSE in the high region"] is True  # 1 cm against hcc_mu's 2 cm
+    assert claims["mu_step: hcc_mu lowest RMSE in the low region"] is True
+    assert res == results([step, hcc, hcc_mu])
+
+
+def test_seeds_are_averaged_with_per_seed_figures() -> None:
+    s0 = _log(
+        "step_dry", "hcc", _step_errors(0.02), solve_s=(0.01, 0.03), status=(2,), meta={"seed_index": 0, "seed": 101}
+    )
+    s1 = _log("step_dry", "hcc", _step_errors(0.04), solve_s=(0.02,), status=(3,), meta={"seed_index": 1, "seed": 102})
+    res = results([s1, s0])  # order of the logs does not matter: seeds sort by index
+    e = res["scenarios"]["step_dry"]["hcc"]
+    assert e["seeds"] == 2 and e["seeds_completed"] == 2 and e["seeds_settled"] == 2
+    assert [p["seed"] for p in e["per_seed"]] == [101, 102]
+    assert e["lateral_rmse_cm"] == pytest.approx(3.0)
+    assert e["per_seed"][1]["lateral_rmse_cm"] == pytest.approx(4.0)
+    assert e["boxplot"]["q3"] == pytest.approx(3.0)
+    assert e["fallbacks"] == 2
+    assert e["solve_time_ms"] == pytest.approx({"median": 20.0, "p99": 29.8, "max": 30.0})
+    assert res["meta"]["seeds"] == 2
+
+
+def test_line_run_report_has_histograms(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    logs = [_log("line_dry", c, rng.normal(0.0, sd, 4000)) for c, sd in (("hcc", 0.03), ("lqr", 0.05), ("pid", 0.08))]
+    res = results(logs)
+    e = res["scenarios"]["line_dry"]["hcc"]
+    assert e["settle_x_m"] is None and e["overshoot_pct"] is None and e["regions"] == {}
+    written = write_report(logs, res, tmp_path)
+    assert tmp_path / "distribution_line_dry.png" in written
+    assert (tmp_path / "distribution_line_dry.png").stat().st_size > 10_000
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert "78.9" in md and "66.4" in md and "18.63" in md
+    assert f"| {fmt(e['within_5cm_pct'])} |" in md
+
+
+def test_matrix_jobs_order_seeds_and_actuator() -> None:
+    jobs = matrix_jobs(["step_dry", "mu_step"], ["hcc", "pid"], seeds=2, actuator="S2")
+    assert [(sc.name, c, k) for sc, c, k in jobs] == [
+        (s, c, k) for s in ("step_dry", "mu_step") for c in ("hcc", "pid") for k in (0, 1)
+    ]
+    base = load_scenario("step_dry").seed
+    assert [sc.seed for sc, _, _ in jobs[:2]] == [base, base + 1]
+    assert all(sc.actuator == "S2" for sc, _, _ in jobs)
+    with pytest.raises(ValueError):
+        matrix_jobs(["step_dry"], ["hcc"], seeds=0)
+
+
+def test_paper_constant_is_complete() -> None:
+    assert set(PAPER) == set(PAPER_SCENARIOS)
+    assert PAPER["step_dry"]["hcc"]["reach_x_m"].value == 11.8
+    assert PAPER["mu_step"]["hcc"]["regions.high.lateral_rmse_cm"].text == "2.6162"
+    assert "E34" in PAPER["line_wet"]["lqr"]["within_10cm_pct"].note
+    assert "E33" in PAPER["step_dry"]["hcc"]["boxplot.whisker_low"].note
+    assert "E31" in PAPER["mu_step"]["hcc_mu"]["regions.low.lateral_rmse_cm"].note
+    assert (
+        PAPER_CROSS["mu_step.range_reduction_pct"].value == 20.62
+        and "E32" in PAPER_CROSS["mu_step.range_reduction_pct"].note
+    )
+    assert PAPER_CROSS["mu_step.rmse_reduction_pct"].value == 16.31
+    # the paper's low-region ranges give its 20.62 % and 16.31 %
+    p = PAPER["mu_step"]
+    r_mu = p["hcc_mu"]["regions.low.error_max_cm"].value - p["hcc_mu"]["regions.low.error_min_cm"].value
+    r_no = p["hcc"]["regions.low.error_max_cm"].value - p["hcc"]["regions.low.error_min_cm"].value
+    assert 100 * (r_no - r_mu) / r_no == pytest.approx(20.62, abs=0.01)
+    rm, rn = p["hcc_mu"]["regions.low.lateral_rmse_cm"].value, p["hcc"]["regions.low.lateral_rmse_cm"].value
+    assert 100 * (rn - rm) / rn == pytest.approx(16.31, abs=0.01)

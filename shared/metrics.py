@@ -1,0 +1,143 @@
+"""Lateral-error metrics of the paper's experiments (§5.2-5.3, model-audit §4). Pure numpy.
+
+Conventions: ``x_m`` is the drum CG's progress (the paper's x axis), ``e_m`` its lateral error to the path
+(positive left). For the step runs the steady-state figures are taken after the settle point; the
+paper's steady-state boxplots start at its "reach" point (first entry into +-5 cm), reported as well.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+BAND_M = 0.05  # the paper's success band: |e| < 5 cm
+
+
+@dataclass(frozen=True, slots=True)
+class Boxplot:
+    """Tukey boxplot of an error sample [cm]: quartiles, 1.5 IQR whiskers, extremes, mean."""
+
+    q1: float
+    median: float
+    q3: float
+    whisker_low: float
+    whisker_high: float
+    min: float
+    max: float
+    mean: float
+
+    @staticmethod
+    def of(values_cm: np.ndarray) -> Boxplot | None:
+        v = np.asarray(values_cm, dtype=float)
+        if v.size == 0:
+            return None
+        q1, med, q3 = (float(x) for x in np.percentile(v, [25, 50, 75]))
+        iqr = q3 - q1
+        lo = float(v[v >= q1 - 1.5 * iqr].min())
+        hi = float(v[v <= q3 + 1.5 * iqr].max())
+        return Boxplot(q1, med, q3, lo, hi, float(v.min()), float(v.max()), float(v.mean()))
+
+
+def reach_x(x_m: np.ndarray, e_m: np.ndarray, *, band_m: float = BAND_M) -> float | None:
+    """First x at which |e| < band (the paper's 'reaching the target at x = 11.8 m')."""
+    inside = np.flatnonzero(np.abs(e_m) < band_m)
+    return float(x_m[inside[0]]) if inside.size else None
+
+
+def settle_x(x_m: np.ndarray, e_m: np.ndarray, *, band_m: float = BAND_M) -> float | None:
+    """x from which |e| stays < band to the end of the run (None if it never settles)."""
+    outside = np.flatnonzero(np.abs(e_m) >= band_m)
+    if outside.size == 0:
+        return float(x_m[0])
+    k = outside[-1] + 1
+    return float(x_m[k]) if k < x_m.size else None
+
+
+def overshoot_pct(e_m: np.ndarray, *, step_m: float) -> float:
+    """100 max(0, max overshoot past the target) / |step| for a step of ``step_m`` (errors start at -step)."""
+    if step_m == 0.0:
+        return 0.0
+    past = np.sign(step_m) * e_m  # e starts at -step: overshoot is e of the step's sign
+    return float(100.0 * max(0.0, float(past.max())) / abs(step_m))
+
+
+def rmse_cm(e_m: np.ndarray) -> float:
+    return float(100.0 * np.sqrt(np.mean(np.square(e_m)))) if e_m.size else float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class LateralMetrics:
+    lateral_rmse_cm: float
+    lateral_max_abs_cm: float
+    within_5cm_pct: float
+    within_10cm_pct: float
+    over_10cm_pct: float
+    over_20cm_pct: float
+    mean_cm: float
+    reach_x_m: float | None
+    settle_x_m: float | None
+    overshoot_pct: float | None
+    boxplot: Boxplot | None
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def lateral_metrics(x_m: np.ndarray, e_m: np.ndarray, *, step_m: float = 0.0) -> LateralMetrics:
+    """Metrics of one run. For a step (``step_m`` != 0) the distribution figures are over x >= settle
+    (the whole run if it never settles: then they say how bad it is)."""
+    x = np.asarray(x_m, dtype=float)
+    e = np.asarray(e_m, dtype=float)
+    reach = reach_x(x, e) if step_m else None
+    settle = settle_x(x, e)
+    if step_m:
+        start = settle if settle is not None else (reach if reach is not None else float(x[0]))
+        steady = e[x >= start]
+        box = Boxplot.of(100.0 * e[x >= reach]) if reach is not None else None
+        over: float | None = overshoot_pct(e, step_m=step_m)
+    else:
+        steady = e
+        box = Boxplot.of(100.0 * e)
+        over = None
+    a = np.abs(steady)
+
+    def pct(mask: np.ndarray) -> float:
+        return float(100.0 * np.mean(mask)) if steady.size else float("nan")
+
+    return LateralMetrics(
+        lateral_rmse_cm=rmse_cm(steady),
+        lateral_max_abs_cm=float(100.0 * a.max()) if a.size else float("nan"),
+        within_5cm_pct=pct(a < 0.05),
+        within_10cm_pct=pct(a < 0.10),
+        over_10cm_pct=pct(a > 0.10),
+        over_20cm_pct=pct(a > 0.20),
+        mean_cm=float(100.0 * steady.mean()) if steady.size else float("nan"),
+        reach_x_m=reach,
+        settle_x_m=settle if step_m else None,
+        overshoot_pct=over,
+        boxplot=box,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class RegionMetrics:
+    lateral_rmse_cm: float
+    error_min_cm: float
+    error_max_cm: float
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @property
+    def range_cm(self) -> float:
+        return self.error_max_cm - self.error_min_cm
+
+
+def region_metrics(x_m: np.ndarray, e_m: np.ndarray, *, x_min_m: float, x_max_m: float) -> RegionMetrics:
+    """RMSE and error range of the samples with x_min <= x < x_max (paper Table 5, Fig 22)."""
+    sel = (x_m >= x_min_m) & (x_m < x_max_m)
+    e = 100.0 * e_m[sel]
+    if e.size == 0:
+        return RegionMetrics(float("nan"), float("nan"), float("nan"))
+    return RegionMetrics(rmse_cm(e_m[sel]), float(e.min()), float(e.max()))
