@@ -128,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controllers", default="hcc,lqr,pid", help="comma-separated: hcc, lqr, pid, hcc_mu")
     s.add_argument("--scenarios", default="", help="comma-separated subset (default: the paper's five)")
     s.add_argument("--actuator", choices=["S1", "S2"], help="override the scenarios' actuator model")
-    s.add_argument("--seeds", type=int, default=1, help="seeds per scenario (seed k = the file's seed + k)")
+    s.add_argument("--seeds", type=int, default=3, help="seeds per scenario (seed k = the file's seed + k)")
     s.add_argument("--workers", type=int, default=2, help="parallel processes")
     s.set_defaults(func=_cmd_experiment)
 

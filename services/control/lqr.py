@@ -240,7 +240,7 @@ class LqrController:
     -----
     ``step`` ignores its ``mu`` argument by design. Outputs: on S1 ``torque_nm`` = the saturated
     feedback torque, ``delta_rate_radps`` = the model's predicted joint rate one period ahead and
-    ``torque_rate_nmps`` = the predicted change of the next torque over one period; on S2
+    ``torque_rate_nmps`` = 0 (no plan to take a smooth torque rate from; see ``step``); on S2
     ``delta_rate_radps`` = the saturated feedback rate and ``torque_nm`` = the cylinder torque the linear
     rate model says that motion needs (:attr:`LateralModel.torque_gains`).
     """
@@ -341,10 +341,12 @@ class LqrController:
         u = self._saturate(u_ss - float(design.k @ (x - x_ss)), state.delta_rad)
         x_next = design.ad @ x + design.bd.ravel() * u
         if self.actuator == "S1":
-            u_next = self._saturate(u_ss - float(design.k @ (x_next - x_ss)), state.delta_rad)
+            # No torque-rate feed-forward: the one-step linear prediction of the next torque is dominated by
+            # the fast tyre modes (80-300 kN m/s measured on step_dry), and the SOSMC's equivalent control
+            # turned it into +-100 deg steering swings. The LQR has no plan to take a smooth rate from.
             out = UpperOutput(
                 torque_nm=u,
-                torque_rate_nmps=(u_next - u) / self.period_s,
+                torque_rate_nmps=0.0,
                 delta_rate_radps=float(x_next[5]),
                 errors=errors,
             )
