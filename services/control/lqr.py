@@ -357,4 +357,3 @@ class LqrController:
             out = UpperOutput(torque_nm=torque, delta_rate_radps=u, errors=errors)
         self._u_prev = u
         return out
-

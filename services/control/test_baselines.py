@@ -73,6 +73,7 @@ class Run:
     torque_nm: np.ndarray  # commanded by the upper layer
     rate_radps: np.ndarray  # commanded by the upper layer
     mj_nm: np.ndarray  # cylinder torque (truth)
+    cmd_delta_rad: np.ndarray  # the articulation the held upper-layer output was computed at
 
 
 def run_closed_loop(
@@ -88,6 +89,7 @@ def run_closed_loop(
     hint: int | None = None
     out: UpperOutput | None = None
     rows = []
+    cmd_delta = 0.0
     start: float | None = None
     while sim.t_s < scenario.max_time_s:
         x = sim.x
@@ -104,13 +106,22 @@ def run_closed_loop(
             break
         if sim.ticks % per == 0 or out is None:
             out = ctrl.step(st, path=ref, errors=pe, mu=mu, speed_mps=scenario.speed_mps)
+            cmd_delta = st.delta_rad
         theta = lower.step(st, out, sim.tick_s)
         sim.step(Command(theta, scenario.speed_mps))
         rows.append(
-            (st.x_m, pe.lateral_m, st.delta_rad, out.torque_nm, out.delta_rate_radps, float(sim.truth.y[IY["mj_nm"]]))
+            (
+                st.x_m,
+                pe.lateral_m,
+                st.delta_rad,
+                out.torque_nm,
+                out.delta_rate_radps,
+                float(sim.truth.y[IY["mj_nm"]]),
+                cmd_delta,
+            )
         )
     a = np.array(rows)
-    return Run(*(a[:, i] for i in range(6)))
+    return Run(*(a[:, i] for i in range(7)))
 
 
 def settle_x_m(run: Run) -> float:
@@ -134,8 +145,19 @@ def make(kind: str, actuator: Actuator) -> UpperController:
     return PidController(P, actuator=actuator)
 
 
+# These tests check that each baseline works (stable, bounded, settling) on its own harness, so they run
+# at model-audit §4's D1 start levels (lateral force 0.01 m g dry), not at the 4.87x level calibrated for
+# the paper comparison (issue 3), where any controller's figures are dominated by the disturbance; the
+# ranking at the calibrated level is tests/test_closed_loop.py's job.
+D1_START = 0.01
+
+
+def _start_level(sc: Scenario) -> Scenario:
+    return msgspec.structs.replace(sc, disturbance=msgspec.structs.replace(sc.disturbance, lateral_sigma=D1_START))
+
+
 def scenario(name: str, actuator: Actuator) -> Scenario:
-    return msgspec.structs.replace(load_scenario(name), actuator=actuator)
+    return _start_level(msgspec.structs.replace(load_scenario(name), actuator=actuator))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -280,7 +302,8 @@ CASES = [("lqr", "S1"), ("lqr", "S2"), ("pid", "S1"), ("pid", "S2")]
 
 def _check_outputs(run: Run, actuator: Actuator) -> None:
     if actuator == "S1":
-        assert np.all(np.abs(run.torque_nm) <= P.hydraulics.torque_capacity_nm * np.cos(run.delta_rad) + 1e-6)
+        # bounded at the articulation the (held) output was computed at
+        assert np.all(np.abs(run.torque_nm) <= P.hydraulics.torque_capacity_nm * np.cos(run.cmd_delta_rad) + 1e-6)
     else:
         assert np.all(np.abs(run.rate_radps) <= RATE_MAX + 1e-12)
     assert np.all(np.isfinite(run.torque_nm)) and np.all(np.isfinite(run.rate_radps))
@@ -323,7 +346,7 @@ def test_line_dry_holds_the_line(kind: str, actuator: Actuator) -> None:
 @pytest.mark.parametrize(("kind", "actuator"), [("lqr", "S1"), ("pid", "S2")])
 def test_reverse_tracking(kind: str, actuator: Actuator) -> None:
     """Reverse along -x with a 0.5 m offset (the drum trailing); shorter and slower to settle than forward."""
-    base = load_scenario("line_dry")
+    base = _start_level(load_scenario("line_dry"))
     sc = msgspec.structs.replace(base, actuator=actuator, speed_mps=-1.0, length_m=25.0, initial=Initial())
     path = paths.polyline(np.array([[0.0, 0.5], [-40.0, 0.5]]), directions=np.array([-1, -1]))
     run = run_closed_loop(sc, make(kind, actuator), path=path)

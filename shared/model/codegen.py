@@ -52,12 +52,16 @@ def compiled(fn: ca.Function, *, flags: tuple[str, ...] = ("-O2",), enabled: boo
         finally:
             os.chdir(cwd)
         code = src.read_bytes()
-        key = hashlib.sha256(code + " ".join(flags).encode() + str(getattr(ca, "__version__", "")).encode()).hexdigest()[:20]
+        key = hashlib.sha256(
+            code + " ".join(flags).encode() + str(getattr(ca, "__version__", "")).encode()
+        ).hexdigest()[:20]
         target = cache_dir() / f"{name}_{key}.so"
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
             out = Path(tmp) / "lib.so"
-            r = subprocess.run([cc, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+            r = subprocess.run(
+                [cc, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"], capture_output=True, text=True
+            )
             if r.returncode != 0:
                 raise RuntimeError(f"compiling {name} with {cc} failed:\n{r.stderr[-2000:]}")
             part = target.with_suffix(f".{os.getpid()}.part")
