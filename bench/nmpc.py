@@ -33,16 +33,28 @@ def main() -> None:
     a = ap.parse_args()
     sc = msgspec.structs.replace(load_scenario(a.scenario), length_m=a.length, actuator=a.actuator)
     cfg0 = NmpcConfig()
-    out: dict[str, object] = {"scenario": sc.name, "actuator": a.actuator, "horizon": cfg0.horizon, "period_s": cfg0.period_s}
+    out: dict[str, object] = {
+        "scenario": sc.name,
+        "actuator": a.actuator,
+        "horizon": cfg0.horizon,
+        "period_s": cfg0.period_s,
+    }
     logs = {}
     for solver in a.solvers.split(","):
         log = run_closed_loop(sc, "hcc", nmpc=NmpcConfig(solver=solver))  # type: ignore[arg-type]
         st = log.solve_time_s[1:] * 1e3  # the first solve includes the one-off set-up (terminal Riccati)
         med, p99, mx = (float(v) for v in (np.median(st), np.percentile(st, 99), st.max()))
         fallbacks = int(np.sum(log.status >= 2))
-        print(f"{solver:6s}: {st.size} solves, median {med:.3f} ms, p99 {p99:.3f} ms, max {mx:.3f} ms, "
-              f"iterations median {np.median(log.iterations):.0f}, fallbacks {fallbacks}")
-        out[solver] = {"median_ms": round(med, 3), "p99_ms": round(p99, 3), "max_ms": round(mx, 3), "fallbacks": fallbacks}
+        print(
+            f"{solver:6s}: {st.size} solves, median {med:.3f} ms, p99 {p99:.3f} ms, max {mx:.3f} ms, "
+            f"iterations median {np.median(log.iterations):.0f}, fallbacks {fallbacks}"
+        )
+        out[solver] = {
+            "median_ms": round(med, 3),
+            "p99_ms": round(p99, 3),
+            "max_ms": round(mx, 3),
+            "fallbacks": fallbacks,
+        }
         logs[solver] = log
     if "ipopt" in logs:
         ref = logs["ipopt"]
