@@ -63,6 +63,12 @@ def main() -> None:
             dev = float(np.max(np.abs(log.x[:n, 1] - ref.x[:n, 1])))
             out[solver]["max_dev_m"] = round(dev, 5)  # type: ignore[index]
             print(f"{solver:6s}: max |dy| against the IPOPT closed loop {100 * dev:.3f} cm over {n} ticks")
+    if "sqp" in logs and "rti" in logs:
+        a, b = logs["rti"], logs["sqp"]
+        n = min(a.x.shape[0], b.x.shape[0])
+        dev = float(np.max(np.abs(a.x[:n, 1] - b.x[:n, 1])))
+        out["rti"]["max_dev_vs_sqp_m"] = round(dev, 5)  # type: ignore[index]
+        print(f"rti   : max |dy| against the converged Gauss-Newton SQP closed loop {100 * dev:.3f} cm")
     prod = out["rti"]
     assert isinstance(prod, dict)
     out["p99_ms"] = prod["p99_ms"]

@@ -14,7 +14,7 @@ from uarr.services.sim.openloop import run_open_loop
 from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
 from uarr.shared.readings import ArticulationReading, ImuReading, InsReading, SteeringReading, WheelReading
-from uarr.shared.scenarios import Disturbance, Ground, OpenLoop, Region, load_scenario
+from uarr.shared.scenarios import Disturbance, Ground, Region, load_scenario
 
 P = default_params()
 
@@ -134,15 +134,14 @@ def test_random_field_has_unit_variance_and_exponential_correlation() -> None:
 
 
 def test_integration_step_converges() -> None:
-    """The production step (2 ms, 500 Hz) against 0.5 ms on a steering manoeuvre with the S2 hydraulics."""
-    base = msgspec.structs.replace(
-        load_scenario("step_dry"),
-        actuator="S2",
-        open_loop=OpenLoop(steer_wheel_deg=[(0.0, 0.0), (2.0, 300.0), (6.0, -300.0), (9.0, 0.0)]),
-    )
-    coarse = _run(base, 12.0, steer_deg=0.0)
-    fine = _run(msgspec.structs.replace(base, dt_s=0.0005, substeps=20), 12.0, steer_deg=0.0)
+    """The production step (2 ms, 500 Hz) against 0.5 ms while steering the S2 hydraulics hard (a 300 deg
+    sinusoid of the wheel: articulation swings of about +-9 deg, the motor near its rate limit)."""
+    base = msgspec.structs.replace(load_scenario("step_dry"), actuator="S2")
+    coarse = _run(base, 12.0, steer_deg=300.0)
+    fine = _run(msgspec.structs.replace(base, dt_s=0.0005, substeps=20), 12.0, steer_deg=300.0)
+    assert float(np.max(np.abs(coarse[:, IPX["delta_rad"]]))) > math.radians(5.0), "the manoeuvre should articulate"
     pos_err = float(np.max(np.hypot(coarse[:, 0] - fine[:, 0], coarse[:, 1] - fine[:, 1])))
+    print(f"2 ms vs 0.5 ms: {pos_err * 1e3:.4f} mm")
     assert pos_err < 1e-3, f"2 ms vs 0.5 ms: {pos_err * 1e3:.3f} mm"
 
 
