@@ -18,31 +18,65 @@ not) and no integral term (the paper's LQR has a non-zero mean error, note §3.9
 Curvature feed-forward (for curved paths; zero on the paper's straight lines): on a path of curvature
 kappa the heading error obeys ``e_psi' = w1 - kappa |v|``; the steady state ``(x_ss, u_ss)`` with
 ``e_y = 0`` is solved from the same linear model, and ``u = u_ss - K (x - x_ss)`` (Rajamani 2012, §3.2.2).
+Measured (one run on a 15 m radius arc, line_dry disturbances, stand-in lower layer): mean lateral error on
+the arc -94.8 -> -7.1 cm (S1), -33.3 -> +0.2 cm (S2).
 
-Reverse driving is supported: a second gain is designed on the model linearised at ``-|speed_mps|`` and
-chosen by the sign of the target speed at each step (the body-frame errors of
-:class:`uarr.shared.paths.PathErrors` keep the same meaning in reverse).
+Reverse driving is supported: a second gain is designed on the model linearised at ``-|speed_mps|`` (same
+weights) and chosen by the sign of the target speed at each step (the body-frame errors of
+:class:`uarr.shared.paths.PathErrors` keep the same meaning in reverse). Closed-loop spectral radius on the
+linear model, forward and reverse, mu 0.8 and 0.35: 0.984-0.985 (S1), 0.987 (S2).
 
-Tuning (the same procedure and effort as for :mod:`uarr.services.control.pid`)
--------------------------------------------------------------------------------
-1. Bryson's rule (Bryson & Ho 1975, §5.7): ``Q = diag(1/x_max^2)``, ``R = 1/u_max^2``. Start (note
-   §3.9): e_y 0.2 m, e_psi 0.05 rad, delta 0.3 rad, delta_dot 0.02 rad/s (S1 only), M_j 5 kNm (S1) or
-   delta_dot 5.5 deg/s (S2); the body rates v_y1, w1 unweighted.
-2. A sweep on ``step_dry`` (40 m; settle x: where |e_y| stays < 5 cm; overshoot) and ``line_dry`` (60 m;
-   lateral RMSE), both with the closed-loop harness of ``test_baselines.py`` (truth state, the stand-in
-   lower layer, noise and disturbances on), 20 Hz. Score = settle x [m] + 100 * RMSE [m] + 0.5 *
-   overshoot [%], rejecting any run with |delta| > 30 deg. Grid: each Bryson scale multiplied by
-   {1/4, 1/2, 1, 2, 4} one at a time, then a 3 x 3 refinement of the two most sensitive weights.
+Tuning (the same procedure, objective and budget as :mod:`uarr.services.control.pid`)
+-----------------------------------------------------------------------------------
+1. Start: Bryson's rule (Bryson & Ho, *Applied Optimal Control*, 1975, §5.7), ``Q = diag(1/x_max^2)``,
+   ``R = 1/u_max^2``, with the note §3.9 scales: e_y 0.2 m, e_psi 0.05 rad, delta 0.3 rad, delta_dot
+   0.02 rad/s (S1), M_j 5 kN m (S1) or delta_dot 5.5 deg/s (S2); v_y1 and w1 unweighted.
+2. Objective, on the shipped ``step_dry`` (40 m) and ``line_dry`` (60 m) at their calibrated disturbance
+   level, mean over the shipped seed and the next one, with the harness of ``test_baselines.py`` (truth
+   state, stand-in lower layer, 20 Hz): ``J = x_reach [m] + 0.2 overshoot [%] + 2 RMSE_line [cm]
+   + 2 RMSE_step after reach [cm]``, + 1000 if |delta| > 30 deg anywhere. (x_settle, where |e_y| stays
+   < 5 cm, is reported but not used: at the calibrated level a single late excursion moves it by 20 m.)
+3. Search: coordinate search in log space, each scale in turn times {1/2, 1/sqrt2, sqrt2, 2}, a move kept if
+   it lowers J by > 0.05; when a pass brings nothing, the same with {0.84, 1.19}; stop when that brings
+   nothing or after 100 evaluations (S1: 55, S2: 72).
+4. Guard: of the five best, the best that does not fold on ``step_wet`` / ``line_wet``.
 
-Sweep record, S1 (settle x m / overshoot % / line RMSE cm):
+Earlier rounds (one seed, before the disturbance calibration of issue 3, x_settle in the objective) were
+superseded by this one; they are not used.
 
-====================================  =================
-weights (Bryson scales)               result
-====================================  =================
-note: 0.2 m, 0.05, 0.3, 0.02, 5 kNm   ...
-====================================  =================
+Sweep record (accepted moves; means over the two seeds; scales e_y/e_psi/delta[/delta_dot]/input):
 
-Sweep record, S2: ...
+S1 (input M_j [N m])::
+
+    step                 scales                       J    reach  settle  overshoot  RMSE after reach  line RMSE
+    start (note)         0.2/0.05/0.3/0.02/5000      28.31  15.45  31.99   1.97 %     3.41 cm           2.83 cm
+    pass 1: e_y          0.1/0.05/0.3/0.02/5000      21.95  10.27  31.21   3.04       3.03              2.51
+    pass 1: input        0.1/0.05/0.3/0.02/2500      20.77  10.16  26.10   3.05       2.99              2.01
+    pass 3: e_psi        0.1/0.042/0.3/0.02/2500     20.28  10.89  24.01   2.20       2.46              2.01
+    pass 3: input        0.1/0.042/0.3/0.02/2100     20.06  10.85  23.82   2.25       2.45              1.93
+    pass 3: delta_dot    0.1/0.042/0.3/0.0238/2100   18.88  10.16  16.91   2.41       2.33              1.78
+    pick                 0.1/0.042/0.357/0.0238/2100 18.88  10.15  16.90   2.42       2.34              1.78
+    pick on step/line_wet                            61.51   9.92   inf   11.21      12.97             11.70
+
+S2 (input delta_dot [rad/s])::
+
+    step                 scales                       J    reach  settle  overshoot  RMSE after reach  line RMSE
+    start (note)         0.2/0.05/0.3/0.096          27.39  14.07  31.64   2.03 %     2.78 cm           3.67 cm
+    pass 1: delta        0.2/0.05/0.6/0.096          26.98  13.80  31.56   2.02       2.74              3.64
+    pass 1: input        0.2/0.05/0.6/0.136          23.86   8.49  26.84   5.57       3.79              3.34
+    pass 2: delta        0.2/0.05/0.3/0.136          22.50   8.62  26.27   4.13       3.15              3.38
+    pass 3: delta        0.2/0.05/0.212/0.136        21.29   8.82  24.02   2.63       2.54              3.43
+    pass 5: delta        0.2/0.05/0.178/0.136        21.06   9.12  24.25   2.28       2.28              3.47
+    pick                 0.2/0.05/0.178/0.136        21.06   9.12  24.25   2.28       2.28              3.47
+    pick on step/line_wet                            65.69  11.50   inf   13.90      13.38             12.33
+
+Resulting gains (forward, 1 m/s, mu 0.8, 20 Hz; ``u = -k x``, SI units of the state names):
+S1 k = [1.64e4, 7.81e4, -2.10e4, 2.91e4, 2.80e4, 2.94e4] (N m per m, rad, m/s, rad/s, rad, rad/s);
+S2 k = [0.641, 3.24, 0.004, 0.101, 0.622] (rad/s per m, rad, m/s, rad/s, rad).
+
+Through the real lower layers (``services/experiment/runner.py``: sensing, SOSMC / rate tracker; shipped
+seed) the picks give: S1 step_dry reach 10.2 m, overshoot 2.3 %, line_dry RMSE 1.53 cm; S2 reach 9.9 m,
+overshoot 1.3 %, line_dry RMSE 3.42 cm.
 
 Final defaults: see :data:`DEFAULT_WEIGHTS`.
 """
@@ -103,8 +137,8 @@ class LqrWeights:
 
 #: Tuned defaults per actuator (module docstring: procedure and sweep).
 DEFAULT_WEIGHTS: dict[Actuator, LqrWeights] = {
-    "S1": LqrWeights(e_y_m=0.2, e_psi_rad=0.05, delta_rad=0.3, delta_rate_radps=0.02, input_max=5e3),
-    "S2": LqrWeights(e_y_m=0.2, e_psi_rad=0.05, delta_rad=0.3, input_max=math.radians(5.5)),
+    "S1": LqrWeights(e_y_m=0.1, e_psi_rad=0.042, delta_rad=0.357, delta_rate_radps=0.0238, input_max=2100.0),
+    "S2": LqrWeights(e_y_m=0.2, e_psi_rad=0.05, delta_rad=0.178, input_max=0.1357),
 }
 
 

@@ -533,11 +533,16 @@ class Nmpc:
 
     # ------------------------------------------------------------------ IPOPT reference
     def _build_ipopt(self) -> ca.Function:
-        """Multiple shooting, exact Hessian, expanded to SX: the converged reference (not real-time)."""
+        """Multiple shooting, exact Hessian, expanded to SX: the converged reference (not real-time).
+
+        The same nonlinear program as the SQP's: the same cost, hard rows (delta, torque capacity, torque
+        slew) and soft rows (rate, yaw rate) with the same two slacks and exact penalty.
+        """
         c = self.config
         n = c.horizon
         xv = ca.SX.sym("X", NX, n)
         uv = ca.SX.sym("U", n)
+        sv = ca.SX.sym("S", 2)  # slacks of the rate and yaw-rate rows (fractions of their limits)
         x0 = ca.SX.sym("x0", NX)
         ref = ca.SX.sym("ref", n + 1, 3)
         pp = ca.SX.sym("p", NP)
@@ -563,20 +568,29 @@ class Nmpc:
                 cost += ca.bilin(pterm, zf, zf)
             vx = ca.fmax(ca.fabs(xk[4]), 0.3)
             rate_lim = c.delta_rate_max_radps * c.rate_margin
-            g += [xk[3] / c.delta_max_rad, xk[7] / rate_lim, xk[6] / (c.yaw_margin * mu_min * 9.81 / vx)]
-            u_lim = ca.fmin(c.torque_max_nm, cap * ca.cos(xk[3])) if self.actuator == "S1" else self.u_max
-            g += [uv[k - 1] / u_lim]
-            lb += [-np.ones(4)]
-            ub += [np.ones(4)]
+            yaw_lim = c.yaw_margin * mu_min * self.params.body.gravity_mps2 / vx
+            r, y = xk[7] / rate_lim, xk[6] / yaw_lim
+            g += [xk[3] / c.delta_max_rad, r - sv[0], r + sv[0], y - sv[1], y + sv[1]]
+            lb += [[-1.0, -np.inf, -1.0, -np.inf, -1.0]]
+            ub += [[1.0, 1.0, np.inf, 1.0, np.inf]]
+            if self.actuator == "S1":
+                g += [uv[k - 1] / ca.fmin(c.torque_max_nm, cap * ca.cos(xk[3]))]
+                lb += [[-1.0]]
+                ub += [[1.0]]
         du = ca.diff(ca.vertcat(up, uv))
+        if self.actuator == "S1":
+            g += [du / (c.torque_slew_nmps * c.period_s)]
+            lb += [-np.ones(n)]
+            ub += [np.ones(n)]
         cost += ca.sumsqr(uv / self.u_scale) + ca.sumsqr(du / self.u_step)
+        penalty = c.slack_l1 * ca.sum1(sv) + c.slack_l2 * ca.sumsqr(sv)
         nlp: dict[str, Any] = {
-            "x": ca.vertcat(ca.vec(xv), uv),
+            "x": ca.vertcat(ca.vec(xv), uv, sv),
             "p": ca.vertcat(x0, ca.vec(ref), pp, up, ca.vec(pterm), mu_min),
-            "f": 0.5 * cost,
+            "f": 0.5 * cost + penalty,
             "g": ca.vertcat(*g),
         }
-        self._ipopt_bounds = (np.concatenate(lb), np.concatenate(ub))
+        self._ipopt_bounds = (np.concatenate([np.ravel(b) for b in lb]), np.concatenate([np.ravel(b) for b in ub]))
         opts: dict[str, Any] = {
             "ipopt": {"tol": c.ipopt_tol, "print_level": 0, "max_iter": 300, "sb": "yes"},
             "print_time": False,
@@ -593,19 +607,19 @@ class Nmpc:
         pvec = np.concatenate(
             [prob.x0, prob.ref.ravel(order="F"), prob.p, [prob.u_prev], pt.ravel(order="F"), [prob.mu_min]]
         )
-        lbg, ubg = (b.copy() for b in self._ipopt_bounds)
-        # the first node's rate follows from the measured state: it may sit beyond the limit already
-        first_rate = NX * n + 1
-        lbg[first_rate], ubg[first_rate] = -np.inf, np.inf
+        lbg, ubg = self._ipopt_bounds
         xs_guess = self.predict(prob.x0, u, prob.p)[1:]
-        w0 = np.concatenate([xs_guess.T.ravel(order="F"), u])
-        lbx = np.concatenate([np.full(NX * n, -np.inf), np.full(n, -self.u_max)])
-        ubx = np.concatenate([np.full(NX * n, np.inf), np.full(n, self.u_max)])
+        w0 = np.concatenate([xs_guess.T.ravel(order="F"), u, [0.0, 0.0]])
+        lbx = np.concatenate([np.full(NX * n, -np.inf), np.full(n, -self.u_max), [0.0, 0.0]])
+        ubx = np.concatenate([np.full(NX * n, np.inf), np.full(n, self.u_max), [1e3, 1e3]])
         sol = self._ipopt(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         stats = self._ipopt.stats()
         if not stats.get("success", False):
             return self._fallback(prob, f"IPOPT: {stats.get('return_status')}", t0, int(stats.get("iter_count", 0)))
         wsol = np.asarray(sol["x"]).ravel()
-        u = wsol[NX * n :]
+        u = wsol[NX * n : NX * n + n]
         xs = np.vstack([prob.x0, wsol[: NX * n].reshape(n, NX)])
-        return self._result(prob, u, xs, "ok", "", int(stats.get("iter_count", 0)), t0, float(sol["f"]))
+        slack = wsol[NX * n + n :]
+        # the tracking cost alone (the slack penalty is reported by neither solver's cost)
+        cost = float(sol["f"]) - c.slack_l1 * float(slack.sum()) - c.slack_l2 * float(slack @ slack)
+        return self._result(prob, u, xs, "ok", "", int(stats.get("iter_count", 0)), t0, cost)

@@ -8,7 +8,9 @@ layers live in ``sosmc.py``):
 * S1: the steering-wheel angle of the inverse static map, theta = theta_s atanh(M* / (a cos(delta) A_e dP_max));
 * S2: the steering-wheel rate of the flow feed-forward for delta_dot*, integrated.
 
-The speed is commanded directly (drive target = scenario speed). Figures are printed (``pytest -s``).
+The speed is commanded directly (drive target = scenario speed). The closed loops run at model-audit §4's
+D1 start level (see ``D1_START``); the gains were tuned at the calibrated level (the shipped scenarios),
+see the docstrings of ``lqr.py`` and ``pid.py``. Figures are printed (``pytest -s``).
 """
 
 from __future__ import annotations
@@ -134,6 +136,12 @@ def settle_x_m(run: Run) -> float:
     return float(run.x_m[outside[-1] + 1])
 
 
+def reach_x_m(run: Run) -> float:
+    """First x with |e_y| within the band (the paper's figure; inf if never)."""
+    inside = np.flatnonzero(np.abs(run.e_y_m) < BAND_M)
+    return float(run.x_m[inside[0]]) if inside.size else math.inf
+
+
 def overshoot_pct(run: Run, step_m: float) -> float:
     """100 max(0, max over the run of the error past the line) / step (the error starts at -step)."""
     return 100.0 * max(0.0, float(np.max(run.e_y_m))) / step_m
@@ -215,14 +223,13 @@ def test_lqr_curvature_feedforward_holds_a_circle_on_the_linear_model() -> None:
 
 def _pid_linear_closed_loop(actuator: Actuator, v: float, ctrl: PidController) -> float:
     """Spectral radius of the PID (inner + outer, integral state) on the discretised linear model."""
-    g = ctrl.gains
-    scale = 1.0 if v > 0 else g.reverse_gain_scale
+    g = ctrl.gains_for(1 if v > 0 else -1)
     m = torque_model(P, speed_mps=v) if actuator == "S1" else rate_model(P, speed_mps=v)
     t = ctrl.period_s
     ad, bd = discretize(m.a, m.b, t)
     n = m.n_states
     d_ref = np.zeros(n + 1)  # delta* = -K_y e_y - sign(v) K_psi e_psi - K_i I
-    d_ref[0], d_ref[1], d_ref[n] = -scale * g.k_y_radpm, -math.copysign(scale * g.k_psi, v), -scale * g.k_i_radpm2
+    d_ref[0], d_ref[1], d_ref[n] = -g.k_y_radpm, -math.copysign(g.k_psi, v), -g.k_i_radpm2
     if actuator == "S1":
         f = g.k_p_nmprad * d_ref
         f[4] -= g.k_p_nmprad
@@ -245,6 +252,9 @@ def test_pid_stabilises_the_linear_model_forward_and_reverse(actuator: Actuator)
         rho = _pid_linear_closed_loop(actuator, v, ctrl)
         print(f"PID {actuator} v {v:+.0f} m/s: closed-loop spectral radius {rho:.5f}")
         assert rho < 1.0
+    # the forward gains in reverse are not stable: hence the separate reverse set
+    fwd_only = PidController(P, actuator=actuator, reverse_gains=ctrl.gains)
+    assert _pid_linear_closed_loop(actuator, -1.0, fwd_only) > 1.0
 
 
 def _errors(lateral_m: float, heading_rad: float, progress_m: float) -> PathErrors:
@@ -313,20 +323,21 @@ def _check_outputs(run: Run, actuator: Actuator) -> None:
 def test_step_dry_settles_without_folding(kind: str, actuator: Actuator) -> None:
     sc = scenario("step_dry", actuator)
     run = run_closed_loop(sc, make(kind, actuator))
+    reach = reach_x_m(run)
     settle = settle_x_m(run)
     over = overshoot_pct(run, 2.0)
     d_max = math.degrees(float(np.max(np.abs(run.delta_rad))))
     after = run.x_m > settle
     mean_cm = 100.0 * float(np.mean(run.e_y_m[after])) if after.any() else math.nan
     print(
-        f"step_dry {kind} {actuator}: settle x {settle:.2f} m, overshoot {over:.2f} %, max |delta| {d_max:.1f} deg, "
-        f"mean after settling {mean_cm:.2f} cm"
+        f"step_dry {kind} {actuator}: reach x {reach:.2f} m, settle x {settle:.2f} m, overshoot {over:.2f} %, "
+        f"max |delta| {d_max:.1f} deg, mean after settling {mean_cm:.2f} cm"
     )
     _check_outputs(run, actuator)
     assert d_max < 30.0, "folded"
     assert np.all(run.e_y_m > -2.05) and np.all(run.e_y_m < 0.5), "lateral error not bounded"
-    assert settle < 25.0
-    assert over < 25.0
+    assert settle < 20.0  # tuned figures at this level: 8.6-15.1 m
+    assert over < 10.0  # tuned figures: 0.7-2.3 %
 
 
 @pytest.mark.parametrize(("kind", "actuator"), CASES)
@@ -339,11 +350,11 @@ def test_line_dry_holds_the_line(kind: str, actuator: Actuator) -> None:
     print(f"line_dry {kind} {actuator}: lateral RMSE {rmse_cm:.2f} cm, max {max_cm:.2f} cm, within 5 cm {within:.1f} %")
     _check_outputs(run, actuator)
     assert math.degrees(float(np.max(np.abs(run.delta_rad)))) < 30.0
-    assert max_cm < 10.0
-    assert rmse_cm < 3.0
+    assert max_cm < 5.0  # within the band throughout (tuned figures: max 1.2-1.7 cm)
+    assert rmse_cm < 2.0
 
 
-@pytest.mark.parametrize(("kind", "actuator"), [("lqr", "S1"), ("pid", "S2")])
+@pytest.mark.parametrize(("kind", "actuator"), CASES)
 def test_reverse_tracking(kind: str, actuator: Actuator) -> None:
     """Reverse along -x with a 0.5 m offset (the drum trailing); shorter and slower to settle than forward."""
     base = _start_level(load_scenario("line_dry"))
@@ -351,8 +362,9 @@ def test_reverse_tracking(kind: str, actuator: Actuator) -> None:
     path = paths.polyline(np.array([[0.0, 0.5], [-40.0, 0.5]]), directions=np.array([-1, -1]))
     run = run_closed_loop(sc, make(kind, actuator), path=path)
     settle = settle_x_m(run)
+    over = overshoot_pct(run, 0.5)
     d_max = math.degrees(float(np.max(np.abs(run.delta_rad))))
-    print(f"reverse {kind} {actuator}: settle at x {settle:.2f} m, max |delta| {d_max:.1f} deg")
+    print(f"reverse {kind} {actuator}: settle at x {settle:.2f} m, overshoot {over:.1f} %, max |delta| {d_max:.1f} deg")
     assert d_max < 30.0
     assert np.all(np.abs(run.e_y_m) < 0.7)
-    assert math.isfinite(settle) and settle > -25.0
+    assert math.isfinite(settle) and settle > -20.0  # measured: -9.3 ... -14.5 m
