@@ -554,8 +554,8 @@ class Nmpc:
         gap = f_map(prev, uv.T, ca.repmat(pp, 1, n)) - xv
         cost = ca.SX(0)
         g = [ca.vec(gap)]
-        lb = [np.zeros(NX * n)]
-        ub = [np.zeros(NX * n)]
+        lb: list[Any] = [np.zeros(NX * n)]
+        ub: list[Any] = [np.zeros(NX * n)]
         cap = self.params.hydraulics.torque_capacity_nm
         for k in range(1, n + 1):
             xk = xv[:, k - 1]

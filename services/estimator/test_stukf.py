@@ -1,0 +1,376 @@
+"""Strong-tracking UKF adhesion observer: equality with filterpy, the paper's mu-step run, the classical
+tyre's unobservability, bad data, and invariants under random inputs (Hypothesis)."""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+
+import msgspec
+import numpy as np
+import pytest
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from uarr.services.control.hcc import Cascade
+from uarr.services.estimator.signals import Measurement, Signals
+from uarr.services.estimator.stukf import (
+    AdhesionObserver,
+    MuEstimate,
+    StukfConfig,
+    convergence_distance_m,
+    region_stats,
+)
+from uarr.services.experiment.runner import NOMINAL_MU, make_lower, make_upper
+from uarr.services.sensing.core import Sensing
+from uarr.services.sim.core import Command, SimCore
+from uarr.shared.model.dynamics import contact_positions
+from uarr.shared.model.params import default_params
+from uarr.shared.scenarios import Scenario, build_path, load_scenario
+from uarr.shared.state import VehicleState
+
+CONTACT = ("drum", "rear_left", "rear_right")
+PAPER_TABLE4 = {  # (RMSE, mean): high, low
+    "drum": ((0.01895, 0.80048), (0.03286, 0.37611)),
+    "rear_left": ((0.03322, 0.82873), (0.01841, 0.35780)),
+    "rear_right": ((0.03067, 0.82782), (0.01590, 0.357951)),
+}
+
+
+@dataclass
+class Recording:
+    """A closed-loop run with the observer's inputs: one row per IMU sample (stamp order)."""
+
+    scenario: Scenario
+    params: object
+    meas: list[Measurement]
+    states: list[VehicleState]
+    mu_true: np.ndarray  # (n, 3) at each sample's stamp
+    contact_x_m: np.ndarray  # (n, 3) contact positions along X at each stamp
+    w_true: np.ndarray  # (n, 10) the plant's w (oracle studies)
+
+
+def record(scenario: Scenario) -> Recording:
+    """The closed loop of ``runner.run_closed_loop`` (HCC, nominal mu), also feeding :class:`Signals`."""
+    p = default_params()
+    sim = SimCore(scenario, params=p)
+    path = build_path(scenario)
+    cascade = Cascade(
+        make_upper("hcc", scenario, p), make_lower(scenario, sim.params, tick_s=sim.tick_s), path, sim.tick_s
+    )
+    sensing, signals = Sensing(), Signals()
+    mu_nom = np.full(3, NOMINAL_MU)
+    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    meas: list[Measurement] = []
+    states: list[VehicleState] = []
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    steer, v_cmd = 0.0, scenario.speed_mps
+    started = False
+    n_max = math.ceil(scenario.max_time_s / sim.tick_s)
+    for _ in range(n_max):
+        if sensing.ready:
+            s = sensing.state(sim.t_s)
+            if not started:
+                cascade.reset(s)
+                started = True
+            out = cascade.step(s, mu=mu_nom, speed_mps=scenario.speed_mps)
+            steer, v_cmd = out.steer_wheel_cmd_rad, out.speed_cmd_mps
+        for d in sim.step(Command(steer, v_cmd)):
+            sensing.update(d.reading)
+            signals.update(d.reading)
+        truth[sim.ticks] = (sim.truth.mu.copy(), contact_positions(sim.x, sim.params)[:, 0], sim.truth.w.copy())
+        now = sensing.state(sim.t_s) if sensing.ready else None
+        for m in signals.take():
+            k = round(m.stamp_s / sim.tick_s)
+            if now is None or k not in truth:
+                continue
+            meas.append(m)
+            states.append(now)
+            rows.append(truth[k])
+        if sim.x[0] >= scenario.length_m:
+            break
+    return Recording(
+        scenario,
+        sim.params,
+        meas,
+        states,
+        np.array([r[0] for r in rows]),
+        np.array([r[1] for r in rows]),
+        np.array([r[2] for r in rows]),
+    )
+
+
+def replay(rec: Recording, config: StukfConfig, *, oracle: bool = False) -> tuple[np.ndarray, list[MuEstimate]]:
+    obs = AdhesionObserver(rec.params, config=config, tyre=rec.scenario.tyre)  # type: ignore[arg-type]
+    out = [
+        obs.step(m, state=s, known_w=rec.w_true[i] if oracle else None)
+        for i, (m, s) in enumerate(zip(rec.meas, rec.states))
+    ]
+    return np.array([r.mu for r in out]), out
+
+
+def table(rec: Recording, est: np.ndarray, regions: tuple[tuple[float, float, float], ...]) -> dict[str, dict]:
+    """Per contact and region: converge_m (from the contact's own crossing), rmse (after it), rmse_all, mean."""
+    res: dict[str, dict] = {}
+    for c, name in enumerate(CONTACT):
+        x = rec.contact_x_m[:, c]
+        res[name] = {}
+        for lo, hi, set_value in regions:
+            conv = convergence_distance_m(x, est[:, c], rec.mu_true[:, c], start_m=lo, end_m=hi)
+            res[name][f"{lo:.0f}-{hi:.0f}"] = region_stats(
+                x, est[:, c], rec.mu_true[:, c], start_m=lo, end_m=hi, converge_m=conv, set_value=set_value
+            )
+    return res
+
+
+def fast(**kw: object) -> StukfConfig:
+    return StukfConfig(compile=False, **kw)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def mu_step() -> Recording:
+    return record(load_scenario("mu_step"))
+
+
+# ------------------------------------------------------------------------------------- filterpy equality
+@pytest.mark.parametrize("variant", ["augmented", "mu"])
+def test_plain_filter_equals_filterpy_step_for_step(mu_step: Recording, variant: str) -> None:
+    """Fading and gating off: our step is filterpy's UnscentedKalmanFilter predict + update on the same
+    model (``obs.fx``, ``obs.hx``), sigma points, Q, R and data, to 1e-9 (relative to the state's std)."""
+    obs = AdhesionObserver(mu_step.params, config=fast(variant=variant, strong_tracking=False, gating=False))  # type: ignore[arg-type]
+    obs.step(mu_step.meas[0], state=mu_step.states[0])  # the first sample initialises the filter
+    worst = _filterpy_replay_from(obs, mu_step, 400)
+    assert worst < 1e-9, f"{variant}: max scaled difference to filterpy {worst:.2e}"
+
+
+def _filterpy_replay_from(obs: AdhesionObserver, rec: Recording, n: int) -> float:
+    cfg = obs.config
+    pts = MerweScaledSigmaPoints(obs.n, alpha=cfg.sp_alpha, beta=cfg.sp_beta, kappa=cfg.sp_kappa)
+    ukf = UnscentedKalmanFilter(obs.n, 3, obs.period_s, hx=None, fx=obs.fx, points=pts)
+    ukf.Q = obs.Q.copy()
+    ukf.x, ukf.P = obs.x.copy(), obs.P.copy()
+    worst = 0.0
+    for m, s in zip(rec.meas[1:n], rec.states[1:n]):
+        obs.step(m, state=s)
+        inp = obs.last_inputs
+        assert inp is not None
+        for _ in range(inp.steps):
+            ukf.predict(u=inp.u)
+        if inp.channels:
+            ukf.update(inp.z, R=inp.R, hx=obs.hx, channels=inp.channels, h_args=inp.h_args)
+        ukf.x[obs.mu_slice] = np.clip(ukf.x[obs.mu_slice], cfg.mu_min, cfg.mu_max)  # the same projection
+        scale = np.sqrt(np.diag(obs.P))
+        worst = max(worst, float(np.max(np.abs(ukf.x - obs.x) / scale)))
+        worst = max(worst, float(np.max(np.abs(ukf.P - obs.P) / np.outer(scale, scale))))
+    return worst
+
+
+def test_mu_scaled_measurement_is_affine_in_mu_for_any_articulation() -> None:
+    """E17/E35: y = g0 + H mu exactly (any delta), so the 3-state UKF is a Kalman filter."""
+    p = default_params()
+    obs = AdhesionObserver(p, config=fast(variant="mu"))
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        xb = np.array([0, 0, 0, rng.uniform(-0.6, 0.6), rng.uniform(0.3, 2), *rng.normal(0, [0.05, 0.05, 0.05])])
+        args = (
+            xb,
+            np.array([rng.normal(0, 2e4)]),
+            np.array([xb[4] * (1 + rng.normal(0, 0.02))]),
+            np.r_[1, 1, 1, 0, 0, 0, 0.0],
+        )
+        h0 = obs.hx(np.zeros(3), channels=obs.channels, h_args=args)
+        cols = np.column_stack([obs.hx(np.eye(3)[i], channels=obs.channels, h_args=args) - h0 for i in range(3)])
+        mu = rng.uniform(0.05, 1.2, 3)
+        assert np.allclose(obs.hx(mu, channels=obs.channels, h_args=args), h0 + cols @ mu, atol=1e-9, rtol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------- the mu step
+def test_mu_step_drum_converges_and_strong_tracking_enters_the_band_sooner(mu_step: Recording) -> None:
+    """Paper §5.3 / Table 4 on the closed loop (HCC, the scenario's disturbances, sensors on).
+
+    converge_m: distance after the contact's own crossing until |mu_hat - mu| <= 0.05 holds for 1 m (note §4
+    (c)); entry_m: until it first enters that band. On this seed the ST-UKF enters the band 2.75x sooner
+    than the plain UKF (2.7x, 15x, 6x, 1.1x on seeds 301-304), but with the 1 m hold it is only marginally
+    sooner (1.10 against 1.15 m): after the step the filter is limited by information, not by memory."""
+    regions = ((0.0, 10.0, 0.8), (10.0, 30.0, 0.35))
+    est_p, res_p = replay(mu_step, fast(strong_tracking=False))
+    est_s, res_s = replay(mu_step, fast())
+    tab_p, tab_s = table(mu_step, est_p, regions), table(mu_step, est_s, regions)
+    x = mu_step.contact_x_m[:, 0]
+    entry = [
+        convergence_distance_m(x, e[:, 0], mu_step.mu_true[:, 0], start_m=10.0, end_m=30.0, hold_m=0.0)
+        for e in (est_p, est_s)
+    ]
+    print("\ncontact   region  plain: conv / rmse / rmse_all / mean   ST: conv / rmse / rmse_all / mean   paper")
+    for c in CONTACT:
+        for r, key in ((0, "0-10"), (1, "10-30")):
+            a, b = tab_p[c][key], tab_s[c][key]
+            pr = PAPER_TABLE4[c][r]
+            print(
+                f"{c:10s} {key:6s} {a['converge_m']:5.2f} / {a['rmse']:.3f} / {a['rmse_all']:.3f} / {a['mean']:.3f}"
+                f"   {b['converge_m']:5.2f} / {b['rmse']:.3f} / {b['rmse_all']:.3f} / {b['mean']:.3f}"
+                f"   {pr[0]:.4f} / {pr[1]:.4f}"
+            )
+    print(f"drum first entry into +-0.05 after the step: plain {entry[0]:.2f} m, ST {entry[1]:.2f} m")
+    conv_p, conv_s = tab_p["drum"]["10-30"]["converge_m"], tab_s["drum"]["10-30"]["converge_m"]
+    assert entry[0] is not None and entry[1] is not None
+    assert entry[1] <= 0.5 * entry[0], "the fading factor must reach the band at least 2x sooner"
+    assert conv_s <= 2.0 and conv_p <= 2.0
+    assert conv_s <= conv_p + 0.05, "with the 1 m hold the ST must not be slower"
+    for tab in (tab_p, tab_s):
+        low = tab["drum"]["10-30"]
+        assert low["rmse"] < 0.06 and abs(low["mean"] - 0.35) < 0.04
+        assert tab["drum"]["0-10"]["rmse_all"] < 0.2  # high adhesion carries little information (note §5)
+    # the rear contacts are not excited on this straight line: flagged, held, within bounds
+    for res in (res_p, res_s):
+        obs_frac = np.mean([r.observable for r in res], axis=0)
+        assert obs_frac[0] > 0.5 and np.all(obs_frac[1:] < 0.2), obs_frac
+        assert all(
+            np.all(r.mu_std <= 0.25 + 1e-12) and np.all(r.fading >= 1.0) and np.all(r.fading <= 10.0) for r in res
+        )
+    assert sum(r.counts["numerical"] for r in res_s[-1:]) == 0
+
+
+def test_paper_three_state_filter_is_biased_by_the_unknown_disturbance(mu_step: Recording) -> None:
+    """The state choice: with x = mu only (eqs 32-33) and the lateral disturbance unknown (taken as 0), the
+    filter explains the disturbance with mu (drum RMSE 0.27 on the low region); with the disturbance given as
+    an oracle it halves (0.13: the measured slip angles are still too noisy); the augmented filter: 0.04."""
+    est, _ = replay(mu_step, fast(variant="mu"))
+    est_o, _ = replay(mu_step, fast(variant="mu"), oracle=True)
+    est_a, _ = replay(mu_step, fast())
+    x = mu_step.contact_x_m[:, 0]
+    low = (x >= 12.0) & (x < 30.0)
+
+    def rmse(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((e[low, 0] - mu_step.mu_true[low, 0]) ** 2)))
+
+    assert rmse(est) > 0.2 and rmse(est_o) < 0.6 * rmse(est) and rmse(est_a) < 0.05
+
+
+# ------------------------------------------------------------------------------------ classical Dugoff
+def test_classical_dugoff_estimates_stay_put_and_say_so() -> None:
+    """Classical Dugoff: below saturation the forces do not depend on mu (note §5), so the estimates must stay
+    at their prior and be flagged unobservable (high-adhesion part of mu_step: the tyres never saturate)."""
+    sc = msgspec.structs.replace(load_scenario("mu_step"), tyre="classical", length_m=9.5)
+    rec = record(sc)
+    est, res = replay(rec, fast())
+    assert np.max(np.abs(est - 0.5)) < 0.01
+    held = np.array([not any(r.observable) for r in res])
+    assert held.mean() > 0.99
+    assert all(r.reason == ("held: low excitation",) * 3 for r in res[200:] if r.updated)
+    assert np.all(res[-1].fading == 1.0) and np.all(res[-1].mu_std > 0.1)  # the variance grows, bounded
+
+
+# ------------------------------------------------------------------------------------------- bad data
+def test_bad_measurements_are_skipped_and_counted_never_propagated(mu_step: Recording) -> None:
+    obs = AdhesionObserver(mu_step.params, config=fast())
+    twin = AdhesionObserver(mu_step.params, config=fast())
+    for m, s in zip(mu_step.meas[:300], mu_step.states[:300]):
+        obs.step(m, state=s)
+        twin.step(m, state=s)
+    cases = [
+        ({"a_fy_mps2": float("nan")}, "y_non_finite"),
+        ({"a_fx_mps2": float("-inf")}, "y_non_finite"),
+        ({"a_fx_mps2": 50.0}, "y_out_of_range"),
+        ({"yaw_rate_radps": float("nan")}, "aux_non_finite"),
+        ({"delta_rad": 3.0}, "aux_out_of_range"),
+    ]
+    for k, (bad, reason) in enumerate(cases):
+        m, s = mu_step.meas[300 + k], mu_step.states[300 + k]
+        before = obs.counts[reason]
+        r = obs.step(replace(m, **bad), state=s)
+        assert obs.counts[reason] == before + 1 and r.skipped == reason
+        assert np.all(np.isfinite(obs.x)) and np.all(np.isfinite(obs.P)) and r.updated
+        # the same sample with the bad channel(s) absent gives the same estimate: nothing of it got in
+        absent = {f: float("nan") for f in bad}
+        if reason.startswith("y_"):
+            absent = dict.fromkeys(("a_fx_mps2", "a_fy_mps2", "yaw_accel_radps2"), float("nan"))
+        twin.step(replace(m, **absent), state=s)
+        assert np.allclose(obs.x, twin.x, rtol=0, atol=1e-12) and np.allclose(obs.P, twin.P, rtol=0, atol=1e-15)
+    r = obs.step(replace(mu_step.meas[305], stamp_s=float("nan")), state=mu_step.states[305])
+    assert r.skipped == "stale_stamp" and obs.counts["stale_stamp"] == 1
+    r = obs.step(mu_step.meas[304], state=mu_step.states[304])  # an old stamp again
+    assert r.skipped == "stale_stamp" and obs.counts["stale_stamp"] == 2
+    r = obs.step(mu_step.meas[400], state=mu_step.states[400])  # a 1 s gap: kinematics restart, mu kept
+    assert obs.counts["gap_reset"] == 1 and np.all(np.isfinite(r.mu))
+    mu3 = AdhesionObserver(mu_step.params, config=fast(variant="mu"))
+    r = mu3.step(mu_step.meas[0], state=None)
+    assert r.skipped == "no_state" and not r.updated
+
+
+# ------------------------------------------------------------------------------------------ invariants
+@functools.cache
+def _observer(variant: str) -> AdhesionObserver:
+    return AdhesionObserver(default_params(), config=fast(variant=variant))
+
+
+_finite = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)
+_any = st.one_of(_finite, st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 25.0, -1e9]))
+_sample = st.tuples(*([_any] * 9), st.booleans())
+_state = st.tuples(
+    st.floats(-0.7, 0.7),
+    st.floats(-2.0, 4.0),
+    st.floats(-0.5, 0.5),
+    st.floats(-1.0, 1.0),
+    st.floats(-0.3, 0.3),
+    st.floats(-2e7, 2e7),
+    st.floats(-5.0, 5.0),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    variant=st.sampled_from(["augmented", "mu"]),
+    samples=st.lists(st.tuples(_sample, _state), min_size=1, max_size=12),
+)
+def test_random_inputs_keep_the_bounds_and_a_positive_definite_covariance(variant: str, samples: list) -> None:
+    obs = _observer(variant)
+    obs.reset()
+    cfg = obs.config
+    for k, (v, s) in enumerate(samples):
+        ax, ay, wd, w, d, vx, vy, p_l, ws, ins = v
+        m = Measurement(
+            stamp_s=0.01 * (k + 1), a_fx_mps2=ax, a_fy_mps2=ay, yaw_accel_radps2=wd, delay_s=0.0165,
+            yaw_rate_radps=w, delta_rad=d, delta_stamp_s=0.01 * (k + 1),
+            ins_vx_mps=vx if ins else float("nan"), ins_vy_mps=vy if ins else float("nan"),
+            ins_stamp_s=0.01 * (k + 1), load_pressure_pa=p_l, drum_speed_radps=ws, wheel_stamp_s=0.01 * (k + 1),
+        )  # fmt: skip
+        delta, vxs, vys, wz, dd, press, wsd = s
+        state = VehicleState(
+            0.01 * (k + 1),
+            0.0,
+            0.0,
+            0.0,
+            delta,
+            vxs,
+            vys,
+            wz,
+            dd,
+            load_pressure_pa=press,
+            wheel_speed_radps=(wsd, 0, 0),
+        )
+        r = obs.step(m, state=state)
+        assert np.all(r.mu >= cfg.mu_min) and np.all(r.mu <= cfg.mu_max)
+        assert np.all(np.isfinite(obs.x))
+        p = obs.P
+        assert np.allclose(p, p.T, rtol=0, atol=0)
+        assert np.linalg.eigvalsh(p).min() > 0.0
+        assert np.all(r.mu_std <= cfg.mu_std_max + 1e-12)
+        assert np.all((r.fading >= 1.0) & (r.fading <= cfg.fading_max))
+
+
+def test_convergence_distance_definition() -> None:
+    x = np.linspace(0.0, 10.0, 1001)
+    truth = np.full_like(x, 0.35)
+    est = 0.35 + 0.3 * np.exp(-x)  # enters the 0.05 band at x = ln 6 = 1.79
+    est[(x > 4.0) & (x < 4.5)] = 0.5  # leaves it for half a metre
+    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=0.0) == pytest.approx(1.80, abs=0.011)
+    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=1.0) == pytest.approx(1.80, abs=0.011)
+    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=3.0) == pytest.approx(4.5, abs=0.011)
+    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=None) == pytest.approx(4.5, abs=0.011)
+    assert convergence_distance_m(x, est + 1.0, truth, start_m=0.0, end_m=10.0) is None
+    st_ = region_stats(x, est, truth, start_m=0.0, end_m=10.0, converge_m=1.8, set_value=0.35)
+    assert st_["rmse"] < st_["rmse_all"]
