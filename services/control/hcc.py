@@ -82,22 +82,13 @@ class HccUpper:
         u = res.plan_u
         xs = res.plan_x
         rate = float(xs[0, 7]) if res.status != "fallback_hold" else 0.0
-        if self.nmpc.actuator == "S2":  # the input is a rate; torque is whatever the load takes
-            return UpperOutput(
-                torque_nm=measured_torque_nm(state, self.params),
-                delta_rate_radps=rate,
-                status=SolveStatus(res.status),
-                reason=res.reason,
-                solve_time_s=res.solve_time_s,
-                iterations=res.iterations,
-                plan=xs[:, :8],
-                plan_dt_s=ts,
-                stamp_s=state.t_s,
-                errors=errors,
-            )
+        if self.nmpc.actuator == "S1":
+            torque, torque_rate = res.torque_nm, float((u[1] - u[0]) / ts) if u.size > 1 else 0.0
+        else:  # S2: the input is a rate; the torque is whatever the load takes
+            torque, torque_rate = measured_torque_nm(state, self.params), 0.0
         return UpperOutput(
-            torque_nm=res.torque_nm,
-            torque_rate_nmps=float((u[1] - u[0]) / ts) if u.size > 1 else 0.0,
+            torque_nm=torque,
+            torque_rate_nmps=torque_rate,
             delta_rate_radps=rate,
             status=SolveStatus(res.status),
             reason=res.reason,
