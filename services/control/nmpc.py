@@ -204,6 +204,9 @@ class Nmpc:
         xd, ud, pd = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", NP)
         x1 = self._f_step(xd, ud, pd)
         self._sens_d = Evaluator(ca.Function("sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))]))
+        self._step_eval = Evaluator(self._f_step)
+        ab = [ca.densify(ca.jacobian(x1, xd)), ca.densify(ca.jacobian(x1, ud))]
+        self._ab_eval = Evaluator(ca.Function("ab", [xd, ud, pd], ab))
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -262,7 +265,8 @@ class Nmpc:
 
     def terminal_weight(self, mu: np.ndarray, v_w: float) -> np.ndarray:
         """Riccati terminal cost (NX x NX, in the error coordinates of the terminal node) at straight driving."""
-        key = (round(float(np.min(mu)), 2), round(float(np.mean(mu)), 2), round(v_w, 1))
+        # cached on a 0.05 grid of mu: a live adhesion estimate moves every period (a new entry costs ~3 ms)
+        key = (round(float(np.min(mu)) / 0.05) * 0.05, round(float(np.mean(mu)) / 0.05) * 0.05, round(v_w, 1))
         hit = self._terminal_cache.get(key)
         if hit is not None:
             return hit
@@ -272,13 +276,12 @@ class Nmpc:
         p = np.array([*mu, v_w, 0.0, 0.0])
         # the operating point's vx settles slightly below v_w (rolling resistance slip): a few steps suffice
         for _ in range(200):
-            x_op = np.asarray(self._f_step(x_op, 0.0, p)).ravel()
+            (xn,) = self._step_eval(x_op, 0.0, p)
+            x_op = xn.copy()
             x_op[[0, 1, 2, 3, 5, 6, 7, IM]] = 0.0
-        xs = ca.SX.sym("x", NX)
-        us = ca.SX.sym("u")
-        fx = self._f_step(xs, us, p)
-        a = np.array(ca.Function("a", [xs, us], [ca.jacobian(fx, xs)])(x_op, 0.0))
-        b = np.array(ca.Function("b", [xs, us], [ca.jacobian(fx, us)])(x_op, 0.0))
+        a_flat, b_flat = self._ab_eval(x_op, 0.0, p)
+        a = a_flat.reshape(NX, NX, order="F")
+        b = b_flat.reshape(NX, 1)
         # error coordinates z = [e_y, e_psi, vy, w1, delta, delta', M] along a straight path (X dropped)
         keep = [1, 2, 5, 6, 3, 7, IM]
         az = a[np.ix_(keep, keep)]

@@ -19,6 +19,8 @@ from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.control.pid import PidController
 from uarr.services.control.sosmc import RateTrackerS2, SosmcS1
 from uarr.services.control.types import LowerLayer, UpperController
+from uarr.services.estimator.signals import Signals
+from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
 from uarr.shared.model.dynamics import IPX, IY, PLANT_X_NAMES
@@ -107,7 +109,8 @@ def run_closed_loop(
     upper: UpperController | None = None,
 ) -> RunLog:
     """Run ``controller`` on ``scenario`` until the drum has progressed ``length_m`` along the path (or the
-    time limit). mu for the controller: the nominal 0.8 (``hcc``, ``lqr``, ``pid``)."""
+    time limit). mu for the controller: the nominal 0.8 (``hcc``, ``lqr``, ``pid``), or for ``hcc_mu`` the
+    live estimate of the strong-tracking UKF, run at the IMU rate on the sensors' readings (paper §4.4)."""
     p = params or default_params()
     sim = SimCore(scenario, params=p)
     path: Path = build_path(scenario)
@@ -124,6 +127,10 @@ def run_closed_loop(
     up_status: list[int] = []
     up_iter: list[int] = []
     mu_nominal = np.full(3, NOMINAL_MU)
+    mu_now = mu_nominal
+    estimating = controller == "hcc_mu"
+    signals = Signals() if estimating else None
+    observer = AdhesionObserver(sim.params, tyre=scenario.tyre) if estimating else None
     started = False
     hint: int | None = None
     start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
@@ -138,7 +145,7 @@ def run_closed_loop(
             if not started:
                 cascade.reset(st)
                 started = True
-            out = cascade.step(st, mu=mu_nominal, speed_mps=scenario.speed_mps)
+            out = cascade.step(st, mu=mu_now, speed_mps=scenario.speed_mps)
             steer, v_cmd = out.steer_wheel_cmd_rad, out.speed_cmd_mps
             if out.upper is not None:
                 up_t.append(sim.t_s)
@@ -150,11 +157,16 @@ def run_closed_loop(
                 mj_t, r_t = tgt.torque_nm, tgt.delta_rate_radps
         for d in sim.step(Command(steer, v_cmd)):
             sensing.update(d.reading)
+            if signals is not None:
+                signals.update(d.reading)
+        if signals is not None and observer is not None and sensing.ready:
+            for meas in signals.take():
+                mu_now = observer.step(meas, state=sensing.state(meas.stamp_s)).mu.copy()
         pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
         hint = pe.index
         x[n] = sim.x
         mu_true[n] = sim.truth.mu
-        mu_used[n] = mu_nominal
+        mu_used[n] = mu_now
         c = cols
         c["lat"][n], c["head"][n], c["prog"][n] = pe.lateral_m, pe.heading_rad, pe.progress_m - start
         c["steer"][n], c["speed"][n] = steer, v_cmd
