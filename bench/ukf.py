@@ -24,15 +24,11 @@ import msgspec
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from uarr.services.control.hcc import Cascade
-from uarr.services.estimator.signals import Measurement, Signals
+from uarr.services.estimator.signals import Measurement
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig, convergence_distance_m, region_stats
-from uarr.services.experiment.runner import NOMINAL_MU, make_lower, make_upper
-from uarr.services.sensing.core import Sensing
-from uarr.services.sim.core import Command, SimCore
-from uarr.shared.model.dynamics import contact_positions
-from uarr.shared.model.params import VehicleParams, default_params
-from uarr.shared.scenarios import Scenario, build_path, load_scenario
+from uarr.services.experiment.runner import record_observer_inputs
+from uarr.shared.model.params import VehicleParams
+from uarr.shared.scenarios import Scenario, load_scenario
 from uarr.shared.state import VehicleState
 
 CONTACTS = ("drum", "rear_left", "rear_right")
@@ -47,41 +43,9 @@ PAPER = {  # Table 4: (RMSE, mean) per region
 def record(
     sc: Scenario,
 ) -> tuple[VehicleParams, list[Measurement], list[VehicleState], np.ndarray, np.ndarray, np.ndarray]:
-    """The closed loop of runner.run_closed_loop, also feeding Signals; truth at each sample's stamp."""
-    p = default_params()
-    sim = SimCore(sc, params=p)
-    cascade = Cascade(
-        make_upper("hcc", sc, p), make_lower(sc, sim.params, tick_s=sim.tick_s), build_path(sc), sim.tick_s
-    )
-    sensing, signals = Sensing(), Signals()
-    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    meas, states, rows = [], [], []
-    steer, v_cmd, started = 0.0, sc.speed_mps, False
-    for _ in range(math.ceil(sc.max_time_s / sim.tick_s)):
-        if sensing.ready:
-            s = sensing.state(sim.t_s)
-            if not started:
-                cascade.reset(s)
-                started = True
-            out = cascade.step(s, mu=np.full(3, NOMINAL_MU), speed_mps=sc.speed_mps)
-            steer, v_cmd = out.steer_wheel_cmd_rad, out.speed_cmd_mps
-        for d in sim.step(Command(steer, v_cmd)):
-            sensing.update(d.reading)
-            signals.update(d.reading)
-        truth[sim.ticks] = (sim.truth.mu.copy(), contact_positions(sim.x, sim.params)[:, 0], sim.truth.w.copy())
-        now = sensing.state(sim.t_s) if sensing.ready else None
-        for m in signals.take():
-            k = round(m.stamp_s / sim.tick_s)
-            if now is not None and k in truth:
-                meas.append(m)
-                states.append(now)
-                rows.append(truth[k])
-        if sim.x[0] >= sc.length_m:
-            break
-    mu = np.array([r[0] for r in rows])
-    cx = np.array([r[1] for r in rows])
-    w = np.array([r[2] for r in rows])
-    return sim.params, meas, states, mu, cx, w
+    """The closed loop of runner.run_closed_loop, recording the observer's inputs; truth at each sample."""
+    r = record_observer_inputs(sc)
+    return r.params, r.meas, r.states, r.mu_true, r.contact_x_m, r.w_true
 
 
 def time_steps(obs: AdhesionObserver, meas: list[Measurement], states: list[VehicleState]) -> np.ndarray:

@@ -127,7 +127,6 @@ class Cascade:
     _next_upper_s: float = 0.0
     _target: UpperOutput | None = None
     _hint: int | None = None
-    _errors: PathErrors | None = None
     last_lower_target: UpperOutput | None = None  # what the lower layer was last asked (for logs)
 
     def reset(self, state: VehicleState) -> None:
@@ -142,7 +141,6 @@ class Cascade:
         ran: UpperOutput | None = None
         errors = self.path.project(state.x_m, state.y_m, state.yaw_rad, hint_index=self._hint)
         self._hint = errors.index
-        self._errors = errors
         if state.t_s + 1e-9 >= self._next_upper_s:
             ran = self.upper.step(state, path=self.path, errors=errors, mu=mu, speed_mps=speed_mps)
             self._target = ran

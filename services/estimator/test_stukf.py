@@ -4,8 +4,7 @@ tyre's unobservability, bad data, and invariants under random inputs (Hypothesis
 from __future__ import annotations
 
 import functools
-import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import msgspec
 import numpy as np
@@ -14,8 +13,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from uarr.services.control.hcc import Cascade
-from uarr.services.estimator.signals import Measurement, Signals
+from uarr.services.estimator.signals import Measurement
 from uarr.services.estimator.stukf import (
     AdhesionObserver,
     MuEstimate,
@@ -23,12 +21,9 @@ from uarr.services.estimator.stukf import (
     convergence_distance_m,
     region_stats,
 )
-from uarr.services.experiment.runner import NOMINAL_MU, make_lower, make_upper
-from uarr.services.sensing.core import Sensing
-from uarr.services.sim.core import Command, SimCore
-from uarr.shared.model.dynamics import contact_positions
+from uarr.services.experiment.runner import ObserverRecording, record_observer_inputs
 from uarr.shared.model.params import default_params
-from uarr.shared.scenarios import Scenario, build_path, load_scenario
+from uarr.shared.scenarios import Scenario, load_scenario
 from uarr.shared.state import VehicleState
 
 CONTACT = ("drum", "rear_left", "rear_right")
@@ -39,67 +34,12 @@ PAPER_TABLE4 = {  # (RMSE, mean): high, low
 }
 
 
-@dataclass
-class Recording:
-    """A closed-loop run with the observer's inputs: one row per IMU sample (stamp order)."""
-
-    scenario: Scenario
-    params: object
-    meas: list[Measurement]
-    states: list[VehicleState]
-    mu_true: np.ndarray  # (n, 3) at each sample's stamp
-    contact_x_m: np.ndarray  # (n, 3) contact positions along X at each stamp
-    w_true: np.ndarray  # (n, 10) the plant's w (oracle studies)
+Recording = ObserverRecording
 
 
 def record(scenario: Scenario) -> Recording:
-    """The closed loop of ``runner.run_closed_loop`` (HCC, nominal mu), also feeding :class:`Signals`."""
-    p = default_params()
-    sim = SimCore(scenario, params=p)
-    path = build_path(scenario)
-    cascade = Cascade(
-        make_upper("hcc", scenario, p), make_lower(scenario, sim.params, tick_s=sim.tick_s), path, sim.tick_s
-    )
-    sensing, signals = Sensing(), Signals()
-    mu_nom = np.full(3, NOMINAL_MU)
-    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    meas: list[Measurement] = []
-    states: list[VehicleState] = []
-    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    steer, v_cmd = 0.0, scenario.speed_mps
-    started = False
-    n_max = math.ceil(scenario.max_time_s / sim.tick_s)
-    for _ in range(n_max):
-        if sensing.ready:
-            s = sensing.state(sim.t_s)
-            if not started:
-                cascade.reset(s)
-                started = True
-            out = cascade.step(s, mu=mu_nom, speed_mps=scenario.speed_mps)
-            steer, v_cmd = out.steer_wheel_cmd_rad, out.speed_cmd_mps
-        for d in sim.step(Command(steer, v_cmd)):
-            sensing.update(d.reading)
-            signals.update(d.reading)
-        truth[sim.ticks] = (sim.truth.mu.copy(), contact_positions(sim.x, sim.params)[:, 0], sim.truth.w.copy())
-        now = sensing.state(sim.t_s) if sensing.ready else None
-        for m in signals.take():
-            k = round(m.stamp_s / sim.tick_s)
-            if now is None or k not in truth:
-                continue
-            meas.append(m)
-            states.append(now)
-            rows.append(truth[k])
-        if sim.x[0] >= scenario.length_m:
-            break
-    return Recording(
-        scenario,
-        sim.params,
-        meas,
-        states,
-        np.array([r[0] for r in rows]),
-        np.array([r[1] for r in rows]),
-        np.array([r[2] for r in rows]),
-    )
+    """The closed loop of ``runner.run_closed_loop`` (HCC, nominal mu), recording the observer's inputs."""
+    return record_observer_inputs(scenario)
 
 
 def replay(rec: Recording, config: StukfConfig, *, oracle: bool = False) -> tuple[np.ndarray, list[MuEstimate]]:

@@ -19,14 +19,16 @@ from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.control.pid import PidController
 from uarr.services.control.sosmc import RateTrackerS2, SosmcS1
 from uarr.services.control.types import LowerLayer, UpperController
-from uarr.services.estimator.signals import Signals
+from uarr.services.estimator.signals import Measurement, Signals
 from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
-from uarr.shared.model.dynamics import IPX, IY, PLANT_X_NAMES
+from uarr.services.sim.sensors import Delivery
+from uarr.shared.model.dynamics import IPX, IY, PLANT_X_NAMES, contact_positions
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.paths import Path
 from uarr.shared.scenarios import Scenario, build_path
+from uarr.shared.state import VehicleState
 
 CONTROLLERS = ("hcc", "lqr", "pid")
 NOMINAL_MU = 0.8  # what a controller without an adhesion estimate assumes (paper: "HCC (no mu)")
@@ -97,7 +99,7 @@ class RunLog:
         return out
 
 
-MuSource = Callable[[float, object], np.ndarray]
+TickHook = Callable[[SimCore, Sensing, list[Delivery]], None]
 
 
 def run_closed_loop(
@@ -107,10 +109,12 @@ def run_closed_loop(
     params: VehicleParams | None = None,
     nmpc: NmpcConfig | None = None,
     upper: UpperController | None = None,
+    on_tick: TickHook | None = None,
 ) -> RunLog:
     """Run ``controller`` on ``scenario`` until the drum has progressed ``length_m`` along the path (or the
     time limit). mu for the controller: the nominal 0.8 (``hcc``, ``lqr``, ``pid``), or for ``hcc_mu`` the
-    live estimate of the strong-tracking UKF, run at the IMU rate on the sensors' readings (paper §4.4)."""
+    live estimate of the strong-tracking UKF, run at the IMU rate on the sensors' readings (paper §4.4).
+    ``on_tick(sim, sensing, deliveries)`` is called after every tick (simulation studies: recordings)."""
     p = params or default_params()
     sim = SimCore(scenario, params=p)
     path: Path = build_path(scenario)
@@ -155,10 +159,13 @@ def run_closed_loop(
             tgt = cascade.last_lower_target
             if tgt is not None:
                 mj_t, r_t = tgt.torque_nm, tgt.delta_rate_radps
-        for d in sim.step(Command(steer, v_cmd)):
+        deliveries = sim.step(Command(steer, v_cmd))
+        for d in deliveries:
             sensing.update(d.reading)
             if signals is not None:
                 signals.update(d.reading)
+        if on_tick is not None:
+            on_tick(sim, sensing, deliveries)
         if signals is not None and observer is not None and sensing.ready:
             for meas in signals.take():
                 mu_now = observer.step(meas, state=sensing.state(meas.stamp_s)).mu.copy()
@@ -200,4 +207,52 @@ def run_closed_loop(
         completed=completed,
         wall_s=wall,
         meta={"delta_max_deg": math.degrees(float(np.max(np.abs(x[:n, IPX["delta_rad"]])))) if n else 0.0},
+    )
+
+
+@dataclass
+class ObserverRecording:
+    """A closed-loop run (HCC, nominal mu) with the observer's inputs: one row per aligned IMU sample."""
+
+    scenario: Scenario
+    params: VehicleParams
+    meas: list[Measurement]
+    states: list[VehicleState]  # the sensing core's state at each sample
+    mu_true: np.ndarray  # (n, 3) true adhesion under each contact at the sample's tick
+    contact_x_m: np.ndarray  # (n, 3) contact positions along X
+    w_true: np.ndarray  # (n, N_W) the plant's ground/disturbance vector (oracle studies only)
+
+
+def record_observer_inputs(scenario: Scenario, *, params: VehicleParams | None = None) -> ObserverRecording:
+    """Run the closed loop and record what an adhesion observer would be fed, with the truth beside it
+    (for replaying observer variants on the same data: tests and ``bench/ukf.py``)."""
+    signals = Signals()
+    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    meas: list[Measurement] = []
+    states: list[VehicleState] = []
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    seen: dict[str, VehicleParams] = {}
+
+    def tap(sim: SimCore, sensing: Sensing, deliveries: list[Delivery]) -> None:
+        seen["params"] = sim.params
+        for d in deliveries:
+            signals.update(d.reading)
+        truth[sim.ticks] = (sim.truth.mu.copy(), contact_positions(sim.x, sim.params)[:, 0], sim.truth.w.copy())
+        now = sensing.state(sim.t_s) if sensing.ready else None
+        for m in signals.take():
+            k = round(m.stamp_s / sim.tick_s)
+            if now is not None and k in truth:
+                meas.append(m)
+                states.append(now)
+                rows.append(truth[k])
+
+    run_closed_loop(scenario, "hcc", params=params, on_tick=tap)
+    return ObserverRecording(
+        scenario,
+        seen["params"],
+        meas,
+        states,
+        np.array([r[0] for r in rows]),
+        np.array([r[1] for r in rows]),
+        np.array([r[2] for r in rows]),
     )
