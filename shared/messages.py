@@ -1,0 +1,369 @@
+"""Every message of the stack, declared once: frozen, keyword-only, tagged msgspec Structs, msgpack on the wire.
+
+Wire format (open to any client: plain ``msgpack.unpackb`` reads every message as a map):
+
+- ``type``: the tag ``"<Name>/<version>"`` (e.g. ``"Imu/1"``); a new version is a new tag.
+- ``stamp_ns``: the source stamp [ns] on the stack's clock (simulated time in lockstep and on the simulator,
+  the monotonic clock on the vehicle): for a sensor the sample time, for an output the time it was made.
+- ``source``: the id of the publishing service; ``seq``: its sequence number on that key (from 0).
+- the payload fields, SI units in their names.
+
+Every decode is typed and validated (:mod:`uarr.shared.codec`): a field out of its physical range, NaN or
+Inf anywhere (optional fields are ``None``, never NaN) or a wrong type is an error naming the field.
+New fields are appended with defaults (msgspec's schema evolution), so old readers keep working.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+# physical ranges: generous, but a value outside is a broken sensor or a bug, never a state of the roller
+Pos = Annotated[float, msgspec.Meta(ge=-1.0e7, le=1.0e7)]  # site coordinates [m]
+Angle = Annotated[float, msgspec.Meta(ge=-1.0e4, le=1.0e4)]  # unwrapped heading [rad]
+Articulation = Annotated[float, msgspec.Meta(ge=-1.0, le=1.0)]  # [rad] (mechanical stops at 0.61)
+Speed = Annotated[float, msgspec.Meta(ge=-20.0, le=20.0)]  # [m/s]
+Rate = Annotated[float, msgspec.Meta(ge=-20.0, le=20.0)]  # angular rate [rad/s]
+Accel = Annotated[float, msgspec.Meta(ge=-200.0, le=200.0)]  # [m/s^2] or [rad/s^2]
+WheelRate = Annotated[float, msgspec.Meta(ge=-200.0, le=200.0)]  # [rad/s]
+SteerWheel = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]  # steering-wheel angle [rad] (~16 turns)
+Pressure = Annotated[float, msgspec.Meta(ge=-1.0e8, le=1.0e8)]  # [Pa]
+Torque = Annotated[float, msgspec.Meta(ge=-1.0e7, le=1.0e7)]  # [N m]
+Adhesion = Annotated[float, msgspec.Meta(ge=0.0, le=2.0)]
+Stamp = Annotated[int, msgspec.Meta(ge=0)]
+Seq = Annotated[int, msgspec.Meta(ge=0)]
+Tick = Annotated[int, msgspec.Meta(ge=-1)]  # lockstep tick, -1 in real time
+ServiceId = Annotated[str, msgspec.Meta(min_length=1, max_length=64)]
+Text = Annotated[str, msgspec.Meta(max_length=4096)]
+Triple = Annotated[tuple[float, float, float], msgspec.Meta()]
+
+
+def _finite(value: Any, name: str) -> None:
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} is not finite ({value})")
+    elif isinstance(value, tuple | list):
+        for i, v in enumerate(value):
+            _finite(v, f"{name}[{i}]")
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _finite(v, f"{name}[{k!r}]")
+    elif isinstance(value, Message):
+        for f in value.__struct_fields__:
+            _finite(getattr(value, f), f"{name}.{f}")
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", forbid_unknown_fields=False):
+    """Header of every message. Subclasses are tagged ``"<Name>/<version>"``."""
+
+    stamp_ns: Stamp
+    source: ServiceId
+    seq: Seq = 0
+
+    def __post_init__(self) -> None:
+        for f in self.__struct_fields__:
+            _finite(getattr(self, f), f)
+
+    @property
+    def stamp_s(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+# ---------------------------------------------------------------------------------------------- clock
+
+
+class Clock(Message, frozen=True, tag="Clock/1"):
+    """Simulated time (lockstep: published by the simulator after the sensor samples of ``tick``)."""
+
+    tick: Annotated[int, msgspec.Meta(ge=0)]
+    tick_ns: Annotated[int, msgspec.Meta(gt=0)]
+    lockstep: bool = True
+
+
+class Done(Message, frozen=True, tag="Done/1"):
+    """A service's outputs for lockstep ``tick`` have all been published (the barrier of the next stage)."""
+
+    tick: Annotated[int, msgspec.Meta(ge=0)]
+
+
+# -------------------------------------------------------------------------------------------- sensors
+
+
+class Ins(Message, frozen=True, tag="Ins/1"):
+    """Integrated navigation on the front frame: drum CG position, heading, drum-frame velocity."""
+
+    x_m: Pos
+    y_m: Pos
+    yaw_rad: Angle
+    vx_mps: Speed
+    vy_mps: Speed
+
+
+class Imu(Message, frozen=True, tag="Imu/1"):
+    """IMU at the drum CG, drum frame (accelerations 10 Hz low-passed)."""
+
+    ax_mps2: Accel
+    ay_mps2: Accel
+    yaw_rate_radps: Rate
+
+
+class Wheels(Message, frozen=True, tag="Wheels/1"):
+    drum_radps: WheelRate
+    rear_left_radps: WheelRate
+    rear_right_radps: WheelRate
+
+
+class ArticulationAngle(Message, frozen=True, tag="Articulation/1"):
+    delta_rad: Articulation
+
+
+class SteeringSensor(Message, frozen=True, tag="Steering/1"):
+    """Steering-motor encoder and the cylinder lines' load pressure P3 - P4."""
+
+    steer_wheel_rad: SteerWheel
+    load_pressure_pa: Pressure
+
+
+class Truth(Message, frozen=True, tag="Truth/1"):
+    """The simulator's ground truth after a tick (never on the vehicle)."""
+
+    x: tuple[float, ...]  # plant state, ``dynamics.PLANT_X_NAMES`` order
+    mu: Triple  # adhesion under drum, rear left, rear right
+    mj_nm: Torque  # cylinder torque
+    tick: Tick = -1
+
+
+# ------------------------------------------------------------------------------------ state, estimates
+
+
+class State(Message, frozen=True, tag="State/1"):
+    """The measured vehicle state (sensing), at ``stamp_ns``."""
+
+    x_m: Pos
+    y_m: Pos
+    yaw_rad: Angle
+    delta_rad: Articulation
+    vx_mps: Speed
+    vy_mps: Speed
+    yaw_rate_radps: Rate
+    delta_rate_radps: Rate
+    steer_wheel_rad: SteerWheel = 0.0
+    load_pressure_pa: Pressure = 0.0
+    wheel_speed_radps: Triple = (0.0, 0.0, 0.0)
+    tick: Tick = -1
+
+
+class ObserverInput(Message, frozen=True, tag="ObserverInput/1"):
+    """One aligned observer sample at an IMU stamp (sensing), with the measured state at that stamp.
+
+    Optional raw signals are ``None`` where they have not arrived (the core's NaN)."""
+
+    a_fx_mps2: Accel
+    a_fy_mps2: Accel
+    yaw_accel_radps2: Accel
+    delay_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+    yaw_rate_radps: Rate
+    state: State
+    delta_rad: Articulation | None = None
+    delta_stamp_ns: Stamp | None = None
+    ins_vx_mps: Speed | None = None
+    ins_vy_mps: Speed | None = None
+    ins_stamp_ns: Stamp | None = None
+    load_pressure_pa: Pressure | None = None
+    drum_speed_radps: WheelRate | None = None
+    wheel_stamp_ns: Stamp | None = None
+    tick: Tick = -1
+
+
+Flags = tuple[bool, bool, bool]
+
+
+class MuEstimate(Message, frozen=True, tag="Mu/1"):
+    """Adhesion estimate per contact (drum, rear left, rear right) from the ST-UKF."""
+
+    mu: tuple[Adhesion, Adhesion, Adhesion]
+    mu_std: tuple[float, float, float]
+    fading: tuple[float, float, float]
+    gated: Flags
+    observable: Flags
+    reason: tuple[Text, Text, Text]
+    nis: float | None = None
+    updated: bool = False
+    skipped: Text | None = None
+    tick: Tick = -1
+
+
+# --------------------------------------------------------------------------------------------- control
+
+
+class TorqueCommand(Message, frozen=True, tag="Torque/1"):
+    """The lower layer's articulation-torque target M_j* and the measured torque, each tick."""
+
+    target_nm: Torque
+    measured_nm: Torque
+    rate_target_radps: Rate
+    tick: Tick = -1
+
+
+class Plan(Message, frozen=True, tag="Plan/1"):
+    """The upper layer's predicted trajectory (drum CG) and its torque, node spacing ``dt_s``."""
+
+    dt_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)]
+    x_m: tuple[float, ...]
+    y_m: tuple[float, ...]
+    yaw_rad: tuple[float, ...]
+    delta_rad: tuple[float, ...]
+    tick: Tick = -1
+
+
+Mode = Literal["idle", "armed", "running", "paused", "stopped", "done"]
+
+
+class ControlStatus(Message, frozen=True, tag="ControlStatus/1"):
+    """The controller after each upper-layer period: solve result, path errors, mode, degraded reasons."""
+
+    controller: ServiceId
+    mode: Mode
+    solve_status: Text
+    reason: Text = ""
+    iterations: Annotated[int, msgspec.Meta(ge=0)] = 0
+    solve_time_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    lateral_m: float = 0.0
+    heading_rad: float = 0.0
+    progress_m: float = 0.0
+    degraded: tuple[Text, ...] = ()
+    tick: Tick = -1
+
+
+class SteeringCommand(Message, frozen=True, tag="SteeringCmd/1"):
+    """Steering-motor angle target. ``input_stamp_ns``: stamp of the state it was computed from."""
+
+    steer_wheel_rad: SteerWheel
+    input_stamp_ns: Stamp
+    enable: bool = True
+    tick: Tick = -1
+
+
+class SpeedCommand(Message, frozen=True, tag="SpeedCmd/1"):
+    """Drive-motor speed target (forward positive)."""
+
+    speed_mps: Speed
+    input_stamp_ns: Stamp
+    enable: bool = True
+    tick: Tick = -1
+
+
+# ------------------------------------------------------------------------------------------ operation
+
+
+class Health(Message, frozen=True, tag="Health/1"):
+    """A service's health at 1 Hz: input rates and ages, error counters, degraded flags, solve times."""
+
+    service: ServiceId
+    uptime_s: Annotated[float, msgspec.Meta(ge=0.0)]
+    rates_hz: dict[str, float] = {}
+    input_age_s: dict[str, float] = {}  # -1: never received
+    errors: dict[str, int] = {}
+    degraded: tuple[Text, ...] = ()
+    solve_ms_p50: float | None = None
+    solve_ms_max: float | None = None
+    note: Text = ""
+
+
+class PathPoint(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
+    x_m: Pos
+    y_m: Pos
+
+
+class MissionRequest(Message, frozen=True, tag="MissionRequest/1"):
+    """A mission call (queryable payload). ``path`` for load_path, ``reason`` for clear_stop."""
+
+    path: tuple[PathPoint, ...] | None = None
+    path_name: Text = ""
+    reason: Text = ""
+    controller: Text = ""
+
+
+class MissionReply(Message, frozen=True, tag="MissionReply/1"):
+    ok: bool
+    action: Text
+    mode: Mode
+    message: Text = ""
+
+
+class MissionState(Message, frozen=True, tag="MissionState/1"):
+    """The mission's state (on every change and at 1 Hz)."""
+
+    mode: Mode
+    path_name: Text = ""
+    path_length_m: float = 0.0
+    controller: Text = ""
+    latched_stop: Text = ""  # why a stop is latched ("" if none)
+    progress_m: float = 0.0
+
+
+class CanFrame(Message, frozen=True, tag="CanFrame/1"):
+    """One CAN frame carried over zenoh (the project's loopback CAN transport)."""
+
+    arbitration_id: Annotated[int, msgspec.Meta(ge=0, le=0x1FFFFFFF)]
+    data: Annotated[bytes, msgspec.Meta(max_length=64)]
+    is_extended_id: bool = False
+    is_fd: bool = False
+    is_error_frame: bool = False
+    is_remote_frame: bool = False
+    channel: Text = ""
+
+
+ALL_TYPES: tuple[type[Message], ...] = (
+    Clock,
+    Done,
+    Ins,
+    Imu,
+    Wheels,
+    ArticulationAngle,
+    SteeringSensor,
+    Truth,
+    State,
+    ObserverInput,
+    MuEstimate,
+    TorqueCommand,
+    Plan,
+    ControlStatus,
+    SteeringCommand,
+    SpeedCommand,
+    Health,
+    MissionRequest,
+    MissionReply,
+    MissionState,
+    CanFrame,
+)
+AnyMessage = (
+    Clock
+    | Done
+    | Ins
+    | Imu
+    | Wheels
+    | ArticulationAngle
+    | SteeringSensor
+    | Truth
+    | State
+    | ObserverInput
+    | MuEstimate
+    | TorqueCommand
+    | Plan
+    | ControlStatus
+    | SteeringCommand
+    | SpeedCommand
+    | Health
+    | MissionRequest
+    | MissionReply
+    | MissionState
+    | CanFrame
+)
+
+
+def tag_of(t: type[Message]) -> str:
+    """The wire tag of a message type (``"Imu/1"``)."""
+    return str(t.__struct_config__.tag)

@@ -1,0 +1,188 @@
+"""Every zenoh key expression of the stack, declared once, namespaced by vehicle: ``uarr/<vehicle>/...``.
+
+:data:`TOPICS` is the table the README shows (key, message type, rate, publisher, subscribers); a test
+keeps the README's table equal to it. Services build their keys from :class:`Keys`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from uarr.shared import messages as m
+
+VEHICLE_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
+PREFIX = "uarr"
+MISSION_ACTIONS = ("load_path", "arm", "start", "pause", "stop", "clear_stop", "set_controller")
+
+
+@dataclass(frozen=True, slots=True)
+class Topic:
+    key: str  # relative to uarr/<vehicle>/ ; "*" stands for one chunk (a service name)
+    type: type[m.Message]
+    rate: str
+    publisher: str
+    subscribers: str
+    note: str = ""
+    kind: str = "pub"  # "pub" | "queryable"
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("clock", m.Clock, "per tick (lockstep)", "sim", "all services", "simulated time; absent in real time"),
+    Topic(
+        "clock/done/*",
+        m.Done,
+        "per tick (lockstep)",
+        "sensing, estimator, control",
+        "sim, control",
+        "lockstep barrier: the service's outputs for the tick are out",
+    ),
+    Topic("sim/truth", m.Truth, "100 Hz", "sim", "recorder, viewers", "ground truth (simulator only)"),
+    Topic("sensors/ins", m.Ins, "50 Hz", "sim (vehicle: INS driver)", "sensing"),
+    Topic("sensors/imu", m.Imu, "100 Hz", "sim (vehicle: IMU driver)", "sensing"),
+    Topic("sensors/wheels", m.Wheels, "50 Hz", "sim (vehicle: encoders)", "sensing"),
+    Topic("sensors/articulation", m.ArticulationAngle, "100 Hz", "sim (vehicle: joint encoder)", "sensing"),
+    Topic("sensors/steering", m.SteeringSensor, "100 Hz", "sim (vehicle: canbridge)", "sensing"),
+    Topic("state", m.State, "100 Hz", "sensing", "control, viewers, recorder"),
+    Topic(
+        "sensing/observer_input",
+        m.ObserverInput,
+        "100 Hz",
+        "sensing",
+        "estimator",
+        "aligned accelerations a_fx, a_fy, yaw acceleration + state at the IMU stamp",
+    ),
+    Topic("mu", m.MuEstimate, "100 Hz", "estimator", "control, viewers"),
+    Topic("control/torque", m.TorqueCommand, "100 Hz", "control", "viewers, recorder"),
+    Topic("control/plan", m.Plan, "10 Hz", "control", "viewers"),
+    Topic("control/status", m.ControlStatus, "10 Hz", "control", "viewers, launcher"),
+    Topic("cmd/steering", m.SteeringCommand, "100 Hz", "control", "sim / canbridge", "real-time priority, express"),
+    Topic("cmd/speed", m.SpeedCommand, "100 Hz", "control", "sim / canbridge", "real-time priority, express"),
+    Topic("mission/state", m.MissionState, "1 Hz + on change", "control", "viewers, launcher"),
+    Topic(
+        "mission/<action>",
+        m.MissionRequest,
+        "on call",
+        "operator, launcher",
+        "control",
+        "queryables: " + ", ".join(MISSION_ACTIONS) + "; reply MissionReply",
+        kind="queryable",
+    ),
+    Topic("health/*", m.Health, "1 Hz", "every service", "launcher, viewers"),
+    Topic(
+        "can/<channel>",
+        m.CanFrame,
+        "bus traffic",
+        "canbridge, sim motors",
+        "canbridge, sim motors, loggers",
+        "CAN over zenoh (loopback transport)",
+    ),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """The key expressions of one vehicle."""
+
+    vehicle: str = "roller1"
+
+    def __post_init__(self) -> None:
+        if not VEHICLE_RE.match(self.vehicle):
+            raise ValueError(f"vehicle id {self.vehicle!r}: lower-case letters, digits, '-' and '_', 1..32 chars")
+
+    def key(self, rel: str) -> str:
+        return f"{PREFIX}/{self.vehicle}/{rel}"
+
+    @property
+    def all(self) -> str:
+        return self.key("**")
+
+    @property
+    def clock(self) -> str:
+        return self.key("clock")
+
+    def done(self, service: str) -> str:
+        return self.key(f"clock/done/{service}")
+
+    @property
+    def truth(self) -> str:
+        return self.key("sim/truth")
+
+    def sensor(self, name: str) -> str:
+        if name not in ("ins", "imu", "wheels", "articulation", "steering"):
+            raise ValueError(f"unknown sensor {name!r}")
+        return self.key(f"sensors/{name}")
+
+    @property
+    def sensors(self) -> str:
+        return self.key("sensors/*")
+
+    @property
+    def state(self) -> str:
+        return self.key("state")
+
+    @property
+    def observer_input(self) -> str:
+        return self.key("sensing/observer_input")
+
+    @property
+    def mu(self) -> str:
+        return self.key("mu")
+
+    @property
+    def torque(self) -> str:
+        return self.key("control/torque")
+
+    @property
+    def plan(self) -> str:
+        return self.key("control/plan")
+
+    @property
+    def control_status(self) -> str:
+        return self.key("control/status")
+
+    @property
+    def cmd_steering(self) -> str:
+        return self.key("cmd/steering")
+
+    @property
+    def cmd_speed(self) -> str:
+        return self.key("cmd/speed")
+
+    @property
+    def mission_state(self) -> str:
+        return self.key("mission/state")
+
+    def mission(self, action: str) -> str:
+        if action not in MISSION_ACTIONS:
+            raise ValueError(f"unknown mission action {action!r}; expected one of {MISSION_ACTIONS}")
+        return self.key(f"mission/{action}")
+
+    def health(self, service: str) -> str:
+        return self.key(f"health/{service}")
+
+    def can(self, channel: str) -> str:
+        return self.key(f"can/{channel}")
+
+    def relative(self, key: str) -> str:
+        """``uarr/<vehicle>/sensors/imu`` -> ``sensors/imu``."""
+        head = f"{PREFIX}/{self.vehicle}/"
+        return key[len(head) :] if key.startswith(head) else key
+
+
+SENSOR_TYPES: dict[str, type[m.Message]] = {
+    "ins": m.Ins,
+    "imu": m.Imu,
+    "wheels": m.Wheels,
+    "articulation": m.ArticulationAngle,
+    "steering": m.SteeringSensor,
+}
+
+
+def readme_table() -> str:
+    """The README's topic table (Markdown), generated from :data:`TOPICS`."""
+    rows = ["| key (`uarr/<vehicle>/…`) | type | rate | publisher | subscribers |", "|---|---|---|---|---|"]
+    for t in TOPICS:
+        note = f" — {t.note}" if t.note else ""
+        rows.append(f"| `{t.key}` | `{m.tag_of(t.type)}`{note} | {t.rate} | {t.publisher} | {t.subscribers} |")
+    return "\n".join(rows)
