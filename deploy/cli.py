@@ -140,7 +140,57 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("build", help="compile and cache the NMPC's rollouts (ahead of deployment)")
     s.add_argument("--params", help="vehicle parameter file")
     s.set_defaults(func=_cmd_build)
+
+    from uarr.shared.bus import DEFAULT_ENDPOINT
+
+    s = sub.add_parser("up", help="start the whole stack (default: on the simulator, real time) and supervise it")
+    s.add_argument("--profile", default="sim", help="topology profile in deploy/topology.toml: sim | vehicle")
+    s.add_argument("--scenario", help="run this scenario and end when it ends (exit 0 if completed)")
+    mode = s.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="simulated clock, as fast as the services allow")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="monotonic clock, 1x (default)")
+    s.add_argument("--controller", default="hcc", choices=["hcc", "hcc_mu", "lqr", "pid"])
+    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the stack's zenoh endpoint (clients join here)")
+    s.add_argument("--vehicle", default="roller1", help="vehicle id (key prefix uarr/<vehicle>/)")
+    s.add_argument("--params", help="vehicle parameter file")
+    s.set_defaults(func=_cmd_up)
+
+    s = sub.add_parser("service", help="run one service process (what the launcher starts)")
+    s.add_argument("name", choices=sorted(SERVICES))
+    s.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--config, --set, --connect)")
+    s.set_defaults(func=_cmd_service)
     return p
+
+
+SERVICES = {
+    "sim": "uarr.services.sim.service",
+    "sensing": "uarr.services.sensing.service",
+    "estimator": "uarr.services.estimator.service",
+    "control": "uarr.services.control.service",
+}
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    from uarr.deploy.launcher import UpOptions, run_up
+
+    opt = UpOptions(
+        profile=args.profile,
+        scenario=args.scenario,
+        lockstep=args.lockstep,
+        controller=args.controller,
+        endpoint=args.endpoint,
+        vehicle=args.vehicle,
+        params=args.params or "",
+    )
+    return run_up(opt)
+
+
+def _cmd_service(args: argparse.Namespace) -> int:
+    import importlib
+
+    mod = importlib.import_module(SERVICES[args.name])
+    rc: int = mod.main(args.rest)
+    return rc
 
 
 def main(argv: Sequence[str] | None = None) -> int:

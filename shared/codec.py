@@ -102,20 +102,47 @@ def to_ns(t_s: float) -> int:
 
 def reading_to_message(r: Reading, *, source: str, seq: int) -> Message:
     """A sensor reading of the simulator (or a driver) as its message."""
-    h = {"stamp_ns": to_ns(r.stamp_s), "source": source, "seq": seq}
+    ns = to_ns(r.stamp_s)
     match r:
         case InsReading():
-            return Ins(**h, x_m=r.x_m, y_m=r.y_m, yaw_rad=r.yaw_rad, vx_mps=r.vx_mps, vy_mps=r.vy_mps)
+            return Ins(
+                stamp_ns=ns,
+                source=source,
+                seq=seq,
+                x_m=r.x_m,
+                y_m=r.y_m,
+                yaw_rad=r.yaw_rad,
+                vx_mps=r.vx_mps,
+                vy_mps=r.vy_mps,
+            )
         case ImuReading():
-            return Imu(**h, ax_mps2=r.ax_mps2, ay_mps2=r.ay_mps2, yaw_rate_radps=r.yaw_rate_radps)
+            return Imu(
+                stamp_ns=ns,
+                source=source,
+                seq=seq,
+                ax_mps2=r.ax_mps2,
+                ay_mps2=r.ay_mps2,
+                yaw_rate_radps=r.yaw_rate_radps,
+            )
         case WheelReading():
             return Wheels(
-                **h, drum_radps=r.drum_radps, rear_left_radps=r.rear_left_radps, rear_right_radps=r.rear_right_radps
+                stamp_ns=ns,
+                source=source,
+                seq=seq,
+                drum_radps=r.drum_radps,
+                rear_left_radps=r.rear_left_radps,
+                rear_right_radps=r.rear_right_radps,
             )
         case ArticulationReading():
-            return ArticulationAngle(**h, delta_rad=r.delta_rad)
+            return ArticulationAngle(stamp_ns=ns, source=source, seq=seq, delta_rad=r.delta_rad)
         case SteeringReading():
-            return SteeringSensor(**h, steer_wheel_rad=r.steer_wheel_rad, load_pressure_pa=r.load_pressure_pa)
+            return SteeringSensor(
+                stamp_ns=ns,
+                source=source,
+                seq=seq,
+                steer_wheel_rad=r.steer_wheel_rad,
+                load_pressure_pa=r.load_pressure_pa,
+            )
     raise TypeError(f"not a sensor reading: {type(r).__name__}")
 
 

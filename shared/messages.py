@@ -83,9 +83,14 @@ class Clock(Message, frozen=True, tag="Clock/1"):
 
 
 class Done(Message, frozen=True, tag="Done/1"):
-    """A service's outputs for lockstep ``tick`` have all been published (the barrier of the next stage)."""
+    """A service's outputs for lockstep ``tick`` have all been published (the barrier of the next stage).
+
+    ``last_seq``: per output key (relative, e.g. ``"state"``), the ``seq`` of the last message published on
+    it so far (-1: none yet) — a consumer waits until it has received that one: zenoh keeps the order of
+    one publisher's samples, not across keys."""
 
     tick: Annotated[int, msgspec.Meta(ge=0)]
+    last_seq: dict[str, int] = {}
 
 
 # -------------------------------------------------------------------------------------------- sensors
@@ -273,8 +278,11 @@ class Health(Message, frozen=True, tag="Health/1"):
 
 
 class PathPoint(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
+    """A path vertex ``[x_m, y_m, direction]`` (direction of the edge leaving it: 1 forward, -1 reverse)."""
+
     x_m: Pos
     y_m: Pos
+    direction: Literal[1, -1] = 1
 
 
 class MissionRequest(Message, frozen=True, tag="MissionRequest/1"):

@@ -70,12 +70,13 @@ TOPICS: tuple[Topic, ...] = (
     ),
     Topic("health/*", m.Health, "1 Hz", "every service", "launcher, viewers"),
     Topic(
-        "can/<channel>",
-        m.CanFrame,
-        "bus traffic",
-        "canbridge, sim motors",
-        "canbridge, sim motors, loggers",
-        "CAN over zenoh (loopback transport)",
+        "alive/*",
+        m.Health,
+        "liveliness token",
+        "every service",
+        "launcher, sim (lockstep start)",
+        "presence only (no payload): declared once the service's subscriptions are up",
+        kind="liveliness",
     ),
 )
 
@@ -157,6 +158,9 @@ class Keys:
         if action not in MISSION_ACTIONS:
             raise ValueError(f"unknown mission action {action!r}; expected one of {MISSION_ACTIONS}")
         return self.key(f"mission/{action}")
+
+    def alive(self, service: str) -> str:
+        return self.key(f"alive/{service}")
 
     def health(self, service: str) -> str:
         return self.key(f"health/{service}")

@@ -1,0 +1,201 @@
+"""``uarr up``: start the stack of a topology profile as separate processes and supervise them.
+
+The launcher holds the embedded zenoh peer that the services (and outside clients, in client mode) join on
+one documented loopback endpoint (default ``tcp/127.0.0.1:7447``; multicast scouting off), starts each
+service's entry point (``python -m MODULE``) with its config, and does nothing else:
+
+- ``--scenario NAME``: the control service runs the scenario's path from the start and the run ends when
+  the simulator ends it: exit 0 if the scenario was completed, non-zero otherwise;
+- a service that dies ends the run (exit 1, naming it) or is restarted, by the topology's policy;
+- SIGINT / SIGTERM: every service gets SIGTERM, then SIGKILL after ``grace_s``; children also die with the
+  launcher (``PR_SET_PDEATHSIG``), so no orphans are left.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from uarr.shared.bus import DEFAULT_ENDPOINT, Bus, BusConfig, open_session
+from uarr.shared.messages import Health
+from uarr.shared.topics import Keys
+
+log = logging.getLogger("uarr.up")
+
+TOPOLOGY = Path(__file__).with_name("topology.toml")
+SIM_EXIT = {0: "scenario completed", 1: "simulation error", 2: "lockstep stalled", 3: "time limit reached"}
+
+
+@dataclass(frozen=True)
+class UpOptions:
+    profile: str = "sim"
+    scenario: str | None = None
+    lockstep: bool = False
+    controller: str = "hcc"
+    endpoint: str = DEFAULT_ENDPOINT
+    vehicle: str = "roller1"
+    params: str = ""
+    topology: Path = TOPOLOGY
+    grace_s: float = 1.5
+    extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    restart: str
+    max_restarts: int
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+
+
+def _die_with_parent() -> None:  # runs in the child before exec (Linux): SIGKILL when the launcher dies
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str]:
+    """The ``--set`` overrides the launcher gives service ``name`` for these options."""
+    sets: list[str] = []
+    sc = opt.scenario
+    if opt.lockstep:
+        sets.append("lockstep=true")
+    if name == "sim":
+        sets.append(f'scenario="{sc or "step_dry"}"')
+        if opt.lockstep:
+            parts = [s for s in services if s in ("sensing", "estimator", "control")]
+            sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
+            sets.append('barrier=["control"]')
+        if sc is None:
+            sets.append("end_on_completion=false")
+    if name in ("estimator", "control") and sc is not None:
+        sets.append(f'scenario="{sc}"')
+    if name in ("sim", "estimator", "control") and opt.params:
+        sets.append(f'params="{opt.params}"')
+    if name == "control":
+        sets.append(f'controller="{opt.controller}"')
+        if sc is not None:
+            sets.append("autostart=true")
+        if opt.lockstep:
+            ups = ["sensing", "estimator"] if opt.controller == "hcc_mu" else ["sensing"]
+            sets.append("wait_for=[" + ",".join(f'"{u}"' for u in ups) + "]")
+    sets.extend(opt.extra.get(name, ()))
+    return sets
+
+
+def plan(opt: UpOptions) -> list[Child]:
+    topo = tomllib.loads(opt.topology.read_text())
+    prof = topo.get("profiles", {}).get(opt.profile)
+    if prof is None:
+        raise ValueError(f"{opt.topology}: no profile {opt.profile!r} (have {sorted(topo.get('profiles', {}))})")
+    services: list[str] = list(prof["services"])
+    if opt.lockstep and "sim" not in services:
+        raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
+    if opt.scenario is not None and "sim" not in services:
+        raise ValueError(f"--scenario needs the simulator; profile {opt.profile!r} has none")
+    children = []
+    for name in services:
+        spec = topo["services"][name]
+        argv = [sys.executable, "-m", spec["module"], "--connect", opt.endpoint, "--vehicle", opt.vehicle]
+        for s in service_sets(name, opt, services):
+            argv += ["--set", s]
+        children.append(Child(name, argv, spec.get("restart", "never"), int(spec.get("max_restarts", 3))))
+    return children
+
+
+async def up(opt: UpOptions) -> int:
+    children = plan(opt)
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    hub_cfg = BusConfig(mode="peer", connect=(), listen=(opt.endpoint,), vehicle=opt.vehicle)
+    session = open_session(hub_cfg)
+    bus = Bus(session, service="launcher", loop=loop)
+    keys = Keys(opt.vehicle)
+    health: dict[str, Health] = {}
+    bus.subscribe(keys.health("*"), Health, lambda h, _k, _r: health.__setitem__(h.service, h), name="health")
+    log.info("zenoh endpoint %s (peer; outside clients join in client mode), vehicle %s", opt.endpoint, opt.vehicle)
+
+    def start(c: Child) -> None:
+        c.proc = subprocess.Popen(c.argv, preexec_fn=_die_with_parent)
+        log.info("started %s (pid %d)", c.name, c.proc.pid)
+
+    for c in children:
+        start(c)
+    rc: int | None = None
+    t0 = time.monotonic()
+    try:
+        while rc is None:
+            if stop.is_set():
+                log.info("stop requested: stopping the stack")
+                rc = 130
+                break
+            for c in children:
+                assert c.proc is not None
+                code = c.proc.poll()
+                if code is None:
+                    continue
+                if c.name == "sim" and opt.scenario is not None:
+                    log.info(
+                        "simulator ended: %s (exit %d) after %.1f s",
+                        SIM_EXIT.get(code, "?"),
+                        code,
+                        time.monotonic() - t0,
+                    )
+                    rc = code
+                    break
+                if c.restart == "on-failure" and code != 0 and c.restarts < c.max_restarts:
+                    c.restarts += 1
+                    log.warning("%s died (exit %d): restart %d/%d", c.name, code, c.restarts, c.max_restarts)
+                    start(c)
+                    continue
+                log.error("%s died (exit %d): stopping the stack", c.name, code)
+                rc = 1 if code == 0 else code
+                break
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), timeout=0.1)
+    finally:
+        await _stop_all(children, grace_s=opt.grace_s)
+        for name, h in sorted(health.items()):
+            errs = {k: v for k, v in h.errors.items() if v}
+            log.info("health %s: %s%s%s", name, h.note or "ok", f" errors {errs}" if errs else "",
+                     f" degraded {list(h.degraded)}" if h.degraded else "")  # fmt: skip
+        bus.close()
+    return rc
+
+
+async def _stop_all(children: Sequence[Child], *, grace_s: float) -> None:
+    live = [c.proc for c in children if c.proc is not None and c.proc.poll() is None]
+    for p in live:
+        p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    while any(p.poll() is None for p in live) and time.monotonic() < deadline:
+        await asyncio.sleep(0.02)
+    for p in live:
+        if p.poll() is None:
+            log.warning("pid %d did not stop in %.1f s: killed", p.pid, grace_s)
+            p.kill()
+    for p in live:
+        p.wait()
+
+
+def run_up(opt: UpOptions) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s launcher %(levelname)s %(message)s")
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    return asyncio.run(up(opt))

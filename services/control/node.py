@@ -1,0 +1,325 @@
+"""The control service's logic without I/O: mission state machine, input freshness, the cascade.
+
+Messages in (``State``, ``MuEstimate``, mission requests), messages out (commands, torque, plan, status,
+mission state/replies). The shell (:mod:`uarr.services.control.service`) only moves them on zenoh.
+
+Modes: ``idle`` (no path or not armed) -> ``armed`` -> ``running`` <-> ``paused``; ``stop`` from anywhere
+latches ``stopped`` until ``clear_stop`` with a reason (-> ``idle``); ``done`` at the end of the path.
+Outside ``running`` the commands are speed 0 with the steering held where it is.
+
+Freshness: no command at all while the newest state is older than ``stale_after_s`` (100 ms: ten
+sensing periods; the CAN gate then stops the roller after its own 150 ms) — reported as degraded; the
+cascade is reset and commanding resumes with the first fresh state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uarr.services.control.hcc import Cascade
+from uarr.services.control.types import UpperOutput
+from uarr.services.sim.core import plant_params
+from uarr.shared import messages as m
+from uarr.shared.codec import message_to_state
+from uarr.shared.model.params import VehicleParams
+from uarr.shared.paths import Path, polyline
+from uarr.shared.scenarios import Scenario
+from uarr.shared.state import VehicleState
+
+NOMINAL_MU = 0.8
+CONTROLLERS = ("hcc", "hcc_mu", "lqr", "pid")
+
+
+@dataclass(frozen=True, slots=True)
+class NodeConfig:
+    controller: str = "hcc"
+    stale_after_s: float = 0.1
+    mu_stale_after_s: float = 0.5  # older mu estimates: back to the nominal mu (reported)
+    speed_mps: float | None = None  # None: the scenario's
+
+
+@dataclass
+class Outputs:
+    messages: list[m.Message] = field(default_factory=list)
+    commanded: bool = False
+
+
+class ControlNode:
+    """One vehicle's controller: feed it messages, call :meth:`tick` every control period."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        params: VehicleParams,
+        *,
+        config: NodeConfig = NodeConfig(),
+        path: Path | None = None,
+        path_name: str = "",
+        autostart: bool = False,
+        source: str = "control",
+    ) -> None:
+        from uarr.services.experiment.runner import make_lower, make_upper  # the runner's factories: one place
+
+        self._make_upper = make_upper
+        self._make_lower = make_lower
+        if config.controller not in CONTROLLERS:
+            raise ValueError(f"unknown controller {config.controller!r}; expected one of {CONTROLLERS}")
+        self.scenario = scenario
+        self.params = params
+        self.config = config
+        self.source = source
+        self.tick_s = scenario.tick_s
+        self.speed_mps = config.speed_mps if config.speed_mps is not None else scenario.speed_mps
+        self.controller = config.controller
+        self.path = path
+        self.path_name = path_name
+        self.mode: m.Mode = "idle"
+        self.latched = ""
+        self.state: m.State | None = None
+        self.mu: m.MuEstimate | None = None
+        self.degraded: dict[str, str] = {}
+        self.progress_m = 0.0
+        self._cascade: Cascade | None = None
+        self._started = False
+        self._hold_steer: float | None = None
+        self._seq: dict[str, int] = {}
+        self.last_upper: UpperOutput | None = None
+        if path is not None:
+            self._build()
+            if autostart:
+                self.mode = "running"
+
+    # --------------------------------------------------------------------------------------- inputs
+    def on_state(self, msg: m.State) -> None:
+        if self.state is not None and msg.stamp_ns <= self.state.stamp_ns:
+            return  # not newer: the latest value wins
+        self.state = msg
+
+    def on_mu(self, msg: m.MuEstimate) -> None:
+        if self.mu is None or msg.stamp_ns > self.mu.stamp_ns:
+            self.mu = msg
+
+    # -------------------------------------------------------------------------------------- mission
+    def mission(self, action: str, req: m.MissionRequest, *, now_ns: int) -> m.MissionReply:
+        ok, msg = self._mission(action, req)
+        return m.MissionReply(
+            stamp_ns=now_ns, source=self.source, seq=self._next("reply"), ok=ok, action=action, mode=self.mode,
+            message=msg,
+        )  # fmt: skip
+
+    def _mission(self, action: str, req: m.MissionRequest) -> tuple[bool, str]:
+        if action == "stop":
+            self.mode = "stopped"
+            self.latched = req.reason or "stop requested"
+            return True, f"stopped (latched: {self.latched})"
+        if self.mode == "stopped" and action != "clear_stop":
+            return False, f"a stop is latched ({self.latched}): clear_stop with a reason first"
+        match action:
+            case "clear_stop":
+                if self.mode != "stopped":
+                    return False, "no stop is latched"
+                if not req.reason.strip():
+                    return False, "clear_stop needs a reason"
+                self.mode, self.latched = "idle", ""
+                return True, f"stop cleared: {req.reason.strip()}"
+            case "load_path":
+                if self.mode in ("running", "paused"):
+                    return False, f"cannot load a path while {self.mode}: stop or finish first"
+                if not req.path or len(req.path) < 2:
+                    return False, "load_path needs at least 2 points"
+                try:
+                    pts = np.array([[p.x_m, p.y_m] for p in req.path])
+                    dirs = np.array([p.direction for p in req.path])
+                    self.path = polyline(pts, directions=dirs)
+                except ValueError as err:
+                    return False, f"bad path: {err}"
+                self.path_name = req.path_name or f"{len(req.path)} points"
+                self._build()
+                self.mode = "idle"
+                return True, f"path {self.path_name!r} loaded ({self.path.length_m:.1f} m)"
+            case "arm":
+                if self.path is None:
+                    return False, "no path loaded"
+                if self.mode not in ("idle", "done"):
+                    return False, f"cannot arm while {self.mode}"
+                self.mode = "armed"
+                return True, "armed"
+            case "start":
+                if self.mode not in ("armed", "paused"):
+                    return False, f"cannot start while {self.mode} (arm first)"
+                self.mode = "running"
+                return True, "running"
+            case "pause":
+                if self.mode != "running":
+                    return False, f"cannot pause while {self.mode}"
+                self.mode = "paused"
+                return True, "paused"
+            case "set_controller":
+                if req.controller not in CONTROLLERS:
+                    return False, f"unknown controller {req.controller!r}; expected one of {CONTROLLERS}"
+                if self.mode == "running":
+                    return False, "pause before switching the controller"
+                self.controller = req.controller
+                self._build()
+                return True, f"controller {self.controller}"
+        return False, f"unknown action {action!r}"
+
+    def _build(self) -> None:
+        if self.path is None:
+            return
+        # as the runner: the upper layer on the vehicle's parameters, the lower on the site's (soil overrides)
+        up = self._make_upper(self.controller, self.scenario, self.params)
+        low = self._make_lower(self.scenario, plant_params(self.scenario, self.params), tick_s=self.tick_s)
+        self._cascade = Cascade(up, low, self.path, self.tick_s)
+        self._started = False
+
+    # ------------------------------------------------------------------------------------------ tick
+    def tick(self, now_ns: int, *, tick: int = -1) -> Outputs:
+        """One control period at ``now_ns``: commands (if the state is fresh) and the other outputs."""
+        out = Outputs()
+        st = self.state
+        if st is None:
+            self.degraded["state"] = "no state yet"
+            return out
+        age_s = (now_ns - st.stamp_ns) * 1e-9
+        if age_s > self.config.stale_after_s:
+            self.degraded["state"] = f"state {age_s * 1e3:.0f} ms old (> {self.config.stale_after_s * 1e3:.0f} ms)"
+            self._started = False  # the cascade restarts from the next fresh state
+            return out
+        self.degraded.pop("state", None)
+        vs = message_to_state(st)
+        mu = self._mu(now_ns)
+        if self.mode != "running" or self._cascade is None:
+            if self._hold_steer is None:
+                self._hold_steer = vs.steer_wheel_rad
+            self._command(
+                out, steer_rad=self._hold_steer, speed_mps=0.0, input_ns=st.stamp_ns, tick=tick, now_ns=now_ns
+            )
+            self._started = False
+            return out
+        cascade = self._cascade
+        if not self._started:
+            cascade.reset(vs)
+            self._started = True
+        res = cascade.step(vs, mu=mu, speed_mps=self.speed_mps)
+        self._hold_steer = res.steer_wheel_cmd_rad
+        if res.errors is not None:
+            self.progress_m = res.errors.progress_m
+            if self.path is not None and self.progress_m >= self.path.length_m - 0.05:  # the end of the path
+                self.mode = "done"
+        self._command(
+            out, steer_rad=res.steer_wheel_cmd_rad, speed_mps=res.speed_cmd_mps, input_ns=st.stamp_ns, tick=tick,
+            now_ns=now_ns,
+        )  # fmt: skip
+        tgt = cascade.last_lower_target
+        if tgt is not None:
+            out.messages.append(
+                m.TorqueCommand(
+                    stamp_ns=now_ns,
+                    source=self.source,
+                    seq=self._next("torque"),
+                    target_nm=tgt.torque_nm,
+                    measured_nm=_measured_torque(vs, self.params),
+                    rate_target_radps=tgt.delta_rate_radps,
+                    tick=tick,
+                )
+            )
+        if res.upper is not None:
+            self.last_upper = res.upper
+            out.messages.extend(self._upper_messages(res.upper, vs, now_ns=now_ns, tick=tick))
+        return out
+
+    def _mu(self, now_ns: int) -> np.ndarray:
+        if self.controller != "hcc_mu":
+            return np.full(3, NOMINAL_MU)
+        est = self.mu
+        if est is None or (now_ns - est.stamp_ns) * 1e-9 > self.config.mu_stale_after_s:
+            self.degraded["mu"] = "no fresh adhesion estimate: nominal mu"
+            return np.full(3, NOMINAL_MU)
+        self.degraded.pop("mu", None)
+        return np.array(est.mu)
+
+    def _command(
+        self, out: Outputs, *, steer_rad: float, speed_mps: float, input_ns: int, tick: int, now_ns: int
+    ) -> None:
+        out.messages.append(
+            m.SteeringCommand(
+                stamp_ns=now_ns,
+                source=self.source,
+                seq=self._next("steer"),
+                steer_wheel_rad=steer_rad,
+                input_stamp_ns=input_ns,
+                tick=tick,
+            )
+        )
+        out.messages.append(
+            m.SpeedCommand(
+                stamp_ns=now_ns,
+                source=self.source,
+                seq=self._next("speed"),
+                speed_mps=speed_mps,
+                input_stamp_ns=input_ns,
+                tick=tick,
+            )
+        )
+        out.commanded = True
+
+    def _upper_messages(self, up: UpperOutput, vs: VehicleState, *, now_ns: int, tick: int) -> list[m.Message]:
+        msgs: list[m.Message] = []
+        e = up.errors
+        msgs.append(
+            m.ControlStatus(
+                stamp_ns=now_ns,
+                source=self.source,
+                seq=self._next("status"),
+                controller=self.controller,
+                mode=self.mode,
+                solve_status=str(up.status),
+                reason=up.reason[:4096],
+                iterations=up.iterations,
+                solve_time_s=up.solve_time_s,
+                lateral_m=e.lateral_m if e else 0.0,
+                heading_rad=e.heading_rad if e else 0.0,
+                progress_m=e.progress_m if e else 0.0,
+                degraded=tuple(f"{k}: {v}" for k, v in sorted(self.degraded.items())),
+                tick=tick,
+            )
+        )
+        if up.plan is not None and up.plan_dt_s > 0 and np.all(np.isfinite(up.plan)):
+            p = up.plan
+            msgs.append(
+                m.Plan(
+                    stamp_ns=now_ns,
+                    source=self.source,
+                    seq=self._next("plan"),
+                    dt_s=up.plan_dt_s,
+                    x_m=tuple(map(float, p[:, 0])),
+                    y_m=tuple(map(float, p[:, 1])),
+                    yaw_rad=tuple(map(float, p[:, 2])),
+                    delta_rad=tuple(map(float, p[:, 3])),
+                    tick=tick,
+                )
+            )
+        return msgs
+
+    def mission_state(self, now_ns: int) -> m.MissionState:
+        return m.MissionState(
+            stamp_ns=now_ns, source=self.source, seq=self._next("mission"), mode=self.mode,  # type: ignore[arg-type]
+            path_name=self.path_name, path_length_m=self.path.length_m if self.path is not None else 0.0,
+            controller=self.controller, latched_stop=self.latched, progress_m=self.progress_m,
+        )  # fmt: skip
+
+    def _next(self, name: str) -> int:
+        n = self._seq.get(name, 0)
+        self._seq[name] = n + 1
+        return n
+
+
+def _measured_torque(vs: VehicleState, params: VehicleParams) -> float:
+    from uarr.services.control.hcc import measured_torque_nm
+
+    v = measured_torque_nm(vs, params)
+    return v if math.isfinite(v) else 0.0

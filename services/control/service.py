@@ -1,0 +1,170 @@
+"""Control service: the cascade (NMPC + SOSMC, or the LQR / PID baselines) of :mod:`uarr.services.control.node`
+on zenoh, with the mission queryables.
+
+- inputs: ``state`` and ``mu`` (latest value), mission calls on ``mission/<action>`` (queryables: every
+  call answered with a ``MissionReply`` and logged);
+- outputs: ``cmd/steering``, ``cmd/speed`` (real-time priority, express), ``control/torque``,
+  ``control/plan``, ``control/status``, ``mission/state`` (on change and at 1 Hz).
+- Real time: one control period per ``tick_s`` of the monotonic clock. Lockstep: tick k runs once the
+  upstream services (``wait_for``) are done with it, then ``clock/done/control`` (real-time priority, after
+  the commands on the same channel).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Sequence
+
+import msgspec
+
+from uarr.services.control.node import ControlNode, NodeConfig
+from uarr.shared import messages as m
+from uarr.shared.bus import TypedPublisher
+from uarr.shared.codec import DecodeError, Decoder, encode
+from uarr.shared.model.params import default_params, load_params
+from uarr.shared.runtime import Context, serve
+from uarr.shared.scenarios import build_path, load_scenario
+from uarr.shared.service_cli import load_config, parse_service_args
+from uarr.shared.topics import MISSION_ACTIONS
+
+log = logging.getLogger("uarr.control")
+
+
+class ControlConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    scenario: str = "step_dry"  # actuator, tyre, speed, and the path unless one is loaded by a mission call
+    params: str = ""
+    controller: str = "hcc"  # hcc | hcc_mu | lqr | pid
+    lockstep: bool = False
+    wait_for: tuple[str, ...] = ("sensing",)  # lockstep upstreams (add "estimator" for hcc_mu)
+    autostart: bool = False  # run the scenario's path from the start (launcher --scenario)
+    stale_after_s: float = 0.1
+
+
+async def run(cfg: ControlConfig, ctx: Context) -> int:
+    scenario = load_scenario(cfg.scenario)
+    params = load_params(cfg.params) if cfg.params else default_params()
+    path = build_path(scenario) if cfg.autostart else None
+    node = ControlNode(
+        scenario,
+        params,
+        config=NodeConfig(controller=cfg.controller, stale_after_s=cfg.stale_after_s),
+        path=path,
+        path_name=scenario.name if path is not None else "",
+        autostart=cfg.autostart,
+        source=ctx.name,
+    )
+    keys, bus = ctx.keys, ctx.bus
+    pubs: dict[type[m.Message], TypedPublisher] = {  # type: ignore[type-arg]
+        m.SteeringCommand: bus.publisher(keys.cmd_steering, m.SteeringCommand, realtime=True),
+        m.SpeedCommand: bus.publisher(keys.cmd_speed, m.SpeedCommand, realtime=True),
+        m.TorqueCommand: bus.publisher(keys.torque, m.TorqueCommand),
+        m.Plan: bus.publisher(keys.plan, m.Plan),
+        m.ControlStatus: bus.publisher(keys.control_status, m.ControlStatus),
+        m.MissionState: bus.publisher(keys.mission_state, m.MissionState),
+    }
+
+    def publish(msgs: Sequence[m.Message]) -> None:
+        for msg in msgs:
+            pubs[type(msg)].put(msg)
+
+    last_mode = [""]
+
+    def publish_mission_state(now_ns: int, *, force: bool = False) -> None:
+        if force or node.mode != last_mode[0]:
+            last_mode[0] = node.mode
+            publish([node.mission_state(now_ns)])
+
+    def on_state(msg: m.State, _k: str, _r: int) -> None:
+        ctx.seen("state")
+        node.on_state(msg)
+        ctx.sample("state", msg.seq)
+
+    def on_mu(msg: m.MuEstimate, _k: str, _r: int) -> None:
+        ctx.seen("mu")
+        node.on_mu(msg)
+        ctx.sample("mu", msg.seq)
+
+    bus.subscribe(keys.state, m.State, on_state, name="state")
+    bus.subscribe(keys.mu, m.MuEstimate, on_mu, name="mu")
+
+    request_decoder = Decoder(m.MissionRequest)
+
+    def mission_handler(action: str):  # type: ignore[no-untyped-def]
+        def handle(payload: bytes) -> bytes:
+            now = ctx.clock.now_ns()
+            try:
+                req = request_decoder.decode(payload) if payload else m.MissionRequest(stamp_ns=now, source="anon")
+            except DecodeError as err:
+                ctx.count(f"mission/{action}:{err.kind}", str(err))
+                reply = m.MissionReply(
+                    stamp_ns=now,
+                    source=ctx.name,
+                    ok=False,
+                    action=action,
+                    mode=node.mode,
+                    message=f"bad request: {err}",
+                )  # type: ignore[arg-type]
+                log.warning("mission %s from ?: rejected: %s", action, err)
+                return encode(reply)
+            reply = node.mission(action, req, now_ns=now)
+            log.info("mission %s from %s: %s (%s) -> mode %s", action, req.source, "ok" if reply.ok else "refused",
+                     reply.message, reply.mode)  # fmt: skip
+            publish_mission_state(now)
+            return encode(reply)
+
+        return handle
+
+    for action in MISSION_ACTIONS:
+        bus.queryable(keys.mission(action), mission_handler(action))
+
+    def run_tick(now_ns: int, tick: int) -> None:
+        t0 = time.perf_counter()
+        out = node.tick(now_ns, tick=tick)
+        publish(out.messages)
+        if node.last_upper is not None and any(isinstance(x, m.ControlStatus) for x in out.messages):
+            ctx.solve_ms.append(node.last_upper.solve_time_s * 1e3)
+        ctx.degraded.clear()
+        ctx.degraded.update(node.degraded)
+        publish_mission_state(now_ns)
+        ctx.note = f"mode {node.mode}, controller {node.controller}, tick {(time.perf_counter() - t0) * 1e3:.2f} ms"
+
+    def lockstep_tick(d: m.Done) -> dict[str, int]:
+        run_tick(d.stamp_ns, d.tick)
+        return {"cmd/steering": pubs[m.SteeringCommand].seq - 1, "cmd/speed": pubs[m.SpeedCommand].seq - 1}
+
+    if ctx.lockstep:
+        ctx.stage(list(cfg.wait_for), ["state", "mu"], lockstep_tick, realtime=True)
+    ctx.ready()
+    publish_mission_state(ctx.clock.now_ns(), force=True)
+    loop = asyncio.get_running_loop()
+    next_wall = loop.time()
+    last_state_pub = loop.time()
+    while not ctx.stop.is_set():
+        if ctx.lockstep:
+            await asyncio.sleep(1.0)
+            publish_mission_state(ctx.clock.now_ns(), force=True)
+            continue
+        next_wall += scenario.tick_s
+        delay = next_wall - loop.time()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        elif delay < -0.1:
+            ctx.count("overrun", f"{-delay * 1e3:.0f} ms behind")
+            next_wall = loop.time()
+        run_tick(ctx.clock.now_ns(), -1)
+        if loop.time() - last_state_pub >= 1.0:
+            last_state_pub = loop.time()
+            publish_mission_state(ctx.clock.now_ns(), force=True)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_service_args("control", argv)
+    cfg = load_config(args.config, ControlConfig, args.set)
+    return serve("control", lambda ctx: run(cfg, ctx), bus=args.bus, lockstep=cfg.lockstep)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,106 @@
+"""The control service's logic without I/O: input freshness and the mission state machine."""
+
+from __future__ import annotations
+
+import pytest
+
+from uarr.services.control.node import ControlNode, NodeConfig
+from uarr.shared import messages as m
+from uarr.shared.model.params import default_params
+from uarr.shared.scenarios import build_path, load_scenario
+
+MS = 1_000_000
+
+
+def state(t_ns: int, *, y_m: float = 2.0) -> m.State:
+    return m.State(
+        stamp_ns=t_ns, source="sensing", x_m=1.0, y_m=y_m, yaw_rad=0.0, delta_rad=0.0, vx_mps=1.0, vy_mps=0.0,
+        yaw_rate_radps=0.0, delta_rate_radps=0.0,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def scenario():  # type: ignore[no-untyped-def]
+    return load_scenario("step_dry")
+
+
+def running(scenario, controller: str = "pid") -> ControlNode:  # type: ignore[no-untyped-def]
+    return ControlNode(
+        scenario, default_params(), config=NodeConfig(controller=controller), path=build_path(scenario), autostart=True
+    )
+
+
+def commands(out) -> list[m.Message]:  # type: ignore[no-untyped-def]
+    return [x for x in out.messages if isinstance(x, m.SteeringCommand | m.SpeedCommand)]
+
+
+def test_stale_state_stops_commanding_and_fresh_state_resumes(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)
+    t = 10_000 * MS
+    for k in range(20):  # fresh: commands every tick
+        node.on_state(state(t + k * 10 * MS))
+        assert commands(node.tick(t + k * 10 * MS))
+    last = t + 19 * 10 * MS
+    assert "state" not in node.degraded
+    out = node.tick(last + 100 * MS)  # exactly at the limit: still fresh
+    assert commands(out)
+    for dt_ms in (101, 150, 500, 5000):  # older than 100 ms: silence, degraded
+        out = node.tick(last + dt_ms * MS)
+        assert not out.commanded and not commands(out)
+        assert "state" in node.degraded and "ms old" in node.degraded["state"]
+    # a stale sample arriving late does not revive it
+    node.on_state(state(last - 50 * MS))
+    assert not node.tick(last + 6000 * MS).commanded
+    node.on_state(state(last + 6000 * MS))  # fresh input: commanding resumes, flag cleared
+    out = node.tick(last + 6005 * MS)
+    assert commands(out) and "state" not in node.degraded
+
+
+def test_no_state_no_command(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)
+    out = node.tick(1000 * MS)
+    assert not out.commanded and node.degraded["state"] == "no state yet"
+
+
+def test_mission_state_machine(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = ControlNode(scenario, default_params(), config=NodeConfig(controller="pid"))
+    req = m.MissionRequest(stamp_ns=0, source="op")
+    assert not node.mission("arm", req, now_ns=0).ok  # no path
+    assert not node.mission("start", req, now_ns=0).ok
+    pts = tuple(m.PathPoint(x_m=x, y_m=0.0) for x in (0.0, 10.0, 20.0))
+    r = node.mission("load_path", m.MissionRequest(stamp_ns=0, source="op", path=pts, path_name="lane 1"), now_ns=0)
+    assert r.ok and "20.0 m" in r.message
+    assert node.mission("arm", req, now_ns=0).ok and node.mode == "armed"
+    node.on_state(state(5 * MS, y_m=0.0))
+    idle_out = commands(node.tick(5 * MS))
+    assert [c.speed_mps for c in idle_out if isinstance(c, m.SpeedCommand)] == [0.0], "armed: speed 0"
+    assert node.mission("start", req, now_ns=0).ok and node.mode == "running"
+    assert not node.mission("load_path", m.MissionRequest(stamp_ns=0, source="op", path=pts), now_ns=0).ok
+    assert not node.mission("set_controller", m.MissionRequest(stamp_ns=0, source="op", controller="lqr"), now_ns=0).ok
+    assert node.mission("pause", req, now_ns=0).ok and node.mode == "paused"
+    assert node.mission("set_controller", m.MissionRequest(stamp_ns=0, source="op", controller="lqr"), now_ns=0).ok
+    assert not node.mission("set_controller", m.MissionRequest(stamp_ns=0, source="op", controller="x"), now_ns=0).ok
+    assert node.mission("stop", m.MissionRequest(stamp_ns=0, source="op", reason="person on site"), now_ns=0).ok
+    assert node.mode == "stopped" and node.latched == "person on site"
+    for action in ("start", "arm", "pause"):
+        r = node.mission(action, req, now_ns=0)
+        assert not r.ok and "latched" in r.message, action
+    node.on_state(state(10 * MS, y_m=0.0))
+    stop_out = commands(node.tick(10 * MS))
+    assert [c.speed_mps for c in stop_out if isinstance(c, m.SpeedCommand)] == [0.0]
+    assert not node.mission("clear_stop", req, now_ns=0).ok, "a reason is required"
+    r = node.mission("clear_stop", m.MissionRequest(stamp_ns=0, source="op", reason="site clear"), now_ns=0)
+    assert r.ok and node.mode == "idle" and node.latched == ""
+    assert not node.mission("bogus", req, now_ns=0).ok
+
+
+def test_hold_steering_outside_running(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = ControlNode(scenario, default_params(), config=NodeConfig(controller="pid"), path=build_path(scenario))
+    s = m.State(
+        stamp_ns=MS, source="s", x_m=0.0, y_m=0.0, yaw_rad=0.0, delta_rad=0.1, vx_mps=0.5, vy_mps=0.0,
+        yaw_rate_radps=0.0, delta_rate_radps=0.0, steer_wheel_rad=3.0,
+    )  # fmt: skip
+    node.on_state(s)
+    out = commands(node.tick(2 * MS))
+    steer = [c.steer_wheel_rad for c in out if isinstance(c, m.SteeringCommand)]
+    assert steer == [3.0], "idle: the steering is held where it is, not re-centred"

@@ -1,0 +1,90 @@
+"""Sensing service: raw sensor samples (``sensors/*``) -> the vehicle state (``state``) and the observer's
+aligned accelerations (``sensing/observer_input``), on the cores of :mod:`uarr.services.sensing.core` and
+:mod:`uarr.services.estimator.signals`.
+
+Real time: the state is published at every IMU sample (100 Hz), at the sample's stamp. Lockstep: once the
+simulator is done with tick k (its ``clock/done/sim`` and the samples it lists have arrived), the state at
+the tick's time, then ``clock/done/sensing``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import msgspec
+
+from uarr.services.estimator import wire
+from uarr.services.estimator.signals import Signals
+from uarr.services.sensing.core import Sensing
+from uarr.shared.codec import SensorMessage, message_to_reading, state_to_message
+from uarr.shared.messages import Done, Imu, ObserverInput, State
+from uarr.shared.runtime import Context, serve
+from uarr.shared.service_cli import load_config, parse_service_args
+from uarr.shared.topics import SENSOR_TYPES
+
+
+class SensingServiceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    lockstep: bool = False
+    observer_inputs: bool = True  # derive and publish the observer's accelerations
+
+
+async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
+    keys, bus = ctx.keys, ctx.bus
+    sensing = Sensing()
+    signals = Signals() if cfg.observer_inputs else None
+    state_pub = bus.publisher(keys.state, State)
+    obs_pub = bus.publisher(keys.observer_input, ObserverInput)
+    last_stamp = {name: -1 for name in SENSOR_TYPES}
+
+    def publish_observer(tick: int) -> None:
+        if signals is None or not sensing.ready:  # samples wait until a state exists (as in the runner)
+            return
+        for meas in signals.take():
+            st = sensing.state(meas.stamp_s)
+            obs_pub.put(wire.to_message(meas, st, source=ctx.name, seq=obs_pub.seq, tick=tick))
+
+    def publish_state(t_s: float, tick: int) -> None:
+        if sensing.ready:
+            state_pub.put(state_to_message(sensing.state(t_s), source=ctx.name, seq=state_pub.seq, tick=tick))
+
+    def on_sensor(name: str):  # type: ignore[no-untyped-def]
+        def handler(msg: SensorMessage, _key: str, _recv: int) -> None:
+            if msg.stamp_ns < last_stamp[name]:  # a sample from the past: drop it, never rewind the filters
+                ctx.count(f"sensors/{name}:out_of_order", f"stamp {msg.stamp_ns} < {last_stamp[name]}")
+                return
+            last_stamp[name] = msg.stamp_ns
+            ctx.seen(name)
+            reading = message_to_reading(msg)
+            sensing.update(reading)
+            if signals is not None:
+                signals.update(reading)
+            if not ctx.lockstep and isinstance(msg, Imu):
+                publish_state(msg.stamp_s, -1)
+                publish_observer(-1)
+            ctx.sample(f"sensors/{name}", msg.seq)
+
+        return handler
+
+    for name, typ in SENSOR_TYPES.items():
+        bus.subscribe(keys.sensor(name), typ, on_sensor(name), name=f"sensors/{name}")
+
+    def run_tick(d: Done) -> dict[str, int]:
+        publish_state(d.stamp_ns * 1e-9, d.tick)
+        publish_observer(d.tick)
+        return {"state": state_pub.seq - 1, "sensing/observer_input": obs_pub.seq - 1}
+
+    if ctx.lockstep:
+        ctx.stage(["sim"], [f"sensors/{n}" for n in SENSOR_TYPES], run_tick)
+    ctx.ready()
+    await ctx.stop.wait()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_service_args("sensing", argv)
+    cfg = load_config(args.config, SensingServiceConfig, args.set)
+    return serve("sensing", lambda ctx: run(cfg, ctx), bus=args.bus, lockstep=cfg.lockstep)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,244 @@
+"""Simulator service: the plant, the site and the sensors of :mod:`uarr.services.sim.core` on zenoh.
+
+Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) and the truth on
+``sim/truth``; applies the latest ``cmd/steering`` and ``cmd/speed``. A command older than the motor
+watchdog (250 ms, CiA 402 0x6007 style) stops the drive and holds the steering.
+
+- **Real time**: one tick per ``tick_s`` of the monotonic clock; stamps are monotonic ns.
+- **Lockstep**: waits until the participants are up (liveliness), then for every tick k publishes the
+  samples, the truth and ``clock`` (tick k), waits for the barrier services' ``clock/done`` of tick k and
+  applies the commands made for tick k. Simulated stamps (ns from 0). Deterministic, faster than real time.
+
+Exits 0 when the scenario is completed (the drum has covered ``length_m`` of the path), 3 at its time
+limit, 2 on a lockstep stall, 1 on a simulation error.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Sequence
+
+import msgspec
+
+from uarr.services.sim.core import Command, SimCore, SimulationError
+from uarr.shared.bus import Latest
+from uarr.shared.clock import SimTime
+from uarr.shared.codec import reading_to_message, to_ns
+from uarr.shared.lockstep import Barrier
+from uarr.shared.messages import Clock, Done, Message, SpeedCommand, SteeringCommand, Truth
+from uarr.shared.model.dynamics import IY
+from uarr.shared.model.params import default_params, load_params
+from uarr.shared.readings import ArticulationReading, ImuReading, InsReading, SteeringReading, WheelReading
+from uarr.shared.runtime import Context, serve
+from uarr.shared.scenarios import build_path, load_scenario
+from uarr.shared.service_cli import load_config, parse_service_args
+from uarr.shared.topics import SENSOR_TYPES
+
+log = logging.getLogger("uarr.sim")
+
+SENSOR_OF = {
+    InsReading: "ins",
+    ImuReading: "imu",
+    WheelReading: "wheels",
+    ArticulationReading: "articulation",
+    SteeringReading: "steering",
+}
+
+EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT = 0, 1, 2, 3
+
+
+class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Simulator service configuration (TOML; every field also a ``--set field=value``)."""
+
+    scenario: str = "step_dry"  # shipped name or file
+    params: str = ""  # parameter file ("" = the shipped 22 t roller)
+    lockstep: bool = False
+    participants: tuple[str, ...] = ("sensing", "estimator", "control")  # lockstep: wait for these to be up
+    barrier: tuple[str, ...] = ("control",)  # lockstep: a tick ends when these are done with it
+    stall_timeout_s: float = 30.0  # lockstep: no barrier for this long -> exit 2
+    startup_timeout_s: float = 180.0  # lockstep: participants not up (first NMPC build ~20 s)
+    motor_watchdog_s: float = 0.25
+    end_on_completion: bool = True
+    speed_factor: float = 1.0  # real time: simulated seconds per wall second
+
+
+async def run(cfg: SimConfig, ctx: Context) -> int:
+    scenario = load_scenario(cfg.scenario)
+    params = load_params(cfg.params) if cfg.params else default_params()
+    sim = SimCore(scenario, params=params)
+    path = build_path(scenario)
+    keys, bus = ctx.keys, ctx.bus
+    pubs = {name: bus.publisher(keys.sensor(name), _sensor_type(name)) for name in SENSOR_OF.values()}
+    truth_pub = bus.publisher(keys.truth, Truth)
+    clock_pub = bus.publisher(keys.clock, Clock)
+    done_pub = bus.publisher(keys.done(ctx.name), Done)
+    steer_in: Latest[SteeringCommand] = Latest()
+    speed_in: Latest[SpeedCommand] = Latest()
+    barrier = Barrier(cfg.barrier, ["cmd/steering", "cmd/speed"])
+    barrier_event = asyncio.Event()
+
+    def on_cmd(ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
+        def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
+            ch.put(msg, recv)
+            barrier.on_sample(rel, msg.seq)
+            barrier_event.set()
+
+        return handler
+
+    bus.subscribe(keys.cmd_steering, SteeringCommand, on_cmd(steer_in, "cmd/steering"), name="cmd/steering")
+    bus.subscribe(keys.cmd_speed, SpeedCommand, on_cmd(speed_in, "cmd/speed"), name="cmd/speed")
+
+    def on_done(msg: Done, _key: str, _recv: int) -> None:
+        barrier.on_done(msg)
+        barrier_event.set()
+
+    for svc in cfg.barrier:
+        bus.subscribe(keys.done(svc), Done, on_done, name=f"done/{svc}")
+    ctx.ready()
+
+    tick_ns = to_ns(sim.tick_s)
+    t0_ns = 0 if cfg.lockstep else ctx.clock.now_ns()
+    held = Command(0.0, scenario.speed_mps)
+    start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
+    hint: int | None = None
+    n_max = math.ceil(scenario.max_time_s / sim.tick_s) + 1
+
+    def publish(tick: int) -> None:
+        for d in pending:
+            name = SENSOR_OF[type(d.reading)]
+            msg = reading_to_message(d.reading, source=ctx.name, seq=pubs[name].seq)
+            if t0_ns:
+                msg = msgspec.structs.replace(msg, stamp_ns=msg.stamp_ns + t0_ns)
+            pubs[name].put(msg)  # type: ignore[arg-type]
+        stamp = t0_ns + tick * tick_ns
+        tr = sim.truth
+        truth_pub.put(
+            Truth(
+                stamp_ns=stamp,
+                source=ctx.name,
+                seq=truth_pub.seq,
+                x=tuple(float(v) for v in tr.x),
+                mu=(float(tr.mu[0]), float(tr.mu[1]), float(tr.mu[2])),
+                mj_nm=float(tr.y[IY["mj_nm"]]),
+                tick=tick,
+            )
+        )
+        if cfg.lockstep:
+            clock_pub.put(Clock(stamp_ns=stamp, source=ctx.name, seq=clock_pub.seq, tick=tick, tick_ns=tick_ns))
+            last = {f"sensors/{n}": p.seq - 1 for n, p in pubs.items()}
+            done_pub.put(Done(stamp_ns=stamp, source=ctx.name, seq=done_pub.seq, tick=tick, last_seq=last))
+
+    def command(tick: int, now_ns: int) -> Command:
+        nonlocal held
+        st, sp = steer_in.value, speed_in.value
+        if cfg.lockstep:
+            steer = st.steer_wheel_rad if st is not None and st.tick == tick else held.steer_wheel_rad
+            speed = sp.speed_mps if sp is not None and sp.tick == tick else held.speed_mps
+        else:
+            fresh = cfg.motor_watchdog_s * 1e9
+            steer = st.steer_wheel_rad if st is not None and now_ns - st.stamp_ns <= fresh else held.steer_wheel_rad
+            if sp is not None and now_ns - sp.stamp_ns <= fresh:
+                speed = sp.speed_mps
+            elif sp is not None or now_ns - t0_ns > fresh:  # commanded once and then silent: watchdog stop
+                if held.speed_mps != 0.0:
+                    ctx.degraded["watchdog"] = "no speed command for 250 ms: drive stopped"
+                speed = 0.0
+            else:
+                speed = held.speed_mps
+        held = Command(steer, speed)
+        return held
+
+    if cfg.lockstep and not await _wait_participants(ctx, cfg):
+        return EXIT_STALL
+    pending: list = []  # type: ignore[type-arg]
+    tick = 0
+    publish(0)
+    loop = asyncio.get_running_loop()
+    next_wall = loop.time()
+    wall0 = time.perf_counter()
+    while not ctx.stop.is_set():
+        if cfg.lockstep:
+            ok = await _barrier(cfg, barrier, barrier_event, ctx)
+            if not ok:
+                log.error("lockstep stalled at tick %d waiting for %s", tick, list(cfg.barrier))
+                return EXIT_STALL
+            cmd = command(tick, 0)
+        else:
+            next_wall += sim.tick_s / cfg.speed_factor
+            delay = next_wall - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            elif delay < -0.1:  # more than 10 ticks behind: count it, realign, don't burst
+                ctx.count("overrun", f"{-delay * 1e3:.0f} ms behind")
+                next_wall = loop.time()
+            cmd = command(tick, ctx.clock.now_ns())
+        try:
+            pending = sim.step(cmd)
+        except SimulationError as err:
+            log.error("simulation error at tick %d: %s", tick, err)
+            return EXIT_ERROR
+        tick += 1
+        if isinstance(ctx.clock, SimTime):
+            ctx.clock.advance(tick=tick, stamp_ns=tick * tick_ns)
+        publish(tick)
+        pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
+        hint = pe.index
+        if cfg.end_on_completion and pe.progress_m - start >= scenario.length_m:
+            wall = time.perf_counter() - wall0
+            ctx.note = f"completed at t={sim.t_s:.2f} s ({sim.t_s / max(wall, 1e-9):.1f}x real time)"
+            log.info("scenario %s %s", scenario.name, ctx.note)
+            await asyncio.sleep(0.3)  # let the last samples reach the subscribers
+            return EXIT_COMPLETED
+        if tick >= n_max:
+            log.error("scenario %s: time limit %.1f s reached before completion", scenario.name, scenario.max_time_s)
+            await asyncio.sleep(0.3)
+            return EXIT_TIME_LIMIT
+    return EXIT_COMPLETED
+
+
+async def _wait_participants(ctx: Context, cfg: SimConfig) -> bool:
+    """Lockstep start: every participant holds its liveliness token (its subscriptions are declared)."""
+    want = {ctx.keys.alive(p) for p in cfg.participants}
+    deadline = time.monotonic() + cfg.startup_timeout_s
+    while not ctx.stop.is_set():
+        replies = await asyncio.to_thread(lambda: list(ctx.bus.session.liveliness().get(ctx.keys.alive("*"))))
+        have = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        if want <= have:
+            await asyncio.sleep(0.2)  # declarations propagated along every link
+            return True
+        if time.monotonic() > deadline:
+            log.error("lockstep: participants not up after %.0f s: %s", cfg.startup_timeout_s, sorted(want - have))
+            return False
+        await asyncio.sleep(0.1)
+    return False
+
+
+async def _barrier(cfg: SimConfig, barrier: Barrier, event: asyncio.Event, ctx: Context) -> bool:
+    """Wait until the barrier services are done with the current tick and their commands are in."""
+    while barrier.ready() is None:
+        event.clear()
+        try:
+            await asyncio.wait_for(event.wait(), timeout=cfg.stall_timeout_s)
+        except TimeoutError:
+            return False
+        if ctx.stop.is_set():
+            return True
+    return True
+
+
+def _sensor_type(name: str) -> type[Message]:
+    return SENSOR_TYPES[name]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_service_args("sim", argv)
+    cfg = load_config(args.config, SimConfig, args.set)
+    own = SimTime() if cfg.lockstep else None
+    return serve("sim", lambda ctx: run(cfg, ctx), bus=args.bus, lockstep=cfg.lockstep, own_clock=own)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

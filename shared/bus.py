@@ -1,0 +1,227 @@
+"""Zenoh for the services: session defaults (loopback, multicast scouting off), typed publishers and
+subscribers handing samples to the asyncio loop, latest-value channels, decode-error accounting.
+
+Zenoh callbacks run on zenoh's threads: they only copy the payload and hand it to the loop with
+``loop.call_soon_threadsafe`` (the pattern of python-can's ``Notifier``); decoding, validation and every
+other piece of work happen on the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+import msgspec
+import zenoh
+
+from uarr.shared.codec import DecodeError, Decoder, encode
+from uarr.shared.messages import Message
+
+log = logging.getLogger("uarr.bus")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+M = TypeVar("M", bound=Message)
+
+
+class BusConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """How a process joins the vehicle's zenoh network."""
+
+    mode: str = "peer"  # "peer" | "client"
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)  # peers accept their peers' direct links on loopback
+    vehicle: str = "roller1"
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    """A zenoh config: the given mode and endpoints, multicast scouting off (zenoh enables it by default)."""
+    if cfg.mode not in ("peer", "client", "router"):
+        raise ValueError(f"zenoh mode {cfg.mode!r}: expected peer, client or router")
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(cfg.mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    c.insert_json5("listen/endpoints", json.dumps([] if cfg.mode == "client" else list(cfg.listen)))
+    return c
+
+
+def open_session(cfg: BusConfig) -> zenoh.Session:
+    return zenoh.open(zenoh_config(cfg))
+
+
+@dataclass
+class ErrorCounters:
+    """Dropped inputs by key and kind; each (key, kind) is logged once, with its first error."""
+
+    service: str
+    counts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    _logged: set[str] = field(default_factory=set)
+
+    def count(self, name: str, detail: str) -> None:
+        self.counts[name] += 1
+        if name not in self._logged:
+            self._logged.add(name)
+            log.warning("%s: dropped %s: %s (further ones are counted in health)", self.service, name, detail)
+
+    def snapshot(self) -> dict[str, int]:
+        return dict(self.counts)
+
+
+class RateMeter:
+    """Receive rate over a sliding window and the time of the last sample, per input."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self.window_s = window_s
+        self._t: dict[str, list[float]] = defaultdict(list)
+        self.last_ns: dict[str, int] = {}
+
+    def mark(self, name: str, now_s: float) -> None:
+        ts = self._t[name]
+        ts.append(now_s)
+        while ts and ts[0] < now_s - self.window_s:
+            ts.pop(0)
+
+    def rates(self, now_s: float) -> dict[str, float]:
+        out = {}
+        for k, ts in self._t.items():
+            n = sum(1 for t in ts if t >= now_s - self.window_s)
+            out[k] = n / self.window_s
+        return out
+
+
+class Latest(Generic[M]):
+    """A latest-value channel (state, commands): the newest message and when it arrived; never a queue."""
+
+    def __init__(self) -> None:
+        self.value: M | None = None
+        self.received_ns: int = 0
+        self.event = asyncio.Event()
+
+    def put(self, msg: M, recv_ns: int) -> None:
+        self.value = msg
+        self.received_ns = recv_ns
+        self.event.set()
+
+
+class TypedPublisher(Generic[M]):
+    """Publishes messages of one type on one key, numbering them."""
+
+    def __init__(self, pub: Any, *, type_: type[M]) -> None:
+        self._pub = pub
+        self.type = type_
+        self.seq = 0
+
+    def put(self, msg: M) -> None:
+        if not isinstance(msg, self.type):
+            raise TypeError(f"expected {self.type.__name__}, got {type(msg).__name__}")
+        self._pub.put(encode(msg))
+        self.seq += 1
+
+    def next_seq(self) -> int:
+        return self.seq
+
+
+# Reliable and blocking for the stack's own traffic: zenoh's default (DROP) loses samples when a queue is
+# full, which would break lockstep and drop commands silently. Viewer telemetry is downsampled instead.
+REALTIME: dict[str, Any] = {
+    "priority": zenoh.Priority.REAL_TIME,
+    "express": True,
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+}
+DATA: dict[str, Any] = {
+    "priority": zenoh.Priority.DATA,
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+    "express": True,
+}
+
+
+class Bus:
+    """One service's zenoh session, bound to the asyncio loop that created it."""
+
+    def __init__(self, session: zenoh.Session, *, service: str, loop: asyncio.AbstractEventLoop) -> None:
+        self.session = session
+        self.service = service
+        self.loop = loop
+        self.errors = ErrorCounters(service)
+        self.rates = RateMeter()
+        self._decl: list[Any] = []
+
+    def publisher(self, key: str, type_: type[M], *, realtime: bool = False) -> TypedPublisher[M]:
+        opts = REALTIME if realtime else DATA
+        pub = self.session.declare_publisher(key, **opts)
+        self._decl.append(pub)
+        return TypedPublisher(pub, type_=type_)
+
+    def subscribe(self, key: str, type_: type[M], handler: Callable[[M, str, int], None], *, name: str = "") -> None:
+        """``handler(msg, key, recv_ns)`` runs on the loop for every valid sample; bad ones are counted."""
+        dec = Decoder(type_)
+        label = name or key
+        loop = self.loop
+
+        def on_loop(key_s: str, payload: bytes, recv_ns: int) -> None:
+            try:
+                msg = dec.decode(payload)
+            except DecodeError as err:
+                self.errors.count(f"{label}:{err.kind}", str(err))
+                return
+            self.rates.mark(label, recv_ns * 1e-9)
+            try:
+                handler(msg, key_s, recv_ns)
+            except Exception as err:  # a handler bug must not kill the loop: count it, keep serving
+                self.errors.count(f"{label}:handler", f"{type(err).__name__}: {err}")
+                log.exception("%s: handler of %s failed", self.service, label)
+
+        def callback(sample: zenoh.Sample) -> None:  # zenoh thread: copy, hand over, return
+            recv = time.monotonic_ns()
+            data = sample.payload.to_bytes()
+            k = str(sample.key_expr)
+            with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
+                loop.call_soon_threadsafe(on_loop, k, data, recv)
+
+        self._decl.append(self.session.declare_subscriber(key, callback))
+
+    def latest(self, key: str, type_: type[M], *, name: str = "") -> Latest[M]:
+        ch: Latest[M] = Latest()
+        self.subscribe(key, type_, lambda m, _k, t: ch.put(m, t), name=name)
+        return ch
+
+    def queryable(self, key: str, handler: Callable[[bytes], bytes]) -> None:
+        """``handler(payload) -> reply payload`` runs on the loop; the reply goes back on the query's key."""
+        loop = self.loop
+
+        def callback(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+            def answer() -> None:
+                try:
+                    out = handler(payload)
+                    query.reply(query.key_expr, out)
+                except Exception as err:
+                    self.errors.count(f"{key}:handler", f"{type(err).__name__}: {err}")
+                    query.reply_err(f"{type(err).__name__}: {err}".encode())
+                finally:
+                    query.drop()  # type: ignore[no-untyped-call]
+
+            try:
+                loop.call_soon_threadsafe(answer)
+            except RuntimeError:
+                query.drop()  # type: ignore[no-untyped-call]
+
+        self._decl.append(self.session.declare_queryable(key, callback))
+
+    def liveliness(self, key: str) -> None:
+        self._decl.append(self.session.liveliness().declare_token(key))
+
+    def close(self) -> None:
+        for d in reversed(self._decl):
+            with contextlib.suppress(Exception):
+                d.undeclare()
+        self._decl.clear()
+        self.session.close()  # type: ignore[no-untyped-call]

@@ -1,0 +1,43 @@
+"""The lockstep barrier of a pipeline stage (pure): tick k of a stage may run once every upstream service
+has announced ``Done(k)`` and every sample those announcements list on the keys this stage consumes has
+arrived (zenoh orders one publisher's samples, not samples across keys)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from uarr.shared.messages import Done
+
+
+class Barrier:
+    def __init__(self, upstream: Iterable[str], consumed: Iterable[str]) -> None:
+        self.upstream = tuple(upstream)
+        self.consumed = frozenset(consumed)
+        self.received: dict[str, int] = {}  # key -> newest seq received
+        self._done: dict[str, dict[int, Done]] = {u: {} for u in self.upstream}
+        self.next_tick = 0
+
+    def on_sample(self, key: str, seq: int) -> None:
+        if seq > self.received.get(key, -1):
+            self.received[key] = seq
+
+    def on_done(self, msg: Done) -> None:
+        if msg.source in self._done and msg.tick >= self.next_tick:
+            self._done[msg.source][msg.tick] = msg
+
+    def ready(self) -> Done | None:
+        """If tick ``next_tick`` can run: the (first upstream's) Done of it, which is consumed; else None."""
+        k = self.next_tick
+        dones = []
+        for u in self.upstream:
+            d = self._done[u].get(k)
+            if d is None:
+                return None
+            for key, seq in d.last_seq.items():
+                if key in self.consumed and self.received.get(key, -1) < seq:
+                    return None
+            dones.append(d)
+        for u in self.upstream:
+            del self._done[u][k]
+        self.next_tick += 1
+        return dones[0]

@@ -1,0 +1,197 @@
+"""The one shape of every service process: ``async def main(ctx) -> int`` run by :func:`serve`.
+
+:func:`serve` opens the zenoh session (:mod:`uarr.shared.bus`), picks the clock (wall, or the lockstep
+simulated time driven by the simulator's ``clock`` key), publishes the service's health at 1 Hz, holds its
+liveliness token once the service says it is ready (its subscriptions declared), and stops it on
+SIGINT/SIGTERM. A service never reads time itself: ``ctx.clock.now_ns()``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import time
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from uarr.shared.bus import Bus, BusConfig, open_session
+from uarr.shared.clock import Clock, SimTime, WallClock
+from uarr.shared.lockstep import Barrier
+from uarr.shared.messages import Clock as ClockMsg
+from uarr.shared.messages import Done, Health
+from uarr.shared.topics import Keys
+
+log = logging.getLogger("uarr.runtime")
+
+TickHandler = Callable[[ClockMsg], None]
+
+
+@dataclass
+class Context:
+    name: str
+    keys: Keys
+    bus: Bus
+    clock: Clock
+    stop: asyncio.Event
+    lockstep: bool
+    started_wall_ns: int = field(default_factory=time.monotonic_ns)
+    degraded: dict[str, str] = field(default_factory=dict)  # flag -> why
+    errors: dict[str, int] = field(default_factory=dict)  # the service's own counters (beside decode errors)
+    inputs: dict[str, int] = field(default_factory=dict)  # input name -> last receive (clock ns)
+    solve_ms: list[float] = field(default_factory=list)  # since the last health message
+    note: str = ""
+    _tick_handlers: list[TickHandler] = field(default_factory=list)
+    _barrier: Barrier | None = None
+    _pump: Callable[[], None] = lambda: None
+    _health_seq: int = 0
+
+    def on_tick(self, handler: TickHandler) -> None:
+        """Lockstep: ``handler(clock_msg)`` after the simulated time has advanced to the tick."""
+        self._tick_handlers.append(handler)
+
+    def stage(
+        self,
+        upstream: Sequence[str],
+        consumed: Sequence[str],
+        run_tick: Callable[[Done], dict[str, int]],
+        *,
+        realtime: bool = False,
+    ) -> Barrier:
+        """Lockstep: run ``run_tick(done_of_upstream)`` for every tick, in order, once the upstream services
+        are done with it and their listed samples on ``consumed`` keys are in; then publish this service's
+        ``Done`` with the ``last_seq`` that ``run_tick`` returns. Handlers report samples with
+        ``ctx.sample(key, seq)``."""
+        barrier = Barrier(upstream, consumed)
+        pub = self.bus.publisher(self.keys.done(self.name), Done, realtime=realtime)
+        self._barrier = barrier
+
+        def pump() -> None:
+            while (d := barrier.ready()) is not None:
+                last = run_tick(d)
+                pub.put(Done(stamp_ns=d.stamp_ns, source=self.name, seq=pub.seq, tick=d.tick, last_seq=last))
+
+        def on_done(msg: Done, _key: str, _recv: int) -> None:
+            barrier.on_done(msg)
+            pump()
+
+        self._pump = pump
+        for u in upstream:
+            self.bus.subscribe(self.keys.done(u), Done, on_done, name=f"done/{u}")
+        return barrier
+
+    def sample(self, key: str, seq: int) -> None:
+        """A sample on a consumed key arrived (lockstep bookkeeping; a no-op in real time)."""
+        if self._barrier is not None:
+            self._barrier.on_sample(key, seq)
+            self._pump()
+
+    def ready(self) -> None:
+        """Subscriptions are declared: announce the service (liveliness token ``alive/<name>``)."""
+        self.bus.liveliness(self.keys.alive(self.name))
+
+    def seen(self, name: str) -> None:
+        self.inputs[name] = self.clock.now_ns()
+
+    def count(self, name: str, detail: str = "") -> None:
+        self.errors[name] = self.errors.get(name, 0) + 1
+        if self.errors[name] == 1:
+            log.warning("%s: %s %s (further ones are counted in health)", self.name, name, detail)
+
+    def health(self) -> Health:
+        now = self.clock.now_ns()
+        wall = time.monotonic_ns()
+        errors = {**self.bus.errors.snapshot(), **self.errors}
+        ages = {k: (now - t) * 1e-9 if t else -1.0 for k, t in self.inputs.items()}
+        solves = sorted(self.solve_ms)
+        self.solve_ms.clear()
+        h = Health(
+            stamp_ns=now,
+            source=self.name,
+            seq=self._health_seq,
+            service=self.name,
+            uptime_s=(wall - self.started_wall_ns) * 1e-9,
+            rates_hz=self.bus.rates.rates(wall * 1e-9),
+            input_age_s=ages,
+            errors=errors,
+            degraded=tuple(f"{k}: {v}" for k, v in sorted(self.degraded.items())),
+            solve_ms_p50=solves[len(solves) // 2] if solves else None,
+            solve_ms_max=solves[-1] if solves else None,
+            note=self.note,
+        )
+        self._health_seq += 1
+        return h
+
+
+Main = Callable[[Context], Coroutine[Any, Any, int]]
+
+
+async def _health_loop(ctx: Context, period_s: float) -> None:
+    pub = ctx.bus.publisher(ctx.keys.health(ctx.name), Health)
+    try:
+        while not ctx.stop.is_set():
+            pub.put(ctx.health())
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ctx.stop.wait(), timeout=period_s)
+    finally:
+        pub.put(ctx.health())  # the last word: final counters
+
+
+async def serve_async(
+    name: str, main: Main, *, bus: BusConfig, lockstep: bool, own_clock: Clock | None = None, health_s: float = 1.0
+) -> int:
+    """Run ``main(ctx)`` as service ``name`` until it returns or a stop signal; its return code."""
+    loop = asyncio.get_running_loop()
+    session = open_session(bus)
+    b = Bus(session, service=name, loop=loop)
+    clock: Clock = own_clock or (SimTime() if lockstep else WallClock())
+    ctx = Context(name=name, keys=Keys(bus.vehicle), bus=b, clock=clock, stop=asyncio.Event(), lockstep=lockstep)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, ctx.stop.set)
+    if lockstep and own_clock is None and isinstance(clock, SimTime):
+        sim_time = clock
+
+        def on_clock(msg: ClockMsg, _key: str, _recv: int) -> None:
+            sim_time.advance(tick=msg.tick, stamp_ns=msg.stamp_ns)
+            for h in ctx._tick_handlers:
+                h(msg)
+
+        b.subscribe(ctx.keys.clock, ClockMsg, on_clock, name="clock")
+    health = asyncio.create_task(_health_loop(ctx, health_s))
+    main_task = asyncio.create_task(main(ctx))
+    stopper = asyncio.create_task(ctx.stop.wait())
+    rc = 0
+    try:
+        done, _ = await asyncio.wait({main_task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        if main_task in done:
+            rc = main_task.result()
+        else:
+            main_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await main_task
+    except Exception:
+        log.exception("%s failed", name)
+        rc = 1
+    finally:
+        ctx.stop.set()
+        stopper.cancel()
+        await asyncio.gather(health, stopper, return_exceptions=True)
+        b.close()
+    return rc
+
+
+def serve(name: str, main: Main, *, bus: BusConfig, lockstep: bool, own_clock: Clock | None = None) -> int:
+    """Run the service; with ``UARR_PROFILE_DIR`` set, under cProfile into ``<dir>/<name>.prof`` (development)."""
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    prof_dir = os.environ.get("UARR_PROFILE_DIR")
+    if not prof_dir:
+        return asyncio.run(serve_async(name, main, bus=bus, lockstep=lockstep, own_clock=own_clock))
+    import cProfile
+
+    with cProfile.Profile() as prof:
+        rc = asyncio.run(serve_async(name, main, bus=bus, lockstep=lockstep, own_clock=own_clock))
+    prof.dump_stats(os.path.join(prof_dir, f"{name}.prof"))
+    return rc

@@ -1,0 +1,128 @@
+"""The stack as separate processes over loopback zenoh (``uarr up``), watched by an outside client session.
+
+- equivalence: lockstep multi-process run == the in-process experiment runner (drum path within 1 cm);
+- an outside client (client mode) reads every documented topic and calls the mission queryables;
+- malformed payloads on an input are dropped, counted in health, logged once, and the stack stays up.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
+from uarr.services.experiment.runner import run_closed_loop
+from uarr.shared import messages as m
+from uarr.shared.scenarios import load_scenario
+from uarr.shared.topics import TOPICS
+
+SHORT = 12.0  # m of the step scenario: the step and its settling
+
+
+def short_scenario(tmp: Path, name: str = "step_dry", *, length_m: float = SHORT) -> Path:
+    src = Path(__file__).parents[1] / "shared" / "scenarios" / f"{name}.toml"
+    body = re.sub(r"^length_m = .*$", f"length_m = {length_m}", src.read_text(), count=1, flags=re.M)
+    body = re.sub(r'^name = ".*"$', f'name = "{name}_short"', body, count=1, flags=re.M)
+    out = tmp / f"{name}_short.toml"
+    out.write_text(body)
+    return out
+
+
+def run_stack(args: list[str], *, timeout_s: float = 240.0, during=None):  # type: ignore[no-untyped-def]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(args, endpoint=endpoint)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        t0 = time.monotonic()
+        if during is not None:
+            during(watch, proc)
+        while proc.poll() is None and time.monotonic() - t0 < timeout_s:
+            time.sleep(0.1)
+        time.sleep(0.2)
+    finally:
+        rc, out = stop_stack(proc)
+        watch.close()
+    return rc, out, watch
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    tmp = tmp_path_factory.mktemp("stack")
+    sc = short_scenario(tmp)
+    bad: dict[str, int] = {}
+
+    def inject(watch: Watch, proc) -> None:  # type: ignore[no-untyped-def]
+        # wait until the stack is up, then throw garbage at the sensing service's IMU input
+        deadline = time.monotonic() + 120
+        while "alive/control" not in watch.alive() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        for payload in (b"\xc1garbage", b"\x93\x01\x02\x03", m.Imu.__name__.encode()):
+            watch.put_raw("sensors/imu", payload)
+            bad["msgpack"] = bad.get("msgpack", 0) + 1
+        # a well-formed message with a NaN: msgspec's encoder writes it, the decoder must refuse it
+        import msgpack
+
+        nan = msgpack.packb({"type": "Imu/1", "stamp_ns": 1, "source": "fuzz", "seq": 0, "ax_mps2": math.nan,
+                             "ay_mps2": 0.0, "yaw_rate_radps": 0.0})  # fmt: skip
+        for _ in range(5):
+            watch.put_raw("sensors/imu", nan)
+        bad["range"] = 5
+        reply = watch.mission("arm", m.MissionRequest(stamp_ns=0, source="test"))
+        bad["arm_reply_ok"] = int(reply.ok)
+        bad["arm_reply_mode"] = 1 if reply.mode in ("running", "done") else 0
+
+    rc, out, watch = run_stack(["--scenario", str(sc), "--lockstep"], during=inject)
+    return rc, out, watch, sc, bad
+
+
+def test_lockstep_stack_equals_the_in_process_runner(lockstep_run) -> None:  # type: ignore[no-untyped-def]
+    rc, out, watch, sc, _ = lockstep_run
+    assert rc == 0, out[-3000:]
+    truth = [t for t in watch.of("sim/truth") if isinstance(t, m.Truth)]
+    ticks = np.array([t.tick for t in truth])
+    assert ticks.size > 500 and np.all(np.diff(ticks) == 1), "the watcher saw every tick once, in order"
+    xy_stack = np.array([t.x[:2] for t in truth])
+    log = run_closed_loop(load_scenario(sc), "hcc")
+    n = min(len(log.t_s), ticks[-1])
+    # truth of tick k (k >= 1) is the state after the k-th step: row k-1 of the runner's log
+    sel = (ticks >= 1) & (ticks <= n)
+    dev = np.hypot(*(xy_stack[sel] - log.x[ticks[sel] - 1, :2]).T)
+    print(f"\nlockstep stack vs runner: {sel.sum()} ticks, max drum deviation {dev.max() * 100:.4f} cm")
+    assert dev.max() < 0.01
+    assert abs(len(log.t_s) - ticks[-1]) <= 1, "both end at the same tick (the scenario's completion)"
+
+
+def test_outside_client_reads_every_documented_topic(lockstep_run) -> None:  # type: ignore[no-untyped-def]
+    _rc, _, watch, _, bad = lockstep_run
+    seen = set(watch.samples)
+    for t in TOPICS:
+        if t.kind != "pub":
+            continue
+        pattern = "^" + re.escape(t.key).replace(r"\*", "[^/]+") + "$"
+        hits = [k for k in seen if re.match(pattern, k)]
+        assert hits, f"no sample on documented topic {t.key}"
+        for k in hits:
+            assert all(isinstance(x, t.type) for x in watch.of(k)), f"{k} carries {t.type.__name__}"
+    for svc in ("sim", "sensing", "estimator", "control"):
+        assert f"health/{svc}" in seen
+    assert dict(watch.undecodable) == {"sensors/imu": bad["msgpack"] + bad["range"]}, "only our own garbage"
+    assert bad["arm_reply_mode"] == 1 and bad["arm_reply_ok"] == 0, "arm refused while running, with a reply"
+
+
+def test_malformed_input_is_dropped_counted_and_logged_once(lockstep_run) -> None:  # type: ignore[no-untyped-def]
+    rc, out, watch, _, bad = lockstep_run
+    assert rc == 0
+    health = [h for h in watch.of("health/sensing") if isinstance(h, m.Health)]
+    errs = health[-1].errors
+    assert errs.get("sensors/imu:range", 0) == bad["range"], errs
+    assert (
+        sum(v for k, v in errs.items() if k.startswith("sensors/imu:") and not k.endswith("range")) == bad["msgpack"]
+    ), errs
+    kinds = re.findall(r"sensing WARNING sensing: dropped (sensors/imu:\w+)", out)
+    assert sorted(kinds) == sorted(set(kinds)), f"each kind logged once: {kinds}"
