@@ -155,6 +155,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--params", help="vehicle parameter file")
     s.set_defaults(func=_cmd_up)
 
+    from uarr.shared.topics import MISSION_ACTIONS
+
+    s = sub.add_parser("mission", help="call a mission queryable of a running vehicle (remote task assignment)")
+    s.add_argument("action", choices=MISSION_ACTIONS)
+    s.add_argument("--path", help="load_path: CSV of vertices (header x_m,y_m[,direction])")
+    s.add_argument("--name", help="load_path: the path's name (default: the file's stem)")
+    s.add_argument("--reason", help="stop / clear_stop: why (clear_stop requires one)")
+    s.add_argument("--controller", help="set_controller: hcc | hcc_mu | lqr | pid")
+    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
+    s.add_argument("--vehicle", default="roller1")
+    s.add_argument("--source", default="operator", help="who calls (logged by the vehicle)")
+    s.set_defaults(func=_cmd_mission)
+
     s = sub.add_parser("service", help="run one service process (what the launcher starts)")
     s.add_argument("name", choices=sorted(SERVICES))
     s.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--config, --set, --connect)")
@@ -183,6 +196,29 @@ def _cmd_up(args: argparse.Namespace) -> int:
         params=args.params or "",
     )
     return run_up(opt)
+
+
+def _cmd_mission(args: argparse.Namespace) -> int:
+    from uarr.deploy.harness import Watch
+    from uarr.shared.messages import MissionRequest, PathPoint
+    from uarr.shared.paths import read_vertices_csv
+
+    path = None
+    if args.path:
+        pts, dirs = read_vertices_csv(args.path)
+        path = tuple(PathPoint(x_m=float(x), y_m=float(y), direction=int(d)) for (x, y), d in zip(pts, dirs))
+    req = MissionRequest(
+        stamp_ns=0, source=args.source, path=path, path_name=args.name or (Path(args.path).stem if args.path else ""),
+        reason=args.reason or "", controller=args.controller or "",
+    )  # fmt: skip
+    w = Watch(args.endpoint, vehicle=args.vehicle)
+    w.open(timeout_s=5.0)
+    try:
+        reply = w.mission(args.action, req)
+    finally:
+        w.close()
+    print(f"{args.action}: {'ok' if reply.ok else 'refused'} — {reply.message} (mode {reply.mode})")
+    return 0 if reply.ok else 1
 
 
 def _cmd_service(args: argparse.Namespace) -> int:

@@ -838,8 +838,8 @@ def shuttle(
 _HEADERS = (["x_m", "y_m"], ["x_m", "y_m", "direction"])
 
 
-def from_csv(file: str | os.PathLike[str], *, spacing_m: float = 0.05) -> Path:
-    """Load a path from a CSV file of vertices and resample it with :func:`polyline`.
+def read_vertices_csv(file: str | os.PathLike[str]) -> tuple[FloatArray, DirectionArray]:
+    """Read a path file: the vertices (N, 2) [m] and the direction of the edge leaving each (N,).
 
     Format: an optional leading comment block, then the header ``x_m,y_m`` or
     ``x_m,y_m,direction``, then one vertex per line. Lines whose first non-blank character is
@@ -850,12 +850,10 @@ def from_csv(file: str | os.PathLike[str], *, spacing_m: float = 0.05) -> Path:
     ----------
     file : str or os.PathLike
         The CSV file (UTF-8, a byte-order mark is accepted).
-    spacing_m : float, optional
-        Maximum point spacing [m] of the resampled path, default 0.05.
 
     Returns
     -------
-    Path
+    (points, directions) : (numpy.ndarray (N, 2), numpy.ndarray (N,) int8)
 
     Raises
     ------
@@ -910,14 +908,18 @@ def from_csv(file: str | os.PathLike[str], *, spacing_m: float = 0.05) -> Path:
             dirs.append(1)
     if header is None:
         raise ValueError(f"{name}: no header line 'x_m,y_m' (the file is empty or all comments)")
+    return (np.column_stack((xs, ys)) if xs else np.empty((0, 2))), np.array(dirs, dtype=np.int8)
+
+
+def from_csv(file: str | os.PathLike[str], *, spacing_m: float = 0.05) -> Path:
+    """Load a path from a CSV file of vertices (:func:`read_vertices_csv`) and resample it with
+    :func:`polyline` (``spacing_m``: maximum point spacing [m]). Raises ValueError naming the file, the line
+    and what is wrong; OSError if the file cannot be read."""
+    pts, dirs = read_vertices_csv(file)
     try:
-        return polyline(
-            np.column_stack((xs, ys)) if xs else np.empty((0, 2)),
-            directions=np.array(dirs, dtype=np.int8),
-            spacing_m=spacing_m,
-        )
+        return polyline(pts, directions=dirs, spacing_m=spacing_m)
     except ValueError as exc:
-        raise ValueError(f"{name}: {exc}") from None
+        raise ValueError(f"{os.fspath(file)}: {exc}") from None
 
 
 def to_csv(path: Path, file: str | os.PathLike[str]) -> None:

@@ -25,3 +25,14 @@ def test_ci_runs_the_readme_test_command() -> None:
     main_cmd, test_cmd = commands
     assert "pip install" in main_cmd and "uarr " in main_cmd
     assert test_cmd in (ROOT / ".ci" / "run").read_text(), ".ci/run must run the README's test command verbatim"
+
+
+def test_readme_topic_table_is_generated_from_the_topics() -> None:
+    from uarr.shared.topics import readme_table
+
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"<!-- topics:begin[^>]*-->\n(.*?)\n<!-- topics:end -->", readme, re.S)
+    assert block is not None, "README must carry the topic table between the topics markers"
+    assert block.group(1).strip() == readme_table().strip(), (
+        "regenerate: python -c 'from uarr.shared.topics import readme_table; print(readme_table())'"
+    )

@@ -126,3 +126,23 @@ def test_malformed_input_is_dropped_counted_and_logged_once(lockstep_run) -> Non
     ), errs
     kinds = re.findall(r"sensing WARNING sensing: dropped (sensors/imu:\w+)", out)
     assert sorted(kinds) == sorted(set(kinds)), f"each kind logged once: {kinds}"
+
+
+def test_real_time_mode_runs_at_1x_with_the_nmpc_at_its_period(tmp_path: Path) -> None:
+    """Functional, not a speed target: the stack keeps wall-clock time and the NMPC its 0.1 s period
+    (loose bounds; the figures are measured by bench/latency.py)."""
+    sc = short_scenario(tmp_path, length_m=6.0)
+    rc, out, watch = run_stack(["--scenario", str(sc), "--realtime"])
+    assert rc == 0, out[-3000:]
+    with watch._lock:
+        truth = [(t, x) for t, x in watch.samples["sim/truth"]]
+        status = [x for _, x in watch.samples["control/status"] if isinstance(x, m.ControlStatus)]
+        cmds = [(t, x) for t, x in watch.samples["cmd/steering"]]
+    sim_s = (truth[-1][1].stamp_ns - truth[0][1].stamp_ns) * 1e-9
+    wall_s = (truth[-1][0] - truth[0][0]) * 1e-9
+    assert 0.9 < sim_s / wall_s < 1.05, f"{sim_s:.2f} s simulated in {wall_s:.2f} s"
+    period = np.median(np.diff([s.stamp_ns for s in status])) * 1e-9
+    assert period == pytest.approx(0.1, rel=0.05)
+    assert all(s.solve_status in ("ok", "max_iter") for s in status), {s.solve_status for s in status}
+    rate = len(cmds) / ((cmds[-1][0] - cmds[0][0]) * 1e-9)
+    assert 80 < rate < 110, f"steering commands at {rate:.0f} Hz"

@@ -5,7 +5,8 @@ on zenoh, with the mission queryables.
   call answered with a ``MissionReply`` and logged);
 - outputs: ``cmd/steering``, ``cmd/speed`` (real-time priority, express), ``control/torque``,
   ``control/plan``, ``control/status``, ``mission/state`` (on change and at 1 Hz).
-- Real time: one control period per ``tick_s`` of the monotonic clock. Lockstep: tick k runs once the
+- Real time: one control period per fresh state (100 Hz, data-driven: no phase wait), and a watchdog
+  period every ``tick_s`` without one (a stale state: no command, degraded). Lockstep: tick k runs once the
   upstream services (``wait_for``) are done with it, then ``clock/done/control`` (real-time priority, after
   the commands on the same channel).
 """
@@ -76,10 +77,16 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
             last_mode[0] = node.mode
             publish([node.mission_state(now_ns)])
 
+    last_run = [0.0]
+
     def on_state(msg: m.State, _k: str, _r: int) -> None:
         ctx.seen("state")
         node.on_state(msg)
-        ctx.sample("state", msg.seq)
+        if ctx.lockstep:
+            ctx.sample("state", msg.seq)
+        else:  # real time: a control period per fresh state (sensing publishes at the IMU's 100 Hz)
+            last_run[0] = time.monotonic()
+            run_tick(ctx.clock.now_ns(), -1)
 
     def on_mu(msg: m.MuEstimate, _k: str, _r: int) -> None:
         ctx.seen("mu")
@@ -146,6 +153,8 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
             await asyncio.sleep(1.0)
             publish_mission_state(ctx.clock.now_ns(), force=True)
             continue
+        # the watchdog period: without fresh states no period has run; tick anyway, so that staleness is
+        # detected (no command, degraded) and reported
         next_wall += scenario.tick_s
         delay = next_wall - loop.time()
         if delay > 0:
@@ -153,7 +162,8 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         elif delay < -0.1:
             ctx.count("overrun", f"{-delay * 1e3:.0f} ms behind")
             next_wall = loop.time()
-        run_tick(ctx.clock.now_ns(), -1)
+        if time.monotonic() - last_run[0] > 1.5 * scenario.tick_s:
+            run_tick(ctx.clock.now_ns(), -1)
         if loop.time() - last_state_pub >= 1.0:
             last_state_pub = loop.time()
             publish_mission_state(ctx.clock.now_ns(), force=True)
