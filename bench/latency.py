@@ -107,13 +107,16 @@ def main() -> int:
         "lockstep_sim_s": sim_s,
         "lockstep_wall_s": wall,
     }
+    f = fig
     print(f"real time, {a.length_m:.0f} m of step_dry: {la.size} commands")
-    print(f"  pipeline (IMU sample -> steering command, excluding solve periods): median {fig['pipeline_median_ms']:.2f}"
-          f" ms, p99 {fig['pipeline_p99_ms']:.2f} ms, max {fig['pipeline_max_ms']:.2f} ms (goal p99 <= 5 ms)")  # fmt: skip
-    print(f"  periods with an NMPC solve: median {fig['with_solve_median_ms']:.2f} ms, p99 {fig['with_solve_p99_ms']:.2f}"
-          f" ms; solve median {fig['solve_median_ms']:.2f} ms, p99 {fig['solve_p99_ms']:.2f} ms")  # fmt: skip
-    print(f"  NMPC period median {fig['nmpc_period_median_s'] * 1e3:.1f} ms (p99 {fig['nmpc_period_p99_s'] * 1e3:.1f});"
-          f" simulator {sim_rate:.1f} Hz")  # fmt: skip
+    print("  pipeline (IMU sample -> steering command, no solve in the period):")
+    print(f"    median {f['pipeline_median_ms']:.2f} ms, p99 {f['pipeline_p99_ms']:.2f} ms")
+    print(f"    max {f['pipeline_max_ms']:.2f} ms")
+    print(f"  periods with an NMPC solve: median {f['with_solve_median_ms']:.2f} ms")
+    print(f"    p99 {f['with_solve_p99_ms']:.2f} ms")
+    print(f"  solve median {f['solve_median_ms']:.2f} ms, p99 {f['solve_p99_ms']:.2f} ms")
+    print(f"  NMPC period median {f['nmpc_period_median_s'] * 1e3:.1f} ms, p99 {f['nmpc_period_p99_s'] * 1e3:.1f} ms")
+    print(f"  simulator {sim_rate:.1f} Hz")
     print(f"lockstep: {sim_s:.1f} s simulated in {wall:.1f} s wall: {rtf:.2f}x real time (goal >= 20x)")
     print(json.dumps(fig))
     return 0
