@@ -1,0 +1,187 @@
+"""The command gate: the last check between the controller's commands and the motors. Pure: values and
+nanosecond stamps in, verdicts, targets and events out; the bridge's shell owns the clock and the bus.
+
+- A command is **rejected** (never forwarded) if it is NaN/Inf, out of range, older than ``max_age_s``
+  (150 ms) or stamped in the future, or if its sequence number does not increase (duplicate, reordered).
+- When valid commands stop (on either channel: none accepted for ``silence_s``, or the newest one older
+  than ``max_age_s``), the gate **latches** the safe stop: speed target 0 and the steering held where it
+  is (the measured angle at the latch, else the last target; never re-centred). The bridge's own faults
+  (feedback E2E, bus errors) latch it the same way.
+- A latch holds until an explicit :meth:`Gate.rearm` with a reason. Re-arming forgets the sequence
+  numbers (a restarted controller counts from 0 again) and then waits for fresh commands on both
+  channels; until they come (or ``arming_timeout_s`` passes, which latches again) the targets stay safe.
+- The gate starts latched ("not armed"): nothing moves before an operator re-arms it.
+
+Every latch, re-arm and refusal is an :class:`Event` (failures as data); the shell logs them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+Kind = Literal["steering", "speed"]
+KINDS: tuple[Kind, Kind] = ("steering", "speed")
+Reason = Literal["ok", "nan", "range", "stale", "future", "seq"]
+
+
+@dataclass(frozen=True, slots=True)
+class GateConfig:
+    max_age_s: float = 0.15  # a command older than this (its stamp vs now) is refused / expires
+    max_future_s: float = 0.02  # a command stamped further ahead than this is refused (clock skew)
+    silence_s: float = 0.10  # no accepted command for this long -> latch (the frame after it carries 0)
+    arming_timeout_s: float = 0.5  # re-armed but no fresh commands on both channels -> latch again
+    steer_limit_rad: float = 45.0  # |steering-wheel angle target| (DBC range: 100)
+    speed_limit_mps: float = 4.0  # |speed target| (DBC range: 20)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One command as the gate sees it: a target ``value`` (steering-wheel rad, or speed m/s), its stamp on
+    the stack's clock, and the publisher's sequence number."""
+
+    kind: Kind
+    value: float
+    stamp_ns: int
+    seq: int
+    enable: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    accepted: bool
+    reason: Reason
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Targets:
+    """What the next frames carry."""
+
+    steer_rad: float
+    steer_enable: bool
+    speed_mps: float
+    speed_enable: bool
+    latched: str  # "" when armed and forwarding commands
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    stamp_ns: int
+    kind: Literal["latched", "rearm", "armed", "rearm_refused"]
+    reason: str
+
+
+@dataclass(slots=True)
+class _Accepted:
+    cmd: Command
+    recv_ns: int
+
+
+@dataclass
+class Gate:
+    config: GateConfig = field(default_factory=GateConfig)
+    latched: str = "not armed"
+    arming_since_ns: int | None = None  # re-armed at, waiting for fresh commands
+    hold_rad: float | None = None
+    events: list[Event] = field(default_factory=list)
+    rejected: dict[str, int] = field(default_factory=dict)
+    _last_seq: dict[Kind, int] = field(default_factory=dict)
+    _latest: dict[Kind, _Accepted] = field(default_factory=dict)
+
+    def offer(self, cmd: Command, *, now_ns: int) -> Verdict:
+        """Check one command; an accepted one becomes the channel's latest."""
+        v = self._check(cmd, now_ns=now_ns)
+        if not v.accepted:
+            key = f"{cmd.kind}:{v.reason}"
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            return v
+        self._last_seq[cmd.kind] = cmd.seq
+        self._latest[cmd.kind] = _Accepted(cmd, now_ns)
+        return v
+
+    def _check(self, cmd: Command, *, now_ns: int) -> Verdict:
+        c = self.config
+        if not math.isfinite(cmd.value):
+            return Verdict(False, "nan", f"{cmd.value}")
+        limit = c.steer_limit_rad if cmd.kind == "steering" else c.speed_limit_mps
+        if abs(cmd.value) > limit:
+            return Verdict(False, "range", f"|{cmd.value}| > {limit}")
+        age_s = (now_ns - cmd.stamp_ns) * 1e-9
+        if age_s > c.max_age_s:
+            return Verdict(False, "stale", f"{age_s * 1e3:.0f} ms old")
+        if -age_s > c.max_future_s:
+            return Verdict(False, "future", f"{-age_s * 1e3:.0f} ms ahead")
+        last = self._last_seq.get(cmd.kind)
+        if last is not None and cmd.seq <= last:
+            return Verdict(False, "seq", f"seq {cmd.seq} after {last}")
+        return Verdict(True, "ok")
+
+    def _fresh(self, kind: Kind, *, now_ns: int, since_ns: int | None = None) -> bool:
+        a = self._latest.get(kind)
+        if a is None or (since_ns is not None and a.recv_ns < since_ns):
+            return False
+        c = self.config
+        return (now_ns - a.recv_ns) * 1e-9 <= c.silence_s and (now_ns - a.cmd.stamp_ns) * 1e-9 <= c.max_age_s
+
+    def latch(self, reason: str, *, now_ns: int, actual_steer_rad: float | None = None) -> None:
+        """Latch the safe stop (a no-op but for a count if already latched: the first reason stays)."""
+        if self.latched and self.arming_since_ns is None:
+            return
+        self.arming_since_ns = None
+        self.latched = reason
+        if actual_steer_rad is not None and math.isfinite(actual_steer_rad):
+            self.hold_rad = actual_steer_rad
+        elif (s := self._latest.get("steering")) is not None:
+            self.hold_rad = s.cmd.value
+        self.events.append(Event(now_ns, "latched", reason))
+
+    def rearm(self, reason: str, *, now_ns: int) -> Event:
+        """An explicit re-arm (operator or mission call). Needs a reason; arms once fresh commands arrive."""
+        if not reason.strip():
+            ev = Event(now_ns, "rearm_refused", "a re-arm needs a reason")
+        elif not self.latched:
+            ev = Event(now_ns, "rearm_refused", "not latched")
+        else:
+            ev = Event(now_ns, "rearm", f"{reason.strip()} (was latched: {self.latched})")
+            self.arming_since_ns = now_ns
+            self._last_seq.clear()
+            self._latest.clear()
+        self.events.append(ev)
+        return ev
+
+    def targets(self, *, now_ns: int, actual_steer_rad: float | None = None) -> Targets:
+        """The targets of the frames sent at ``now_ns`` (checks silence and arming first)."""
+        if self.arming_since_ns is not None:
+            if all(self._fresh(k, now_ns=now_ns, since_ns=self.arming_since_ns) for k in KINDS):
+                self.arming_since_ns = None
+                self.latched = ""
+                self.events.append(Event(now_ns, "armed", "fresh commands on both channels"))
+            elif (now_ns - self.arming_since_ns) * 1e-9 > self.config.arming_timeout_s:
+                self.latch("re-arm timed out: no fresh commands", now_ns=now_ns, actual_steer_rad=actual_steer_rad)
+        if not self.latched:
+            stale = [k for k in KINDS if not self._fresh(k, now_ns=now_ns)]
+            if stale:
+                self.latch(f"command silence: {', '.join(stale)}", now_ns=now_ns, actual_steer_rad=actual_steer_rad)
+        if self.latched:
+            hold = self.hold_rad if self.hold_rad is not None else actual_steer_rad
+            return Targets(
+                steer_rad=hold if hold is not None else 0.0,
+                steer_enable=hold is not None,  # nothing known to hold: power stage off rather than re-centre
+                speed_mps=0.0,
+                speed_enable=True,
+                latched=self.latched,
+            )
+        s, v = self._latest["steering"].cmd, self._latest["speed"].cmd
+        return Targets(
+            steer_rad=s.value,
+            steer_enable=s.enable,
+            speed_mps=v.value if v.enable else 0.0,
+            speed_enable=v.enable,
+            latched="",
+        )
+
+    def take_events(self) -> list[Event]:
+        out, self.events = self.events, []
+        return out

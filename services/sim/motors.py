@@ -1,0 +1,189 @@
+"""Simulated motor controllers on the roller's CAN bus: the steering-wheel motor and the drive motor, as the
+bridge sees them through ``deploy/can/uarr.dbc``. Pure: frames in (:class:`Frame`), feedback frames out;
+the process that puts them on a bus is :mod:`uarr.services.sim.bus_motors`.
+
+Each controller checks every command frame (CRC, alive counter) and keeps a watchdog: no valid command for
+``watchdog_s`` (250 ms, like CiA 402 object 0x6007 "abort connection option") -> it stops (steering: rate
+to 0 at its acceleration limit and holds; drive: speed target 0) and sets ``FaultWatchdog`` in its
+feedback until valid frames come back. A bad frame never refreshes the watchdog.
+
+Steering: first-order lag ``lag_s`` towards the target, limited in rate (the motor's and the frame's
+``RateLimit_radps``), in acceleration and in angle (the steering stops).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from uarr.services.canbridge import frames as f
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return min(max(x, lo), hi)
+
+
+@dataclass(frozen=True, slots=True)
+class SteeringMotorConfig:
+    angle_limit_rad: float = 45.0
+    rate_limit_radps: float = 8.0
+    accel_limit_radps2: float = 60.0
+    lag_s: float = 0.05
+    watchdog_s: float = 0.25
+    amps_per_radps2: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class DriveMotorConfig:
+    speed_limit_mps: float = 4.0
+    accel_limit_mps2: float = 1.0
+    lag_s: float = 0.2
+    watchdog_s: float = 0.25
+    amps_per_mps2: float = 200.0
+
+
+@dataclass
+class _Link:
+    """The command side of one controller: E2E state, watchdog, fault bits."""
+
+    watchdog_s: float
+    last_counter: int | None = None
+    last_valid_ns: int | None = None
+    crc_errors: int = 0
+    counter_errors: int = 0
+    bad_crc: bool = False
+    bad_counter: bool = False
+
+    def accept(self, frame: f.Frame, *, now_ns: int) -> f.Decoded | None:
+        d = f.decode(frame)
+        if not isinstance(d, f.Decoded):
+            return None
+        status = f.e2e_status(d, last_counter=self.last_counter, max_delta=2)
+        self.bad_crc = status == "crc"
+        self.bad_counter = status in ("repeated", "wrong_sequence")
+        if status != "crc":
+            self.last_counter = d.counter  # resynchronise on the newest counter
+        if status in ("ok", "initial"):
+            self.last_valid_ns = now_ns
+            return d
+        self.crc_errors += status == "crc"
+        self.counter_errors += status != "crc"
+        return None
+
+    def timed_out(self, now_ns: int) -> bool:
+        return self.last_valid_ns is None or (now_ns - self.last_valid_ns) * 1e-9 > self.watchdog_s
+
+
+@dataclass
+class SteeringMotor:
+    config: SteeringMotorConfig = field(default_factory=SteeringMotorConfig)
+    angle_rad: float = 0.0
+    rate_radps: float = 0.0
+    target_rad: float = 0.0
+    rate_cmd_radps: float = 0.0
+    enabled: bool = False
+    current_a: float = 0.0
+    counter: int = 0
+    link: _Link = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.link = _Link(self.config.watchdog_s)
+
+    def on_frame(self, frame: f.Frame, *, now_ns: int) -> None:
+        if frame.arbitration_id != f.STEER_CMD:
+            return
+        d = self.link.accept(frame, now_ns=now_ns)
+        if d is not None:
+            self.target_rad = d.signals["AngleTarget_rad"]
+            self.rate_cmd_radps = d.signals["RateLimit_radps"]
+            self.enabled = bool(d.signals["Enable"])
+
+    def step(self, dt_s: float, *, now_ns: int) -> None:
+        c = self.config
+        stop = self.link.timed_out(now_ns) or not self.enabled
+        if stop:
+            want = 0.0
+        else:
+            vmax = min(c.rate_limit_radps, self.rate_cmd_radps)
+            want = _clip((self.target_rad - self.angle_rad) / c.lag_s, -vmax, vmax)
+        dv = _clip(want - self.rate_radps, -c.accel_limit_radps2 * dt_s, c.accel_limit_radps2 * dt_s)
+        self.rate_radps += dv
+        self.angle_rad += self.rate_radps * dt_s
+        if abs(self.angle_rad) >= c.angle_limit_rad:
+            self.angle_rad = math.copysign(c.angle_limit_rad, self.angle_rad)
+            self.rate_radps = 0.0
+        self.current_a = _clip(abs(dv / dt_s) * c.amps_per_radps2 if dt_s > 0 else 0.0, 0.0, 127.5)
+
+    def feedback(self, *, now_ns: int) -> f.Frame:
+        faults = {
+            "FaultWatchdog": int(self.link.timed_out(now_ns)),
+            "FaultCrc": int(self.link.bad_crc),
+            "FaultCounter": int(self.link.bad_counter),
+            "FaultRange": int(abs(self.angle_rad) >= self.config.angle_limit_rad),
+            "FaultOvercurrent": 0,
+        }
+        fr = f.encode(
+            "STEER_FB",
+            {
+                "Enabled": int(self.enabled and not self.link.timed_out(now_ns)),
+                "Fault": int(any(faults.values())),
+                "AngleActual_rad": _clip(self.angle_rad, -100.0, 100.0),
+                "RateActual_radps": _clip(self.rate_radps, -30.0, 30.0),
+                "Current_A": self.current_a,
+                **faults,
+            },
+            counter=self.counter,
+        )
+        self.counter = f.next_counter(self.counter)
+        return fr
+
+
+@dataclass
+class DriveMotor:
+    config: DriveMotorConfig = field(default_factory=DriveMotorConfig)
+    speed_mps: float = 0.0
+    target_mps: float = 0.0
+    enabled: bool = False
+    current_a: float = 0.0
+    counter: int = 0
+    link: _Link = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.link = _Link(self.config.watchdog_s)
+
+    def on_frame(self, frame: f.Frame, *, now_ns: int) -> None:
+        if frame.arbitration_id != f.DRIVE_CMD:
+            return
+        d = self.link.accept(frame, now_ns=now_ns)
+        if d is not None:
+            self.target_mps = _clip(f.drive_speed_mps(d), -self.config.speed_limit_mps, self.config.speed_limit_mps)
+            self.enabled = bool(d.signals["Enable"])
+
+    def step(self, dt_s: float, *, now_ns: int) -> None:
+        c = self.config
+        target = 0.0 if self.link.timed_out(now_ns) or not self.enabled else self.target_mps
+        a = _clip((target - self.speed_mps) / c.lag_s, -c.accel_limit_mps2, c.accel_limit_mps2)
+        self.speed_mps += a * dt_s
+        self.current_a = _clip(a * c.amps_per_mps2, -3000.0, 3000.0)
+
+    def feedback(self, *, now_ns: int) -> f.Frame:
+        faults = {
+            "FaultWatchdog": int(self.link.timed_out(now_ns)),
+            "FaultCrc": int(self.link.bad_crc),
+            "FaultCounter": int(self.link.bad_counter),
+            "FaultRange": 0,
+            "FaultOvercurrent": 0,
+        }
+        fr = f.encode(
+            "DRIVE_FB",
+            {
+                "Enabled": int(self.enabled and not self.link.timed_out(now_ns)),
+                "Fault": int(any(faults.values())),
+                "SpeedActual_mps": _clip(self.speed_mps, -20.0, 20.0),
+                "Current_A": self.current_a,
+                **faults,
+            },
+            counter=self.counter,
+        )
+        self.counter = f.next_counter(self.counter)
+        return fr
