@@ -324,6 +324,21 @@ class CanFrame(Message, frozen=True, tag="CanFrame/1"):
     channel: Text = ""
 
 
+class MotorFeedback(Message, frozen=True, tag="MotorFeedback/1"):
+    """A motor controller's feedback frame as the CAN bridge decoded it (``STEER_FB`` or ``DRIVE_FB``):
+    the steering motor fills ``steer_wheel_rad`` and ``rate_radps``, the drive motor ``speed_mps``.
+    ``e2e``: the frame's E2E verdict (ok, initial, crc, repeated, wrong_sequence)."""
+
+    motor: Literal["steering", "drive"]
+    enabled: bool
+    current_a: Annotated[float, msgspec.Meta(ge=-1.0e4, le=1.0e4)]
+    faults: tuple[Text, ...] = ()
+    e2e: Text = "ok"
+    steer_wheel_rad: SteerWheel | None = None
+    rate_radps: Rate | None = None
+    speed_mps: Speed | None = None
+
+
 ALL_TYPES: tuple[type[Message], ...] = (
     Clock,
     Done,
@@ -346,6 +361,7 @@ ALL_TYPES: tuple[type[Message], ...] = (
     MissionReply,
     MissionState,
     CanFrame,
+    MotorFeedback,
 )
 AnyMessage = (
     Clock
@@ -369,6 +385,7 @@ AnyMessage = (
     | MissionReply
     | MissionState
     | CanFrame
+    | MotorFeedback
 )
 
 

@@ -63,6 +63,7 @@ def example(t: type[m.Message]) -> m.Message:
         m.MissionReply: {"ok": True, "action": "arm", "mode": "armed"},
         m.MissionState: {"mode": "idle"},
         m.CanFrame: {"arbitration_id": 0x101, "data": b"\x01\x02"},
+        m.MotorFeedback: {"motor": "steering", "enabled": True, "current_a": 2.5, "steer_wheel_rad": 1.0},
     }
     return t(**h, **values[t])
 

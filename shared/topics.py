@@ -68,6 +68,33 @@ TOPICS: tuple[Topic, ...] = (
         "queryables: " + ", ".join(MISSION_ACTIONS) + "; reply MissionReply",
         kind="queryable",
     ),
+    Topic(
+        "can/<channel>",
+        m.CanFrame,
+        "every CAN frame (STEER_CMD 100 Hz, DRIVE_CMD 50 Hz, feedback, heartbeats)",
+        "canbridge, sim motors (python-can interface uarr_zenoh)",
+        "canbridge, sim motors, can_logger / can_viewer",
+        "the simulated CAN bus (deploy/can/uarr.dbc) between processes; the vehicle uses socketcan on can0",
+        kind="can",
+    ),
+    Topic(
+        "canbridge/feedback/*",
+        m.MotorFeedback,
+        "100 Hz (steering), 50 Hz (drive)",
+        "canbridge",
+        "sensing, viewers, recorder",
+        "decoded motor feedback frames with their E2E verdict and fault bits",
+        kind="can",
+    ),
+    Topic(
+        "canbridge/rearm",
+        m.MissionRequest,
+        "on call",
+        "operator, launcher",
+        "canbridge",
+        "queryable: re-arm the latched command gate (a reason is required, logged); reply MissionReply",
+        kind="queryable",
+    ),
     Topic("health/*", m.Health, "1 Hz", "every service", "launcher, viewers"),
     Topic(
         "alive/*",
@@ -167,6 +194,15 @@ class Keys:
 
     def can(self, channel: str) -> str:
         return self.key(f"can/{channel}")
+
+    def motor_feedback(self, motor: str) -> str:
+        if motor not in ("steering", "drive"):
+            raise ValueError(f"unknown motor {motor!r}")
+        return self.key(f"canbridge/feedback/{motor}")
+
+    @property
+    def canbridge_rearm(self) -> str:
+        return self.key("canbridge/rearm")
 
     def relative(self, key: str) -> str:
         """``uarr/<vehicle>/sensors/imu`` -> ``sensors/imu``."""

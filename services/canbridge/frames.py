@@ -121,6 +121,7 @@ def decode(frame: Frame) -> Decoded | DecodeFailure:
         raw = msg.decode(frame.data, decode_choices=False, scaling=True)
     except Exception as err:  # cantools raises several types; any is an undecodable frame
         return DecodeFailure(frame.arbitration_id, f"{type(err).__name__}: {err}")
+    assert isinstance(raw, dict)
     signals = {k: float(v) for k, v in raw.items()}  # type: ignore[arg-type]
     if msg.frame_id not in E2E_IDS:
         return Decoded(msg.name, msg.frame_id, signals)
