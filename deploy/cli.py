@@ -153,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the stack's zenoh endpoint (clients join here)")
     s.add_argument("--vehicle", default="roller1", help="vehicle id (key prefix uarr/<vehicle>/)")
     s.add_argument("--params", help="vehicle parameter file")
+    s.add_argument("--record", help="session folder: the CAN bridge writes the bus log to DIR/can.blf")
     s.set_defaults(func=_cmd_up)
 
     s = sub.add_parser("service", help="run one service process (what the launcher starts)")
@@ -167,6 +168,8 @@ SERVICES = {
     "sensing": "uarr.services.sensing.service",
     "estimator": "uarr.services.estimator.service",
     "control": "uarr.services.control.service",
+    "canbridge": "uarr.services.canbridge.service",
+    "motors": "uarr.services.sim.bus_motors",
 }
 
 
@@ -181,6 +184,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         endpoint=args.endpoint,
         vehicle=args.vehicle,
         params=args.params or "",
+        record=args.record or "",
     )
     return run_up(opt)
 

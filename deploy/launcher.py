@@ -48,6 +48,7 @@ class UpOptions:
     params: str = ""
     topology: Path = TOPOLOGY
     grace_s: float = 1.5
+    record: str = ""  # session folder: the CAN bridge's bus log goes to <record>/can.blf
     extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
 
 
@@ -94,6 +95,8 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
         if opt.lockstep:
             ups = ["sensing", "estimator"] if opt.controller == "hcc_mu" else ["sensing"]
             sets.append("wait_for=[" + ",".join(f'"{u}"' for u in ups) + "]")
+    if name == "canbridge" and opt.record:
+        sets.append(f'record="{Path(opt.record) / "can.blf"}"')
     sets.extend(opt.extra.get(name, ()))
     return sets
 
@@ -112,7 +115,9 @@ def plan(opt: UpOptions) -> list[Child]:
     for name in services:
         spec = topo["services"][name]
         argv = [sys.executable, "-m", spec["module"], "--connect", opt.endpoint, "--vehicle", opt.vehicle]
-        for s in service_sets(name, opt, services):
+        if spec.get("config"):
+            argv += ["--config", str(opt.topology.parent / spec["config"])]
+        for s in [*prof.get("overrides", {}).get(name, ()), *service_sets(name, opt, services)]:
             argv += ["--set", s]
         children.append(Child(name, argv, spec.get("restart", "never"), int(spec.get("max_restarts", 3))))
     return children

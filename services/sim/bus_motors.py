@@ -84,8 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m uarr.services.sim.bus_motors", description=__doc__)
     p.add_argument("--interface", default="uarr_zenoh")
     p.add_argument("--channel", default="sim")
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
+    p.add_argument("--endpoint", "--connect", dest="endpoint", default=DEFAULT_ENDPOINT)
     p.add_argument("--vehicle", default="roller1")
+    p.add_argument("--set", action="append", default=[], help="launcher overrides (none apply; accepted)")
     args = p.parse_args(argv)
     kw = {"endpoint": args.endpoint, "vehicle": args.vehicle} if args.interface == "uarr_zenoh" else {}
     bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
