@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import resource
 import sys
 import tempfile
 import time
@@ -81,7 +83,10 @@ def main() -> int:
     tt = np.array([t for t, _ in truth]) * 1e-9
     sim_rate = (len(tt) - 1) / (tt[-1] - tt[0]) if len(tt) > 1 else float("nan")
 
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     rc2, out2, w2, _ = run(["--scenario", str(sc), "--lockstep"], timeout_s=600)
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the launcher and the services it waited for
+    cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     if rc2 != 0:
         print(out2[-2000:], file=sys.stderr)
         return 1
@@ -90,6 +95,7 @@ def main() -> int:
     wall = (tr[-1][0] - tr[0][0]) * 1e-9
     sim_s = (tr[-1][1].stamp_ns - tr[0][1].stamp_ns) * 1e-9
     rtf = sim_s / wall
+    n_ticks = len(tr)
 
     fig = {
         "pipeline_median_ms": pct(la, 50),
@@ -106,6 +112,9 @@ def main() -> int:
         "lockstep_rtf": rtf,
         "lockstep_sim_s": sim_s,
         "lockstep_wall_s": wall,
+        "lockstep_cpu_ms_per_tick": cpu_s / n_ticks * 1e3,  # all processes, start-up included
+        "cores": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
     }
     f = fig
     print(f"real time, {a.length_m:.0f} m of step_dry: {la.size} commands")
@@ -118,6 +127,8 @@ def main() -> int:
     print(f"  NMPC period median {f['nmpc_period_median_s'] * 1e3:.1f} ms, p99 {f['nmpc_period_p99_s'] * 1e3:.1f} ms")
     print(f"  simulator {sim_rate:.1f} Hz")
     print(f"lockstep: {sim_s:.1f} s simulated in {wall:.1f} s wall: {rtf:.2f}x real time (goal >= 20x)")
+    print(f"  CPU of all processes {f['lockstep_cpu_ms_per_tick']:.2f} ms per 10 ms tick (start-up included);"
+          f" {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")  # fmt: skip
     print(json.dumps(fig))
     return 0
 
