@@ -153,7 +153,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the stack's zenoh endpoint (clients join here)")
     s.add_argument("--vehicle", default="roller1", help="vehicle id (key prefix uarr/<vehicle>/)")
     s.add_argument("--params", help="vehicle parameter file")
-    s.add_argument("--record", help="session folder: the CAN bridge writes the bus log to DIR/can.blf")
+    s.add_argument("--record-keys", help="comma-separated key globs to record (default all), e.g. state,mu,cmd/*")
+    s.add_argument(
+        "--record",
+        help="session folder: every message into DIR/session-NNNN.mcap, the CAN bus log into DIR/can.blf",
+    )
     s.set_defaults(func=_cmd_up)
 
     from uarr.shared.topics import MISSION_ACTIONS
@@ -169,6 +173,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--source", default="operator", help="who calls (logged by the vehicle)")
     s.set_defaults(func=_cmd_mission)
 
+    s = sub.add_parser("replay", help="republish a recording on zenoh with a replay clock (viewers, services)")
+    s.add_argument("file", help="a recording (.mcap)")
+    s.add_argument("--speed", type=float, default=1.0, help="replay clock: N x the recorded time (default 1)")
+    s.add_argument("--fast", action="store_true", help="as fast as possible")
+    s.add_argument("--start-s", type=float, default=0.0, help="start this many seconds into the recording")
+    s.add_argument("--keys", default="", help="comma-separated key globs (relative: sensors/*, control/**)")
+    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="zenoh endpoint to listen on (clients join)")
+    s.add_argument("--connect", action="store_true", help="join the peer at --endpoint instead of listening")
+    s.set_defaults(func=_cmd_replay)
+
+    s = sub.add_parser("process-replay", help="re-run estimator and controller on a recording's inputs and diff")
+    s.add_argument("file", help="a lockstep recording made with uarr up --scenario ... --lockstep --record")
+    s.add_argument("--no-estimator", action="store_true")
+    s.add_argument("--no-control", action="store_true")
+    s.set_defaults(func=_cmd_process_replay)
+
     s = sub.add_parser("service", help="run one service process (what the launcher starts)")
     s.add_argument("name", choices=sorted(SERVICES))
     s.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--config, --set, --connect)")
@@ -183,6 +203,7 @@ SERVICES = {
     "control": "uarr.services.control.service",
     "canbridge": "uarr.services.canbridge.service",
     "motors": "uarr.services.sim.bus_motors",
+    "recorder": "uarr.services.recorder.service",
 }
 
 
@@ -198,6 +219,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         vehicle=args.vehicle,
         params=args.params or "",
         record=args.record or "",
+        record_keys=tuple(k for k in (args.record_keys or "").split(",") if k),
     )
     return run_up(opt)
 
@@ -223,6 +245,23 @@ def _cmd_mission(args: argparse.Namespace) -> int:
         w.close()
     print(f"{args.action}: {'ok' if reply.ok else 'refused'} — {reply.message} (mode {reply.mode})")
     return 0 if reply.ok else 1
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from uarr.deploy.replay import replay
+
+    speed = float("inf") if args.fast else args.speed
+    keys = tuple(k for k in args.keys.split(",") if k) or ("**",)
+    return replay(args.file, speed=speed, start_s=args.start_s, keys=keys, endpoint=args.endpoint, connect=args.connect)
+
+
+def _cmd_process_replay(args: argparse.Namespace) -> int:
+    from uarr.services.recorder.process_replay import process_replay
+
+    report = process_replay(args.file, estimator=not args.no_estimator, control=not args.no_control)
+    print(report.text())
+    print("process replay:", "PASS" if report.ok else "FAIL")
+    return 0 if report.ok else 1
 
 
 def _cmd_service(args: argparse.Namespace) -> int:

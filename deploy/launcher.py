@@ -48,6 +48,7 @@ class UpOptions:
     params: str = ""
     topology: Path = TOPOLOGY
     grace_s: float = 1.5
+    record_keys: tuple[str, ...] = ()  # what the recorder records (relative key globs; default all)
     record: str = ""  # session folder: the CAN bridge's bus log goes to <record>/can.blf
     extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
 
@@ -79,7 +80,7 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
     if name == "sim":
         sets.append(f'scenario="{sc or "step_dry"}"')
         if opt.lockstep:
-            parts = [s for s in services if s in ("sensing", "estimator", "control")]
+            parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder")]
             sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
             sets.append('barrier=["control"]')
         if sc is None:
@@ -95,6 +96,14 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
         if opt.lockstep:
             ups = ["sensing", "estimator"] if opt.controller == "hcc_mu" else ["sensing"]
             sets.append("wait_for=[" + ",".join(f'"{u}"' for u in ups) + "]")
+    if name == "recorder":
+        sets.append(f'directory="{opt.record}"')
+        sets.append(f'controller="{opt.controller}"')
+        sets.append(f'profile="{opt.profile}"')
+        if opt.record_keys:
+            sets.append("keys=[" + ",".join(f'"{k}"' for k in opt.record_keys) + "]")
+        if sc is not None:
+            sets.append(f'scenario="{sc}"')
     if name == "canbridge" and opt.record:
         sets.append(f'record="{Path(opt.record) / "can.blf"}"')
     sets.extend(opt.extra.get(name, ()))
@@ -107,6 +116,8 @@ def plan(opt: UpOptions) -> list[Child]:
     if prof is None:
         raise ValueError(f"{opt.topology}: no profile {opt.profile!r} (have {sorted(topo.get('profiles', {}))})")
     services: list[str] = list(prof["services"])
+    if opt.record and "recorder" not in services:
+        services.append("recorder")  # --record DIR: every message into DIR/session-NNNN.mcap
     if opt.lockstep and "sim" not in services:
         raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
     if opt.scenario is not None and "sim" not in services:
@@ -186,6 +197,14 @@ async def up(opt: UpOptions) -> int:
 
 
 async def _stop_all(children: Sequence[Child], *, grace_s: float) -> None:
+    """SIGTERM to all (the recorder last, so that it records the others' last words), SIGKILL after grace."""
+    last = [c for c in children if c.name == "recorder"]
+    first = [c for c in children if c.name != "recorder"]
+    await _stop(first, grace_s=grace_s * 0.6)
+    await _stop(last, grace_s=grace_s * 0.4)
+
+
+async def _stop(children: Sequence[Child], *, grace_s: float) -> None:
     live = [c.proc for c in children if c.proc is not None and c.proc.poll() is None]
     for p in live:
         p.send_signal(signal.SIGTERM)

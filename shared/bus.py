@@ -187,6 +187,18 @@ class Bus:
 
         self._decl.append(self.session.declare_subscriber(key, callback))
 
+    def subscribe_raw(self, key: str, handler: Callable[[str, bytes, int], None]) -> None:
+        """``handler(key, payload, recv_ns)`` on the loop for every sample, undecoded (recorder)."""
+        loop = self.loop
+
+        def callback(sample: zenoh.Sample) -> None:
+            recv = time.monotonic_ns()
+            data = sample.payload.to_bytes()
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(handler, str(sample.key_expr), data, recv)
+
+        self._decl.append(self.session.declare_subscriber(key, callback))
+
     def latest(self, key: str, type_: type[M], *, name: str = "") -> Latest[M]:
         ch: Latest[M] = Latest()
         self.subscribe(key, type_, lambda m, _k, t: ch.put(m, t), name=name)

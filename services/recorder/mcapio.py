@@ -31,7 +31,7 @@ import msgspec
 from mcap import writer as mcap_writer
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
@@ -90,12 +90,13 @@ class RecordingWriter:
         *,
         compression: Compression | None = None,
         chunk_size_bytes: int = 1 << 20,
+        own_stream: bool = False,
     ) -> None:
         comp = available_compression() if compression is None else compression
         if comp not in supported_compression():
             raise RecordingError(f"compression {comp!r} is not available here; supported: {supported_compression()}")
         self.compression: Compression = comp
-        self._own = isinstance(output, str | os.PathLike)
+        self._own = own_stream or isinstance(output, str | os.PathLike)
         if isinstance(output, str | os.PathLike):
             try:
                 self._stream: IO[bytes] = open(output, "wb")  # noqa: SIM115 - closed in close()
@@ -165,6 +166,15 @@ class RecordingWriter:
             sequence=seq & 0xFFFFFFFF,
         )
         self.count += 1
+
+    def flush(self) -> None:
+        """End the chunk in progress and push everything to the OS (a reader of a cut-off file gets it)."""
+        if not self._closed:
+            self._writer.flush()  # type: ignore[no-untyped-call]
+
+    @property
+    def bytes_written(self) -> int:
+        return self._stream.tell()
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """Add a metadata record (session description: scenario, parameters, versions)."""
@@ -273,18 +283,37 @@ def read_messages(
     start_ns: int | None = None,
     end_ns: int | None = None,
     strict: bool = True,
+    recover: bool = True,
 ) -> Iterator[Recorded | Undecodable]:
     """The recording's messages in log-time order, typed (optionally only ``keys``, in [start_ns, end_ns)).
 
     A payload that does not decode raises :class:`RecordingError` naming key and log time (``strict``), or
-    is yielded as :class:`Undecodable` (``strict=False``).
+    is yielded as :class:`Undecodable` (``strict=False``). A file cut short (the recorder killed: no summary
+    and footer, a partial last chunk) is read record by record up to its last complete chunk (``recover``);
+    :func:`is_complete` tells whether a file was closed properly.
     """
+    topics = None if keys is None else list(keys)
     with _open(path) as f:
-        topics = None if keys is None else list(keys)
+        seeking = recover is False or is_complete(path)
         try:
-            reader = make_reader(f, decoder_factories=[_MsgpackFactory()])
-            it = reader.iter_decoded_messages(topics=topics, starting_at=start_ns, ending_before=end_ns)
-            for _schema, channel, message, decoded in it:
+            if seeking:
+                reader: Any = make_reader(f, decoder_factories=[_MsgpackFactory()])
+            else:
+                reader = NonSeekingReader(f, decoder_factories=[_MsgpackFactory()])
+            # a cut-off file is read in file order (the recorder writes in receive order): sorting would
+            # need the whole file, the cut tail included
+            it = reader.iter_decoded_messages(
+                topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=seeking
+            )
+            while True:
+                try:
+                    _schema, channel, message, decoded = next(it)
+                except StopIteration:
+                    return
+                except (McapError, ValueError, EOFError, struct.error):
+                    if seeking:
+                        raise
+                    return  # the cut-off tail of a recording that was not closed
                 d: _Decoded = decoded
                 if d.ok is not None:
                     yield Recorded(channel.topic, message.log_time, message.publish_time, d.ok)
@@ -299,6 +328,21 @@ def read_messages(
             raise
         except (McapError, ValueError, EOFError, struct.error) as exc:
             raise RecordingError(f"{path}: not a readable MCAP recording: {exc}") from exc
+
+
+def is_complete(path: str | os.PathLike[str]) -> bool:
+    """Whether the file ends with the MCAP footer and magic (it was closed, not cut off)."""
+    magic = b"\x89MCAP0\r\n"
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+            if size < 2 * len(magic) + 29:
+                return False
+            f.seek(size - len(magic))
+            return f.read(len(magic)) == magic
+    except OSError:
+        return False
 
 
 def recording_info(path: str | os.PathLike[str]) -> RecordingInfo:

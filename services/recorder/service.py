@@ -1,0 +1,93 @@
+"""Recorder service: every sample on ``uarr/<vehicle>/**`` (or the configured keys) with its receive and
+source stamps into MCAP (:mod:`.record`): chunked, compressed, flushed every second (a ``kill -9`` loses at
+most the last second), rotated by size or age. A full disk stops recording with a clear error in health
+and the log; the rest of the stack runs on."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import msgspec
+
+from uarr.services.recorder.record import Recorder, RecorderConfig
+from uarr.shared.runtime import Context, serve
+from uarr.shared.service_cli import load_config, parse_service_args
+
+log = logging.getLogger("uarr.recorder")
+
+
+class RecorderServiceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    directory: str = "recordings"
+    prefix: str = "session"
+    keys: tuple[str, ...] = ("**",)  # relative to uarr/<vehicle>/
+    flush_s: float = 1.0
+    max_bytes: int = 512 * 1024 * 1024
+    max_s: float = 3600.0
+    lockstep: bool = False
+    scenario: str = ""  # session metadata: the scenario (its file is stored too), controller, profile
+    controller: str = ""
+    profile: str = ""
+
+
+def session_metadata(cfg: RecorderServiceConfig, vehicle: str) -> dict[str, dict[str, str]]:
+    from uarr.shared.scenarios import load_scenario
+
+    meta = {"vehicle": vehicle, "controller": cfg.controller, "profile": cfg.profile, "lockstep": str(cfg.lockstep)}
+    out = {"session": meta}
+    if cfg.scenario:
+        sc = load_scenario(cfg.scenario)
+        meta["scenario"] = sc.name
+        src = Path(cfg.scenario)
+        if not src.exists():
+            from uarr.shared.scenarios import SCENARIO_DIR
+
+            src = SCENARIO_DIR / f"{cfg.scenario}.toml"
+        out["scenario"] = {"name": sc.name, "toml": src.read_text()}
+    return out
+
+
+async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
+    rec = Recorder(
+        RecorderConfig(cfg.directory, prefix=cfg.prefix, flush_s=cfg.flush_s, max_bytes=cfg.max_bytes, max_s=cfg.max_s),
+        metadata=session_metadata(cfg, ctx.keys.vehicle),
+    )
+    reported = [""]
+
+    def on_sample(key: str, payload: bytes, recv_ns: int) -> None:
+        rec.write(key, payload, recv_ns=recv_ns, now_s=time.monotonic())
+        if rec.stopped and not reported[0]:
+            reported[0] = rec.stopped
+            log.error("recording stopped: %s (the stack runs on; %d samples recorded)", rec.stopped, rec.recorded)
+            ctx.degraded["recording"] = f"stopped: {rec.stopped}"
+
+    for k in cfg.keys:
+        ctx.bus.subscribe_raw(ctx.keys.key(k), on_sample)
+    ctx.ready()
+    try:
+        while not ctx.stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ctx.stop.wait(), timeout=min(cfg.flush_s, 0.25))
+            rec.tick(time.monotonic())
+            ctx.errors.update({f"dropped:{k}": v for k, v in rec.dropped.items()})
+            ctx.note = f"{rec.recorded} samples in {len(rec.files)} file(s)" + (
+                f"; {rec.stopped}" if rec.stopped else ""
+            )
+    finally:
+        rec.close()
+        log.info("recorded %d samples into %s", rec.recorded, ", ".join(str(f) for f in rec.files))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_service_args("recorder", argv)
+    cfg = load_config(args.config, RecorderServiceConfig, args.set)
+    return serve("recorder", lambda ctx: run(cfg, ctx), bus=args.bus, lockstep=cfg.lockstep)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
