@@ -1,8 +1,17 @@
-"""Lateral-error metrics of the paper's experiments (§5.2-5.3, model-audit §4). Pure numpy.
+"""Lateral-error and adhesion-estimate metrics of the paper's experiments (§5.2-5.3, model-audit §4). Pure
+numpy.
 
 Conventions: ``x_m`` is the drum CG's progress (the paper's x axis), ``e_m`` its lateral error to the path
 (positive left). For the step runs the steady-state figures are taken after the settle point; the
 paper's steady-state boxplots start at its "reach" point (first entry into +-5 cm), reported as well.
+
+Adhesion estimates (Table 4, issue 4): per contact, over that contact's *own* position ``x_m`` along the
+path (the rear wheels cross a change 3.1 m after the drum), against the true mu under it. A region is a
+window [start, end) of the contact's position that begins where the mu changed (or where the filter
+started from its prior). :func:`mu_converge_m` is the distance after the start until the estimate *stays*
+within +-0.05 of the truth for the rest of the window; :func:`mu_region_metrics` gives the Table-4 figures
+with the convergence transient excluded (``rmse``, ``mean``; note E30: the paper's 0.019-0.033 cannot
+include its 1.6-2.5 m transients) and included (``rmse_all``).
 """
 
 from __future__ import annotations
@@ -141,3 +150,114 @@ def region_metrics(x_m: np.ndarray, e_m: np.ndarray, *, x_min_m: float, x_max_m:
     if e.size == 0:
         return RegionMetrics(float("nan"), float("nan"), float("nan"))
     return RegionMetrics(rmse_cm(e_m[sel]), float(e.min()), float(e.max()))
+
+
+# --------------------------------------------------------------------------------------------------------
+# adhesion estimates (Table 4)
+# --------------------------------------------------------------------------------------------------------
+
+MU_BAND = 0.05  # convergence band on the adhesion estimate: |mu_hat - mu| <= 0.05 (issue 4)
+
+
+def _mu_window(
+    x_m: np.ndarray, estimate: np.ndarray, truth: np.ndarray, start_m: float, end_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions, estimates and errors (estimate - truth) of the samples with start <= x < end."""
+    x = np.asarray(x_m, dtype=float)
+    est = np.asarray(estimate, dtype=float)
+    tru = np.asarray(truth, dtype=float)
+    if not (x.ndim == 1 and x.shape == est.shape == tru.shape):
+        shapes = f"{x.shape}, {est.shape}, {tru.shape}"
+        raise ValueError(f"x_m, estimate, truth: need 1-D arrays of one length, got {shapes}")
+    sel = (x >= start_m) & (x < end_m)
+    return x[sel], est[sel], est[sel] - tru[sel]
+
+
+def mu_converge_m(
+    x_m: np.ndarray,
+    estimate: np.ndarray,
+    truth: np.ndarray,
+    *,
+    start_m: float,
+    end_m: float,
+    band: float = MU_BAND,
+) -> float | None:
+    """Distance [m] after ``start_m`` until the estimate stays within ``band`` of the truth.
+
+    Over the samples with ``start_m <= x_m < end_m`` (``x_m`` the contact's own position, non-decreasing):
+    the position of the first sample after the last one with |estimate - truth| > band, minus ``start_m``.
+    "Stays" means to the end of the window, not for a fixed hold. If every sample is within the band, the
+    distance to the first sample (about 0). None if the last sample is outside the band (NaN counts as
+    outside) or the window holds no sample: it never converges."""
+    x, _, err = _mu_window(x_m, estimate, truth, start_m, end_m)
+    k = _settled_from(err, band)
+    return float(x[k] - start_m) if k is not None else None
+
+
+def _settled_from(err: np.ndarray, band: float) -> int | None:
+    """Index of the first sample after the last one outside the band (None: the last one is outside)."""
+    bad = np.flatnonzero(~(np.abs(err) <= band))  # NaN counts as outside
+    k = int(bad[-1]) + 1 if bad.size else 0
+    return k if k < err.size else None
+
+
+def mu_band_entry_m(
+    x_m: np.ndarray,
+    estimate: np.ndarray,
+    truth: np.ndarray,
+    *,
+    start_m: float,
+    end_m: float,
+    band: float = MU_BAND,
+) -> float | None:
+    """Distance [m] after ``start_m`` to the *first* sample within ``band`` of the truth (a diagnostic of the
+    transient's speed alone; :func:`mu_converge_m` is the convergence figure). None if none is."""
+    x, _, err = _mu_window(x_m, estimate, truth, start_m, end_m)
+    ok = np.flatnonzero(np.abs(err) <= band)
+    return float(x[ok[0]] - start_m) if ok.size else None
+
+
+@dataclass(frozen=True, slots=True)
+class MuRegionMetrics:
+    """Table-4 figures of one contact in one region (adhesion is dimensionless).
+
+    rmse : RMSE of the estimate against the truth after the convergence transient (from start +
+        converge_m); over the whole window when it never converges (converge_m None).
+    rmse_all : RMSE over the whole window, transient included.
+    mean : mean of the estimate over the same samples as ``rmse``.
+    converge_m : :func:`mu_converge_m`, None if the estimate never stays within the band.
+    """
+
+    rmse: float
+    rmse_all: float
+    mean: float
+    converge_m: float | None
+
+    def as_dict(self) -> dict[str, float | None]:
+        return asdict(self)
+
+
+def mu_region_metrics(
+    x_m: np.ndarray,
+    estimate: np.ndarray,
+    truth: np.ndarray,
+    *,
+    start_m: float,
+    end_m: float,
+    band: float = MU_BAND,
+) -> MuRegionMetrics:
+    """The figures of one contact over ``start_m <= x_m < end_m`` (NaN where the window is empty)."""
+    x, est, err = _mu_window(x_m, estimate, truth, start_m, end_m)
+    k = _settled_from(err, band)
+    after = slice(k, None) if k is not None else slice(None)
+    nan = float("nan")
+
+    def rms(v: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.square(v)))) if v.size else nan
+
+    return MuRegionMetrics(
+        rmse=rms(err[after]),
+        rmse_all=rms(err),
+        mean=float(np.mean(est[after])) if est[after].size else nan,
+        converge_m=float(x[k] - start_m) if k is not None else None,
+    )

@@ -25,7 +25,18 @@ def test_hcc_mu_lowers_the_low_region_rmse_and_range() -> None:
     )
     assert cmp["rmse_reduction_pct"] > 0.0
     assert cmp["range_reduction_pct"] > 0.0
-    # the drum's estimate in the low region is the adhesion there, not the nominal 0.8 the plain HCC uses
-    drum = per["hcc_mu"]["mu_estimate"]["low"]["drum"]
-    assert abs(drum["mean"] - drum["true_mean"]) < 0.05
+    # the drum's estimate in the low region is the adhesion there (0.35), not the nominal 0.8 the plain HCC uses
+    mu = per["hcc_mu"]["mu"]
+    print(
+        "hcc_mu adhesion estimate (contact, region: rmse / rmse_all / mean / converge_m per seed): "
+        + "; ".join(
+            f"{c} {r}: {v['rmse']:.3f} / {v['rmse_all']:.3f} / {v['mean']:.3f} / "
+            + ", ".join(str(None if e["mu"][c][r]["converge_m"] is None else round(e["mu"][c][r]["converge_m"], 2))
+                        for e in per["hcc_mu"]["per_seed"])
+            for c, regions in mu.items()
+            for r, v in regions.items()
+        )
+    )  # fmt: skip
+    assert abs(mu["drum"]["low"]["mean"] - 0.35) < 0.05 and mu["drum"]["low"]["rmse_all"] < 0.1
+    assert "mu" not in per["hcc"], "no observer ran for the nominal HCC"
     assert all(np.isfinite(log.mu_used).all() for log in logs)

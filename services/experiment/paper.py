@@ -27,15 +27,17 @@ import numpy as np
 
 from uarr.services.experiment.runner import RunLog, run_closed_loop
 from uarr.shared.config import ConfigError
-from uarr.shared.metrics import lateral_metrics, region_metrics
+from uarr.shared.metrics import lateral_metrics, mu_region_metrics, region_metrics
+from uarr.shared.model.dynamics import CONTACTS
 from uarr.shared.scenarios import LinePath, Scenario, StepPath, load_scenario
 
 PAPER_SCENARIOS = ("step_dry", "step_wet", "line_dry", "line_wet", "mu_step")
 
-# Regions of the adhesion-change run, in drum progress [m] (paper §5.3: mu 0.8 over the first 10 m, 0.35 over
-# the next 20 m). The rear wheels cross 3.1 m after the drum; the paper's Table 5 splits by the drum.
+# Regions of the adhesion-change run [m] (paper §5.3: mu 0.8 over the first 10 m, 0.35 over the next 20 m).
+# The lateral-error figures (Table 5) split by drum progress; the adhesion figures (Table 4) by each contact's
+# own X, since the rear wheels cross the change 3.1 m after the drum (the path runs along X from X = 0).
 REGIONS: dict[str, dict[str, tuple[float, float]]] = {"mu_step": {"high": (0.0, 10.0), "low": (10.0, 30.0)}}
-WHEELS = ("drum", "rear_left", "rear_right")
+RUN_REGION = "run"  # the adhesion figures' one region on runs without a mu change (an observer ran there)
 HYSTERESIS_M = 0.01  # correction spacing: the error must cross its mean by 1 cm to count as a new swing
 
 Entry = dict[str, Any]  # one controller's figures on one scenario (JSON-ready)
@@ -279,28 +281,35 @@ def run_entry(log: RunLog, info: Mapping[str, Any] | None = None) -> Entry:
         "upper_solves": int(np.asarray(log.solve_time_s).size),
         "distance_m": float(x[-1]) if x.size else None,
     }
+    if log.mu_source != "nominal":
+        entry["mu"] = mu_entry(log, regions)
     if regions:
-        entry["mu_estimate"] = _mu_estimate(log, regions)
         sel = {k: (x >= a) & (x < b) for k, (a, b) in regions.items()}
         entry["correction_spacing_m"] = {k: correction_spacing_m(x[s], e[s]) for k, s in sel.items()}
     return json_ready(entry)
 
 
-def _mu_estimate(log: RunLog, regions: Mapping[str, tuple[float, float]]) -> dict[str, Any]:
-    """RMSE and mean of the adhesion the controller used against the truth, per region and wheel (Table 4;
-    regions by drum progress, also for the rear wheels)."""
-    x = np.asarray(log.progress_m, dtype=float)
+def mu_windows(contact_x_m: np.ndarray, regions: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    """The adhesion windows [start, end) of one contact, in its own X: the regions, except that the first
+    starts where the contact started the run (the filter starts from its prior there: that is its
+    "change"); one window ``RUN_REGION`` over the whole run if there are no regions."""
+    x0 = float(contact_x_m[0]) if contact_x_m.size else 0.0
+    if not regions:
+        return {RUN_REGION: (x0, math.inf)}
+    first = min(regions, key=lambda k: regions[k][0])
+    return {k: ((x0 if k == first else a), b) for k, (a, b) in regions.items()}
+
+
+def mu_entry(log: RunLog, regions: Mapping[str, tuple[float, float]]) -> dict[str, Any]:
+    """The observer's estimate (what ``hcc_mu`` fed the NMPC) against the truth, per contact and region, in
+    the contact's own X (:func:`mu_windows`): Table 4's RMSE (transient excluded) and mean, the RMSE with the
+    transient, and the convergence distance (:func:`uarr.shared.metrics.mu_region_metrics`)."""
+    est, truth, cx = (np.asarray(a, dtype=float) for a in (log.mu_used, log.mu_true, log.contact_x_m))
     out: dict[str, Any] = {}
-    for name, (a, b) in regions.items():
-        sel = (x >= a) & (x < b)
-        used, true = np.asarray(log.mu_used)[sel], np.asarray(log.mu_true)[sel]
-        out[name] = {
-            w: {
-                "rmse": float(np.sqrt(np.mean((used[:, i] - true[:, i]) ** 2))) if sel.any() else None,
-                "mean": float(np.mean(used[:, i])) if sel.any() else None,
-                "true_mean": float(np.mean(true[:, i])) if sel.any() else None,
-            }
-            for i, w in enumerate(WHEELS)
+    for i, c in enumerate(CONTACTS):
+        out[c] = {
+            name: mu_region_metrics(cx[:, i], est[:, i], truth[:, i], start_m=a, end_m=b).as_dict()
+            for name, (a, b) in mu_windows(cx[:, i], regions).items()
         }
     return out
 
@@ -377,8 +386,11 @@ def results(logs: Sequence[RunLog]) -> dict[str, Any]:
             "completed", "fallbacks" (upper-layer status >= 2),
             "solve_time_ms": {"median", "p99", "max"} | None (None: no timed solves, e.g. PID, LQR),
             "delta_max_deg", "modal_bin_pct", "modal_bin_cm", "upper_solves", "distance_m",
-            # mu-change runs: "mu_estimate": {REGION: {WHEEL: {"rmse", "mean", "true_mean"}}},
-            #                 "correction_spacing_m": {REGION: m | None}
+            # where an observer ran (hcc_mu): "mu": {CONTACT: {REGION: {"rmse", "rmse_all", "mean",
+            #     "converge_m"}}}, CONTACT drum / rear_left / rear_right, REGION high / low on mu_step ("run"
+            #     elsewhere), in the contact's own X (mu_windows); converge_m None if it never stays within
+            #     +-0.05 of the truth (rmse and mean are then over the whole region)
+            # mu-change runs: "correction_spacing_m": {REGION: m | None}
             # several seeds: the mean over seeds and "seeds", "seeds_completed", "seeds_settled", "per_seed"
          }}},
          "meta": {"actuator", "seeds", "controllers", "scenarios", "scenario_levels": {SCENARIO: ...},
@@ -473,7 +485,16 @@ _T4 = "§5.3, Table 4, Fig 20"
 _E33 = "E33: the paper calls this span the 'IQR'; it is the whisker span (the quartiles are the '50 %' range)"
 _E31 = "E31: Table 5 prints no unit; cm (15.9109 - 13.3159 = 2.595 'cm', 16.31 %)"
 _MAG = "read as the largest |error| in the region (sign not stated)"
-_E30 = "E30: Table 4 almost certainly excludes the convergence transients; ours include them"
+_E30 = (
+    "E30: Table 4's RMSE cannot include the 1.6-2.5 m convergence transients (0.45 over 2.5 m alone gives >= 0.05); "
+    "ours: `rmse` after the transient, `rmse_all` with it. Eq 34 takes the error against the set value; ours is "
+    "against the true μ under the contact, which the D2 field varies (σ_μ 0.10)"
+)
+_T4_MEAN = "mean of the estimate; ours after the convergence transient, over the region in the contact's own X"
+_CONV = (
+    "the paper names no contact and does not define 'reaches'; ours: distance after the change until the "
+    "estimate stays within ±0.05 of the truth to the region's end"
+)
 
 # PAPER[scenario][controller][key]: key is a path into our results entry (``lookup``); keys ending in
 # ``_vs_hcc`` are ratios to HCC on the same run (see ``ours``).
@@ -602,8 +623,8 @@ PAPER: dict[str, dict[str, dict[str, PaperFigure]]] = {
                 qualifier="≈",
             ),
             **{
-                f"mu_estimate.{region}.{wheel}.{stat}": PaperFigure(
-                    value, _T4, "", f"Table 4 {wheel} {stat}", note=_E30
+                f"mu.{wheel}.{region}.{stat}": PaperFigure(
+                    value, _T4, "", f"Table 4 {wheel} {region} {stat}", note=_E30 if stat == "rmse" else _T4_MEAN
                 )
                 for (region, wheel, stat, value) in (
                     ("high", "drum", "rmse", 0.01895),
@@ -618,6 +639,16 @@ PAPER: dict[str, dict[str, dict[str, PaperFigure]]] = {
                     ("high", "rear_right", "mean", 0.82782),
                     ("low", "rear_right", "rmse", 0.01590),
                     ("low", "rear_right", "mean", 0.357951),
+                )
+            },
+            **{
+                f"mu.{wheel}.{region}.converge_m": PaperFigure(
+                    value, "§5.3, Fig 20", "m", quote, note=_CONV, qualifier="≈"
+                )
+                for wheel in CONTACTS
+                for (region, value, quote) in (
+                    ("high", 1.6, "the estimated μ reaches the set value of 0.8 after approximately 1.6 m"),
+                    ("low", 2.5, "it takes about 2.5 m to track the set value of 0.35"),
                 )
             },
         },

@@ -35,10 +35,13 @@ from uarr.services.experiment.paper import (
     group_logs,
     json_ready,
     lookup,
+    mu_windows,
     ours,
     trends,
 )
-from uarr.services.experiment.runner import RunLog
+from uarr.services.experiment.runner import NOMINAL_MU, RunLog
+from uarr.shared.metrics import MU_BAND
+from uarr.shared.model.dynamics import CONTACTS
 
 NAMES = {"hcc": "HCC", "hcc_mu": "HCC (μ est.)", "lqr": "LQR", "pid": "PID"}
 COLOURS = {"hcc": "tab:blue", "hcc_mu": "tab:green", "lqr": "tab:orange", "pid": "tab:red"}
@@ -252,27 +255,51 @@ def plot_torque(scenario: str, per: Mapping[str, list[RunLog]], out: Path) -> Pa
     return _save(fig, out / f"torque_{scenario}.png")
 
 
+def _observer_runs(per: Mapping[str, list[RunLog]]) -> list[str]:
+    """The controllers whose runs fed an adhesion observer's estimate to the controller (e.g. hcc_mu)."""
+    return [c for c, logs in per.items() if logs and logs[0].mu_source != "nominal"]
+
+
 def plot_mu(scenario: str, per: Mapping[str, list[RunLog]], res: Mapping[str, Any], out: Path) -> Path:
-    """Adhesion under each contact: the truth (first seed of the first controller) and what each controller
-    used (Fig 20: the ST-UKF estimate for HCC-μ; the nominal 0.8 for the others)."""
-    wheels = ("drum", "rear left", "rear right")
-    fig, axes = _figure(3, 1, height_in=7.0)
-    first = next(iter(per.values()))[0]
-    for j, w in enumerate(wheels):
+    """Adhesion under each contact against that contact's own X (paper Fig 20): the truth with the +-0.05
+    convergence band, the observer's estimate of each observer run (first seed) with its convergence points
+    (``mu.CONTACT.REGION.converge_m`` of that seed), and the nominal mu the other controllers assume."""
+    fig, axes = _figure(3, 1, height_in=7.5)
+    observed = _observer_runs(per)
+    ref = per[observed[0]][0] if observed else next(iter(per.values()))[0]
+    nominal = [c for c in per if c not in observed]
+    for j, contact in enumerate(CONTACTS):
         ax = axes[j, 0]
         _shade_regions(ax, _regions(res, scenario))
-        ax.plot(first.progress_m, first.mu_true[:, j], color="0.3", lw=0.8, label="μ true")
-        for i, (c, logs) in enumerate(per.items()):
-            log = logs[0]
-            ax.plot(
-                log.progress_m, log.mu_used[:, j], lw=1.1, ls="--", color=_colour(c, i), label=f"μ used, {display(c)}"
-            )
-        ax.set_ylabel(f"μ {w}")
-        ax.set_ylim(0.0, 1.1)
+        x, truth = ref.contact_x_m[:, j], ref.mu_true[:, j]
+        ax.fill_between(x, truth - MU_BAND, truth + MU_BAND, color="0.6", alpha=0.25, lw=0, label="μ true ± 0.05")
+        ax.plot(x, truth, color="0.25", lw=0.8, label="μ true")
+        if nominal:
+            names = ", ".join(display(c, scenario) for c in nominal)
+            ax.axhline(NOMINAL_MU, color="0.4", lw=0.9, ls=":", label=f"nominal μ ({names})")
+        for i, c in enumerate(observed):
+            log = per[c][0]
+            colour = _colour(c, i)
+            xc = log.contact_x_m[:, j]
+            ax.plot(xc, log.mu_used[:, j], lw=1.1, color=colour, label=f"μ estimate, {display(c, scenario)}")
+            entry = lookup(res, f"scenarios.{scenario}.{c}")
+            seed_entry = (entry.get("per_seed") or [entry])[0] if isinstance(entry, Mapping) else None
+            for region, (a, _) in mu_windows(xc, _region_bounds(res, scenario)).items():
+                d = lookup(seed_entry, f"mu.{contact}.{region}.converge_m")
+                if isinstance(d, int | float):
+                    k = min(int(np.searchsorted(xc, a + d)), xc.size - 1)
+                    ax.plot([xc[k]], [log.mu_used[k, j]], marker="v", ms=7, color=colour, ls="none")
+        ax.set_ylabel(f"μ {contact.replace('_', ' ')}")
+        ax.set_ylim(0.0, 1.15)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=7, ncols=2)
-    axes[-1, 0].set_xlabel("drum progress x [m]")
+    axes[-1, 0].set_xlabel("the contact's own X [m] (the rear wheels start 3.1 m behind the drum)")
+    axes[0, 0].set_title(f"{scenario}: adhesion estimate vs truth per contact (▼ convergence: stays within ±0.05)")
     return _save(fig, out / f"mu_{scenario}.png")
+
+
+def _region_bounds(res: Mapping[str, Any], scenario: str) -> dict[str, tuple[float, float]]:
+    return {k: (float(a), float(b)) for k, (a, b) in _regions(res, scenario).items()}
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -409,24 +436,81 @@ def _mu_step_tables(res: Mapping[str, Any]) -> str:
         _table(["controller", "ours"], spacing_rows),
         "",
     ]
-    t4_rows = []
-    for wheel in ("drum", "rear_left", "rear_right"):
-        cells = [wheel]
-        for region in ("high", "low"):
-            for stat in ("rmse", "mean"):
-                key = f"mu_estimate.{region}.{wheel}.{stat}"
-                cells += [_paper_cell(paper.get("hcc_mu", {}).get(key)), fmt(ours(res, s, "hcc_mu", key), 4)]
-        t4_rows.append(cells)
-    h4 = ["wheel"] + [f"{r} {st} {w}" for r in ("high", "low") for st in ("RMSE", "mean") for w in ("paper", "ours")]
-    parts += [
-        "**Table 4: adhesion estimate of HCC (μ est.) against the truth** (regions by drum x for every wheel; "
-        "ours include the convergence transients)",
-        "",
-        _table(h4, t4_rows),
-    ]
-    if "hcc_mu" not in ran:
-        parts += ["", "No `hcc_mu` run in this matrix: the ST-UKF estimate is not available (— above)."]
+    parts += [_mu_table(res, s)]
     return "\n".join(parts)
+
+
+def _seed_values(entry: Mapping[str, Any], key: str) -> list[Any]:
+    """``key`` in each seed's entry (one value for a single seed)."""
+    seeds = entry.get("per_seed")
+    return [lookup(e, key) for e in seeds] if isinstance(seeds, list) else [lookup(entry, key)]
+
+
+def _mu_table(res: Mapping[str, Any], scenario: str) -> str:
+    """Table 4 beside ours, per contact and region, for every run that fed an observer's estimate."""
+    per: Mapping[str, Any] = lookup(res, f"scenarios.{scenario}") or {}
+    paper = PAPER.get(scenario, {}).get("hcc_mu", {})
+    observed = [c for c, e in per.items() if isinstance(e, Mapping) and isinstance(e.get("mu"), Mapping)]
+    if not observed:
+        return "**Table 4 (adhesion estimate)**: no run in this matrix fed an observer (run `hcc_mu`)."
+    parts: list[str] = []
+    never: list[str] = []
+    for c in observed:
+        entry = per[c]
+        n_seeds = len(entry["per_seed"]) if isinstance(entry.get("per_seed"), list) else 1
+        headers = ["contact", "region", "RMSE paper", "RMSE ours", "RMSE incl. transient", "mean paper",
+                   "mean ours", "converge paper [m]", "converge_m ours [m]"]  # fmt: skip
+        if n_seeds > 1:
+            headers.append("converge_m per seed [m]")
+        rows = []
+        for contact, regions in entry["mu"].items():
+            for region in regions:
+                key = f"mu.{contact}.{region}"
+                seeds = _seed_values(entry, f"{key}.converge_m")
+                if any(v is None for v in seeds):
+                    k_never = sum(v is None for v in seeds)
+                    never.append(f"{display(c, scenario)} {contact} {region} ({k_never} of {len(seeds)} seeds)")
+                conv = lookup(entry, f"{key}.converge_m")
+                row = [contact, region]
+                row += [_paper_cell(paper.get(f"{key}.rmse")), fmt(lookup(entry, f"{key}.rmse"), 4)]
+                row += [fmt(lookup(entry, f"{key}.rmse_all"), 4)]
+                row += [_paper_cell(paper.get(f"{key}.mean")), fmt(lookup(entry, f"{key}.mean"), 4)]
+                row += [_paper_cell(paper.get(f"{key}.converge_m")), fmt(conv) if conv is not None else "never"]
+                if n_seeds > 1:
+                    row.append(", ".join(fmt(v) if v is not None else "never" for v in seeds))
+                rows.append(row)
+        parts += [
+            f"**Table 4: adhesion estimate of {display(c, scenario)} against the truth** (each contact over its own "
+            "X: high from where it starts the run to X = 10 m, low from 10 m to the end of the run; RMSE and mean "
+            "after the convergence transient, i.e. from where the estimate stays within ±0.05 of the truth to the "
+            "region's end"
+            + (f"; mean over {n_seeds} seeds, `never` if any seed never converges" if n_seeds > 1 else "")
+            + ")",
+            "",
+            _table(headers, rows),
+            "",
+        ]
+    parts += [
+        "- `converge_m`: distance after the μ change (for the high region: after the start, where the estimate "
+        "leaves its prior 0.5), measured at the contact's own position, until the estimate stays within ±0.05 of "
+        "the true μ under it for the rest of the region; `never`: it leaves the band again before the region "
+        "ends, and RMSE and mean are then over the whole region (= the RMSE incl. transient).",
+    ]
+    if never:
+        parts += ["- Never converged: " + "; ".join(never) + "."]
+    parts += [
+        f"- \\* {_e30_note()}.",
+        "- Why `converge_m` is long or `never` here: with the scenario's D2 field (σ_μ 0.10 wet, 1 m correlation) "
+        "the true μ itself wanders by about ±0.035 around the region's value, and the information on μ is about "
+        "that large per metre (model-audit §5), so any causal estimate leaves ±0.05 of the truth now and then; "
+        "the rear wheels are mostly held by the excitation gate (straight line, note §5).",
+    ]
+    return "\n".join(parts)
+
+
+def _e30_note() -> str:
+    fig = PAPER.get("mu_step", {}).get("hcc_mu", {}).get("mu.drum.high.rmse")
+    return fig.note if fig is not None else ""
 
 
 def _bound(v: float | None, inf: str) -> str:
@@ -561,8 +645,10 @@ def render_markdown(
                     f"{display(c, s)} {_torque_rms_knm(per[s][c])} kNm" for c in per.get(s, {}) if c.startswith("hcc")
                 )
                 + ".",
-                "mu": f"{s}: adhesion under the drum and the rear wheels: truth (grey) and what each controller used "
-                "(dashed; the ST-UKF estimate for HCC (μ est.), the nominal 0.8 otherwise; cf. paper Fig 20).",
+                "mu": f"{s}: adhesion under the drum and each rear wheel against that contact's own X: the truth "
+                "(grey, with the ±0.05 band), the ST-UKF estimate fed to the NMPC by HCC (μ est.) (first seed; ▼ "
+                "where it stays within the band to the region's end: `converge_m`), the nominal 0.8 of the "
+                "other controllers (dotted); cf. paper Fig 20.",
             }
             for k in ("lateral", "distribution", "delta", "torque", "mu"):
                 n, block = _figure_md(n, f.get(k), caps[k])

@@ -24,7 +24,7 @@ from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
 from uarr.services.sim.sensors import Delivery
-from uarr.shared.model.dynamics import IPX, IY, PLANT_X_NAMES, contact_positions
+from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.paths import Path
 from uarr.shared.scenarios import Scenario, build_path
@@ -65,8 +65,9 @@ class RunLog:
     actuator: str
     t_s: np.ndarray
     x: np.ndarray  # plant truth (PLANT_X_NAMES)
-    mu_true: np.ndarray  # (n, 3)
-    mu_used: np.ndarray  # (n, 3): what the controller was given
+    mu_true: np.ndarray  # (n, 3) under the drum, rear left, rear right during the tick
+    mu_used: np.ndarray  # (n, 3): what the controller was given (the observer's estimate for hcc_mu)
+    contact_x_m: np.ndarray  # (n, 3) earth X of the three contacts where mu_true was taken (tick start)
     lateral_m: np.ndarray  # truth drum-CG lateral error to the path
     heading_rad: np.ndarray
     progress_m: np.ndarray
@@ -82,6 +83,7 @@ class RunLog:
     completed: bool
     wall_s: float
     meta: dict[str, object] = field(default_factory=dict)
+    mu_source: str = "nominal"  # "nominal" (NOMINAL_MU) or "st_ukf" (mu_used is the observer's live estimate)
 
     def column(self, name: str) -> np.ndarray:
         return self.x[:, PLANT_X_NAMES.index(name)]
@@ -89,13 +91,16 @@ class RunLog:
     def arrays(self) -> dict[str, np.ndarray]:
         """Named arrays for ``numpy.savez`` (the recorder's and report's flat form)."""
         out = {
-            k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray) and k not in ("x", "mu_true", "mu_used")
+            k: v
+            for k, v in self.__dict__.items()
+            if isinstance(v, np.ndarray) and k not in ("x", "mu_true", "mu_used", "contact_x_m")
         }
         for i, n in enumerate(PLANT_X_NAMES):
             out[n] = self.x[:, i]
-        for i, c in enumerate(("drum", "rear_left", "rear_right")):
+        for i, c in enumerate(CONTACTS):
             out[f"mu_true_{c}"] = self.mu_true[:, i]
             out[f"mu_used_{c}"] = self.mu_used[:, i]
+            out[f"contact_x_m_{c}"] = self.contact_x_m[:, i]
         return out
 
 
@@ -126,6 +131,7 @@ def run_closed_loop(
     cols = {k: np.empty(n_max) for k in ("lat", "head", "prog", "steer", "speed", "mj", "mjt", "rt")}
     mu_true = np.empty((n_max, 3))
     mu_used = np.empty((n_max, 3))
+    contact_x = np.empty((n_max, 3))
     up_t: list[float] = []
     up_solve: list[float] = []
     up_status: list[int] = []
@@ -174,6 +180,7 @@ def run_closed_loop(
         x[n] = sim.x
         mu_true[n] = sim.truth.mu
         mu_used[n] = mu_now
+        contact_x[n] = sim.truth.contact_m[:, 0]
         c = cols
         c["lat"][n], c["head"][n], c["prog"][n] = pe.lateral_m, pe.heading_rad, pe.progress_m - start
         c["steer"][n], c["speed"][n] = steer, v_cmd
@@ -192,6 +199,7 @@ def run_closed_loop(
         x=x[:n].copy(),
         mu_true=mu_true[:n].copy(),
         mu_used=mu_used[:n].copy(),
+        contact_x_m=contact_x[:n].copy(),
         lateral_m=cols["lat"][:n].copy(),
         heading_rad=cols["head"][:n].copy(),
         progress_m=cols["prog"][:n].copy(),
@@ -207,6 +215,7 @@ def run_closed_loop(
         completed=completed,
         wall_s=wall,
         meta={"delta_max_deg": math.degrees(float(np.max(np.abs(x[:n, IPX["delta_rad"]])))) if n else 0.0},
+        mu_source="st_ukf" if estimating else "nominal",
     )
 
 
@@ -219,7 +228,7 @@ class ObserverRecording:
     meas: list[Measurement]
     states: list[VehicleState]  # the sensing core's state at each sample
     mu_true: np.ndarray  # (n, 3) true adhesion under each contact at the sample's tick
-    contact_x_m: np.ndarray  # (n, 3) contact positions along X
+    contact_x_m: np.ndarray  # (n, 3) earth X of the contacts where that mu was taken
     w_true: np.ndarray  # (n, N_W) the plant's ground/disturbance vector (oracle studies only)
 
 
@@ -237,7 +246,7 @@ def record_observer_inputs(scenario: Scenario, *, params: VehicleParams | None =
         seen["params"] = sim.params
         for d in deliveries:
             signals.update(d.reading)
-        truth[sim.ticks] = (sim.truth.mu.copy(), contact_positions(sim.x, sim.params)[:, 0], sim.truth.w.copy())
+        truth[sim.ticks] = (sim.truth.mu.copy(), sim.truth.contact_m[:, 0].copy(), sim.truth.w.copy())
         now = sensing.state(sim.t_s) if sensing.ready else None
         for m in signals.take():
             k = round(m.stamp_s / sim.tick_s)

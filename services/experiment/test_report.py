@@ -190,7 +190,9 @@ def _log(
     e: np.ndarray,
     *,
     mu_true: np.ndarray | None = None,
-    mu_used: float = 0.8,
+    mu_used: float | np.ndarray = 0.8,
+    contact_x_m: np.ndarray | None = None,
+    mu_source: str = "nominal",
     delta_rad: float = 0.1,
     solve_s: tuple[float, ...] = (),
     status: tuple[int, ...] = (),
@@ -207,7 +209,8 @@ def _log(
         t_s=np.arange(1, n + 1) * 0.01,
         x=x,
         mu_true=mu_true if mu_true is not None else np.full((n, 3), 0.8),
-        mu_used=np.full((n, 3), mu_used),
+        mu_used=np.broadcast_to(np.asarray(mu_used, dtype=float), (n, 3)).copy(),
+        contact_x_m=contact_x_m if contact_x_m is not None else np.repeat((np.arange(n) * DX)[:, None], 3, axis=1),
         lateral_m=e,
         heading_rad=z,
         progress_m=np.arange(n) * DX,
@@ -223,6 +226,7 @@ def _log(
         completed=True,
         wall_s=1.0,
         meta=dict(meta or {}),
+        mu_source=mu_source,
     )
 
 
@@ -243,10 +247,44 @@ def _mu_truth() -> np.ndarray:
     return np.repeat(np.where(i < 1280, 0.8, 0.35)[:, None], 3, axis=1)
 
 
+REAR_LAG_M = 3.125  # 400 samples: the rear contacts' X is the drum's minus this
+
+
+def _contacts_x() -> np.ndarray:
+    x = np.arange(3840) * DX
+    return np.column_stack([x, x - REAR_LAG_M, x - REAR_LAG_M])
+
+
+def _scripted_mu(x: np.ndarray, *, low_stuck: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Truth and estimate under one contact at its own X: 0.8 below X = 10 m, 0.35 above. Estimate: the prior
+    0.5 for the first 1 m of the run, then 0.8 +- 0.01; after X = 10 m still 0.8 for 1.5 m, then 0.35 +- 0.02
+    (``low_stuck``: 0.5 to the end, never within 0.05)."""
+    alt = np.where(np.arange(x.size) % 2 == 0, 1.0, -1.0)
+    truth = np.where(x < 10.0, 0.8, 0.35)
+    high = np.where(x < x[0] + 1.0, 0.5, 0.8 + 0.01 * alt)
+    low = np.full_like(x, 0.5) if low_stuck else np.where(x < 11.5, 0.8, 0.35 + 0.02 * alt)
+    return truth, np.where(x < 10.0, high, low)
+
+
+def _hcc_mu_log(**kw: Any) -> RunLog:
+    cx = _contacts_x()
+    scripted = [_scripted_mu(cx[:, j], low_stuck=j == 2) for j in range(3)]
+    return _log(
+        "mu_step",
+        "hcc_mu",
+        _mu_errors(0.02, 0.015, -0.02),
+        mu_true=np.column_stack([t for t, _ in scripted]),
+        mu_used=np.column_stack([e for _, e in scripted]),
+        contact_x_m=cx,
+        mu_source="st_ukf",
+        **kw,
+    )
+
+
 def test_results_of_hand_made_logs() -> None:
     step = _log("step_dry", "hcc", _step_errors(), solve_s=(0.01, 0.02, 0.03), status=(0, 2, 3, 1))
     hcc = _log("mu_step", "hcc", _mu_errors(0.01, 0.03, -0.04), mu_true=_mu_truth())
-    hcc_mu = _log("mu_step", "hcc_mu", _mu_errors(0.02, 0.015, -0.02), mu_true=_mu_truth(), mu_used=0.35)
+    hcc_mu = _hcc_mu_log()
     res = results([step, hcc, hcc_mu])
     e = res["scenarios"]["step_dry"]["hcc"]
     x_reach = 1100 * DX
@@ -278,9 +316,32 @@ def test_results_of_hand_made_logs() -> None:
         {"lateral_rmse_cm": math.sqrt(12.5) / 2, "error_min_cm": -2.0, "error_max_cm": 1.5}
     )
     assert a["lateral_max_abs_cm"] == pytest.approx(4.0) and a["within_5cm_pct"] == 100.0
-    assert a["mu_estimate"]["low"]["drum"]["rmse"] == pytest.approx(0.45)
-    assert a["mu_estimate"]["high"]["rear_left"] == pytest.approx({"rmse": 0.0, "mean": 0.8, "true_mean": 0.8})
-    assert b["mu_estimate"]["low"]["rear_right"]["rmse"] == pytest.approx(0.0)
+    assert "mu" not in a, "no observer ran for the nominal HCC"
+    mu = b["mu"]
+    assert list(mu) == ["drum", "rear_left", "rear_right"] and all(list(r) == ["high", "low"] for r in mu.values())
+    assert all(set(v) == {"rmse", "rmse_all", "mean", "converge_m"} for r in mu.values() for v in r.values())
+    # high: 1 m of the 0.5 prior from where the contact starts (the rear 3.125 m behind), then 0.8 +- 0.01
+    for contact, n_high in (("drum", 1280), ("rear_left", 1680)):
+        assert mu[contact]["high"] == pytest.approx(
+            {
+                "rmse": 0.01,
+                "rmse_all": math.sqrt((128 * 0.3**2 + (n_high - 128) * 0.01**2) / n_high),
+                "mean": 0.8,
+                "converge_m": 1.0,
+            }
+        )
+    # low: 1.5 m of 0.8 after the contact's own crossing of X = 10 m, then 0.35 +- 0.02; the rear's window ends
+    # where the run does (drum at 30 m: the rear at 26.875 m)
+    for contact, n_low in (("drum", 2560), ("rear_left", 2160)):
+        assert mu[contact]["low"] == pytest.approx(
+            {
+                "rmse": 0.02,
+                "rmse_all": math.sqrt((192 * 0.45**2 + (n_low - 192) * 0.02**2) / n_low),
+                "mean": 0.35,
+                "converge_m": 1.5,
+            }
+        )
+    assert mu["rear_right"]["low"] == pytest.approx({"rmse": 0.15, "rmse_all": 0.15, "mean": 0.5, "converge_m": None})
     assert a["solve_time_ms"] is None and a["fallbacks"] == 0
     comp = res["meta"]["mu_step_comparison"]
     assert comp["range_reduction_pct"] == pytest.approx(50.0)
@@ -292,6 +353,33 @@ def test_results_of_hand_made_logs() -> None:
     assert claims["mu_step: hcc lowest RMSE in the high region"] is True  # 1 cm against hcc_mu's 2 cm
     assert claims["mu_step: hcc_mu lowest RMSE in the low region"] is True
     assert res == results([step, hcc, hcc_mu])
+
+
+def test_report_has_table_4_convergence_and_the_mu_plot(tmp_path: Path) -> None:
+    """Table 4 beside ours (RMSE after / with the transient, mean, converge_m, `never`), per seed for two
+    seeds, and the adhesion plot; the second seed converges later in the drum's low region."""
+    s0 = _hcc_mu_log(meta={"seed_index": 0, "seed": 301})
+    s1 = _hcc_mu_log(meta={"seed_index": 1, "seed": 302})
+    x = s1.contact_x_m[:, 0]
+    s1.mu_used[(x >= 11.5) & (x < 12.0), 0] = 0.8  # converges 0.5 m later
+    nominal = _log("mu_step", "hcc", _mu_errors(0.01, 0.03, -0.04), mu_true=_mu_truth(), contact_x_m=_contacts_x())
+    logs = [s0, s1, nominal]
+    res = results(logs)
+    e = res["scenarios"]["mu_step"]["hcc_mu"]
+    assert [p["mu"]["drum"]["low"]["converge_m"] for p in e["per_seed"]] == pytest.approx([1.5, 2.0])
+    assert e["mu"]["drum"]["low"]["converge_m"] == pytest.approx(1.75)
+    assert e["mu"]["rear_right"]["low"]["converge_m"] is None
+    written = write_report(logs, res, tmp_path)
+    assert tmp_path / "mu_mu_step.png" in written
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    t4 = md[md.index("**Table 4: adhesion estimate of HCC (μ est.)") :]
+    for paper_value in ("0.01895", "0.80048", "0.03286", "0.37611", "0.357951", "≈1.6", "≈2.5"):
+        assert paper_value in t4, paper_value
+    assert "| drum | low | 0.03286* | 0.02 | " in t4
+    assert "| 1.75 | 1.50, 2.00 |" in t4
+    assert "| rear_right | low |" in t4 and "| never | never, never |" in t4
+    assert "Never converged: HCC (μ est.) rear_right low (2 of 2 seeds)" in t4
+    assert "E30" in t4
 
 
 def test_seeds_are_averaged_with_per_seed_figures() -> None:

@@ -45,13 +45,16 @@ class Command:
 
 @dataclass(frozen=True, slots=True)
 class Truth:
-    """Ground truth after a tick: plant state (PLANT_X_NAMES), outputs (Y_NAMES), mu and w seen."""
+    """Ground truth after a tick: plant state (PLANT_X_NAMES), outputs (Y_NAMES), mu and w seen, and the
+    earth-frame contact positions (drum, rear left, rear right; shape (3, 2)) at which mu and w were
+    evaluated: the state at the start of the tick (``x`` is the state at its end)."""
 
     t_s: float
     x: np.ndarray
     y: np.ndarray
     mu: np.ndarray
     w: np.ndarray
+    contact_m: np.ndarray
 
 
 def plant_params(scenario: Scenario, params: VehicleParams) -> VehicleParams:
@@ -105,16 +108,16 @@ class SimCore:
         self.ticks = 0
         self.x = initial_state(scenario)
         self._pending: deque[Delivery] = deque()
-        self._w = self._environment(self.x)
+        self._contacts = contact_positions(self.x, self.params)
+        self._w = self._environment(self._contacts, self.x)
         (y0,) = self._out(self.x, np.zeros(2), self._w, self.q)
-        self.truth = Truth(0.0, self.x.copy(), y0.copy(), self._w[0:3].copy(), self._w.copy())
+        self.truth = Truth(0.0, self.x.copy(), y0.copy(), self._w[0:3].copy(), self._w.copy(), self._contacts)
 
     @property
     def t_s(self) -> float:
         return self.ticks * self.tick_s
 
-    def _environment(self, x: np.ndarray) -> np.ndarray:
-        c = contact_positions(x, self.params)
+    def _environment(self, c: np.ndarray, x: np.ndarray) -> np.ndarray:
         rear_axle = 0.5 * (c[1] + c[2])
         return self.ground.environment(c, rear_axle, x[0:2].copy())
 
@@ -128,13 +131,14 @@ class SimCore:
         if bad.size:
             names = ", ".join(PLANT_X_NAMES[i] for i in bad)
             raise SimulationError(f"tick {self.ticks} (t = {self.t_s:.4f} s): state variable(s) {names} not finite")
-        self._w = self._environment(self.x)
+        self._contacts = contact_positions(self.x, self.params)
+        self._w = self._environment(self._contacts, self.x)
         x_next, y_next = self._step(self.x, u, self._w, self.q)
         if not np.all(np.isfinite(x_next)):
             self._diagnose(u)
         self.x = x_next.copy()
         self.ticks += 1
-        self.truth = Truth(self.t_s, self.x.copy(), y_next.copy(), self._w[0:3].copy(), self._w.copy())
+        self.truth = Truth(self.t_s, self.x.copy(), y_next.copy(), self._w[0:3].copy(), self._w.copy(), self._contacts)
         for d in self.sensors.sample(self.t_s, self.x, self.truth.y):
             self._pending.append(d)
         ready: list[Delivery] = []
