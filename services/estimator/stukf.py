@@ -61,6 +61,24 @@ step is then learnt later than without fading). Whitening (z~ = R^-1/2 z, a line
 coordinates) makes the trace criterion independent of the channels' units; in raw SI units it would be
 dominated by whichever channel has the largest variance.
 
+What it buys, measured on the same recordings (``tests/test_st_convergence.py``, ``bench/ukf.py --compare``;
+mu_step seeds 301-305, drum, low region, the plain UKF being this filter with ``strong_tracking=False``): the
+estimate first reaches +-0.05 of the truth 1.1-20x sooner (median 2.9x with the scenario's D2 adhesion
+field, 3.6x without it), but it does not *stay* there sooner. With the field, converge_m (stays within
++-0.05 to the region's end) is 15-20 m or never for both filters: the truth wanders by about the band and
+the data resolve about that much per metre. Without it, the plain UKF stays in the band sooner (converge_m
+ratio plain / ST 0.19-1.0): V_k weighs the newest innovation by 1 / (1 + rho) = 0.51, a memory of about two
+samples, so tr N > 0 on noise alone (fading on 2-5 % of the steps), and each false alarm inflates P and
+kicks the estimate (field off, information-poor high region: the ST RMSE is 1.4-5x the plain UKF's). Tried and not
+adopted (documented so that nobody retries them blind): beta = 2, the upper end of 1-2 (5x fewer fadings,
+no steady-state penalty, but the first entry is then only 1.0-2.9x sooner, median 1.1); an innovation
+moment over a longer memory (an EMA over 0.1 s, the windowed innovation covariance of Mehra 1972 and
+Mohamed & Schwarz 1999: no false alarms, but on held-out seeds the step then goes undetected and ST equals
+the plain UKF); fading along the excited subspace of the gate instead of per contact (directional
+forgetting, Kulhavy & Karny 1984: no measurable change); a cap lambda <= 3 (worse). The step's signature in
+the innovations is a few samples long and about as large as the noise's tails, so any detector of it
+trades speed against false alarms.
+
 Excitation gating (note §5)
 ---------------------------
 The information a step carries about mu is, for the 3-state filter, H^T R^-1 H with the exact
@@ -93,6 +111,10 @@ Control 65(2), 295-307 (suboptimal multiple fading factors, eqs as above).
 Lefebvre, T., Bruyninckx, H., De Schutter, J. (2002). Comment on "A new method for the nonlinear
 transformation of means and covariances in filters and estimators". IEEE TAC 47(8), 1406-1409.
 Schmidt, S. F. (1966). Application of state-space methods to navigation problems. Adv. Control Syst. 3.
+Mehra, R. K. (1972). Approaches to adaptive filtering. IEEE TAC 17(5), 693-698.
+Mohamed, A. H., Schwarz, K. P. (1999). Adaptive Kalman filtering for INS/GPS. J. Geodesy 73(4), 193-203.
+Kulhavy, R., Karny, M. (1984). Tracking of slowly varying parameters by directional forgetting. Proc. 9th
+IFAC World Congress, Budapest, 687-692.
 Simon, D. (2010). Kalman filtering with state constraints: a survey of linear and nonlinear algorithms.
 IET Control Theory Appl. 4(8), 1303-1318.
 Gustafsson, F. (1997). Slip-based tire-road friction estimation. Automatica 33(6), 1087-1099 (adhesion is
@@ -206,7 +228,7 @@ class StukfConfig:
     substeps: int = 1  # integration steps per IMU period in the process model
     # strong tracking (Zhou & Frank 1996)
     forgetting_rho: float = 0.95
-    softening_beta: float = 1.5  # 1-2 (note §3.8); 2.0 halves the false alarms but reacts later to a step
+    softening_beta: float = 1.5  # 1-2 (note §3.8); 2.0: 5x fewer fadings, most of the speed-up lost (docstring)
     proportion_mu: tuple[float, float, float] = (1.0, 1.0, 1.0)  # alpha_i of mu_f, mu_r1, mu_r2
     proportion_other: float = 0.0  # alpha_i of the velocity/articulation/drive states (augmented; d and m: 0)
     fading_max: float = 10.0
@@ -986,70 +1008,6 @@ class AdhesionObserver:
         )
 
 
-# --------------------------------------------------------------------------- evaluation helpers
-def convergence_distance_m(
-    x_m: np.ndarray,
-    estimate: np.ndarray,
-    truth: np.ndarray,
-    *,
-    start_m: float,
-    end_m: float,
-    band: float = 0.05,
-    hold_m: float | None = 1.0,
-) -> float | None:
-    """Distance after ``start_m`` (the contact's own crossing of the mu change) until the estimate is within
-    ``band`` of the truth, |estimate - truth| <= band, and stays there for ``hold_m`` (note §4 (c): 1 m; None:
-    to ``end_m``, the end of the region). None if that never happens before ``end_m``.
-
-    ``x_m`` is the contact's position along the path (non-decreasing), ``truth`` the true mu under it."""
-    sel = (x_m >= start_m) & (x_m < end_m)
-    if not np.any(sel):
-        return None
-    xs, ok = x_m[sel], np.abs(estimate[sel] - truth[sel]) <= band
-    bad = np.flatnonzero(~ok)
-    if hold_m is None:
-        if bad.size == 0:
-            return 0.0
-        k = int(bad[-1]) + 1
-        return float(xs[k] - start_m) if k < xs.size else None
-    entries = np.flatnonzero(ok & np.r_[True, ~ok[:-1]])  # only the first sample of each run in the band counts
-    for j in entries:
-        stop = xs[j] + hold_m
-        if stop > end_m:
-            return None
-        nxt = bad[bad > j]
-        if nxt.size == 0 or xs[nxt[0]] >= stop:
-            return float(xs[j] - start_m)
-    return None
-
-
-def region_stats(
-    x_m: np.ndarray,
-    estimate: np.ndarray,
-    truth: np.ndarray,
-    *,
-    start_m: float,
-    end_m: float,
-    converge_m: float | None,
-    set_value: float,
-) -> dict[str, float]:
-    """Table-4 figures of one contact and region: ``rmse`` excluding the convergence transient (E30; from
-    start + converge_m, or the whole region if it never converged), ``rmse_all`` including it, ``mean``
-    (after the transient), ``rmse_set`` against the region's set value (the paper's reference)."""
-    sel = (x_m >= start_m) & (x_m < end_m)
-    after = sel & (x_m >= start_m + (converge_m if converge_m is not None else 0.0))
-    e_all = estimate[sel] - truth[sel]
-    e = estimate[after] - truth[after]
-    nan = float("nan")
-    return {
-        "rmse": float(np.sqrt(np.mean(e**2))) if e.size else nan,
-        "rmse_all": float(np.sqrt(np.mean(e_all**2))) if e_all.size else nan,
-        "mean": float(np.mean(estimate[after])) if e.size else nan,
-        "rmse_set": float(np.sqrt(np.mean((estimate[after] - set_value) ** 2))) if e.size else nan,
-        "converge_m": converge_m if converge_m is not None else nan,
-    }
-
-
 __all__ = [
     "CHANNELS",
     "CONTACTS",
@@ -1057,6 +1015,4 @@ __all__ = [
     "MuEstimate",
     "StepInputs",
     "StukfConfig",
-    "convergence_distance_m",
-    "region_stats",
 ]

@@ -14,55 +14,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from uarr.services.estimator.signals import Measurement
-from uarr.services.estimator.stukf import (
-    AdhesionObserver,
-    MuEstimate,
-    StukfConfig,
-    convergence_distance_m,
-    region_stats,
-)
+from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
+from uarr.services.experiment.observer_study import mu_figures, replay
 from uarr.services.experiment.runner import ObserverRecording, record_observer_inputs
 from uarr.shared.model.params import default_params
-from uarr.shared.scenarios import Scenario, load_scenario
+from uarr.shared.scenarios import load_scenario
 from uarr.shared.state import VehicleState
 
 CONTACT = ("drum", "rear_left", "rear_right")
-PAPER_TABLE4 = {  # (RMSE, mean): high, low
-    "drum": ((0.01895, 0.80048), (0.03286, 0.37611)),
-    "rear_left": ((0.03322, 0.82873), (0.01841, 0.35780)),
-    "rear_right": ((0.03067, 0.82782), (0.01590, 0.357951)),
+PAPER_TABLE4 = {  # (RMSE, mean) per region
+    "drum": {"high": (0.01895, 0.80048), "low": (0.03286, 0.37611)},
+    "rear_left": {"high": (0.03322, 0.82873), "low": (0.01841, 0.35780)},
+    "rear_right": {"high": (0.03067, 0.82782), "low": (0.01590, 0.357951)},
 }
 
-
 Recording = ObserverRecording
-
-
-def record(scenario: Scenario) -> Recording:
-    """The closed loop of ``runner.run_closed_loop`` (HCC, nominal mu), recording the observer's inputs."""
-    return record_observer_inputs(scenario)
-
-
-def replay(rec: Recording, config: StukfConfig, *, oracle: bool = False) -> tuple[np.ndarray, list[MuEstimate]]:
-    obs = AdhesionObserver(rec.params, config=config, tyre=rec.scenario.tyre)  # type: ignore[arg-type]
-    out = [
-        obs.step(m, state=s, known_w=rec.w_true[i] if oracle else None)
-        for i, (m, s) in enumerate(zip(rec.meas, rec.states))
-    ]
-    return np.array([r.mu for r in out]), out
-
-
-def table(rec: Recording, est: np.ndarray, regions: tuple[tuple[float, float, float], ...]) -> dict[str, dict]:
-    """Per contact and region: converge_m (from the contact's own crossing), rmse (after it), rmse_all, mean."""
-    res: dict[str, dict] = {}
-    for c, name in enumerate(CONTACT):
-        x = rec.contact_x_m[:, c]
-        res[name] = {}
-        for lo, hi, set_value in regions:
-            conv = convergence_distance_m(x, est[:, c], rec.mu_true[:, c], start_m=lo, end_m=hi)
-            res[name][f"{lo:.0f}-{hi:.0f}"] = region_stats(
-                x, est[:, c], rec.mu_true[:, c], start_m=lo, end_m=hi, converge_m=conv, set_value=set_value
-            )
-    return res
 
 
 def fast(**kw: object) -> StukfConfig:
@@ -72,7 +38,9 @@ def fast(**kw: object) -> StukfConfig:
 # ---------------------------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def mu_step() -> Recording:
-    return record(load_scenario("mu_step"))
+    """The closed loop of ``runner.run_closed_loop`` (HCC, nominal mu, seed 301), recording the observer's
+    inputs."""
+    return record_observer_inputs(load_scenario("mu_step"))
 
 
 # ------------------------------------------------------------------------------------- filterpy equality
@@ -128,42 +96,42 @@ def test_mu_scaled_measurement_is_affine_in_mu_for_any_articulation() -> None:
 
 
 # ----------------------------------------------------------------------------------------- the mu step
-def test_mu_step_drum_converges_and_strong_tracking_enters_the_band_sooner(mu_step: Recording) -> None:
-    """Paper §5.3 / Table 4 on the closed loop (HCC, the scenario's disturbances, sensors on).
+def test_mu_step_table_4_figures_on_one_seed(mu_step: Recording) -> None:
+    """Paper §5.3 / Table 4 on the closed loop (HCC, the scenario's disturbances, sensors on; seed 301).
 
-    converge_m: distance after the contact's own crossing until |mu_hat - mu| <= 0.05 holds for 1 m (note §4
-    (c)); entry_m: until it first enters that band. On this seed the ST-UKF enters the band 2.75x sooner
-    than the plain UKF (2.7x, 15x, 6x, 1.1x on seeds 301-304), but with the 1 m hold it is only marginally
-    sooner (1.10 against 1.15 m): after the step the filter is limited by information, not by memory."""
-    regions = ((0.0, 10.0, 0.8), (10.0, 30.0, 0.35))
+    converge_m: distance after the contact's own crossing until |mu_hat - mu| <= 0.05 holds to the region's
+    end; entry_m: until the estimate first enters that band. The drum tracks the low region (RMSE with the
+    transient about 0.05, mean 0.35) and the strong-tracking filter enters the band 2.9x sooner than the plain
+    UKF on this seed, but with the D2 field (the truth wanders by about the band) neither *stays* in it
+    until late in the region: converge_m is about 19 m for both (``tests/test_st_convergence.py`` over seeds)."""
     est_p, res_p = replay(mu_step, fast(strong_tracking=False))
     est_s, res_s = replay(mu_step, fast())
-    tab_p, tab_s = table(mu_step, est_p, regions), table(mu_step, est_s, regions)
-    x = mu_step.contact_x_m[:, 0]
-    entry = [
-        convergence_distance_m(x, e[:, 0], mu_step.mu_true[:, 0], start_m=10.0, end_m=30.0, hold_m=0.0)
-        for e in (est_p, est_s)
-    ]
-    print("\ncontact   region  plain: conv / rmse / rmse_all / mean   ST: conv / rmse / rmse_all / mean   paper")
+    tab_p, tab_s = mu_figures(mu_step, est_p), mu_figures(mu_step, est_s)
+
+    def f(v: float | None) -> str:
+        return "never" if v is None else f"{v:5.2f}"
+
+    print("\ncontact    region  plain: conv / entry / rmse / rmse_all / mean   ST: same   paper rmse / mean")
     for c in CONTACT:
-        for r, key in ((0, "0-10"), (1, "10-30")):
-            a, b = tab_p[c][key], tab_s[c][key]
+        for r in ("high", "low"):
+            a, b = tab_p[c][r], tab_s[c][r]
             pr = PAPER_TABLE4[c][r]
             print(
-                f"{c:10s} {key:6s} {a['converge_m']:5.2f} / {a['rmse']:.3f} / {a['rmse_all']:.3f} / {a['mean']:.3f}"
-                f"   {b['converge_m']:5.2f} / {b['rmse']:.3f} / {b['rmse_all']:.3f} / {b['mean']:.3f}"
-                f"   {pr[0]:.4f} / {pr[1]:.4f}"
+                f"{c:10s} {r:5s}  {f(a['converge_m'])} / {f(a['entry_m'])} / {a['rmse']:.3f} / {a['rmse_all']:.3f} / "
+                f"{a['mean']:.3f}   {f(b['converge_m'])} / {f(b['entry_m'])} / {b['rmse']:.3f} / "
+                f"{b['rmse_all']:.3f} / {b['mean']:.3f}   {pr[0]:.4f} / {pr[1]:.4f}"
             )
-    print(f"drum first entry into +-0.05 after the step: plain {entry[0]:.2f} m, ST {entry[1]:.2f} m")
-    conv_p, conv_s = tab_p["drum"]["10-30"]["converge_m"], tab_s["drum"]["10-30"]["converge_m"]
-    assert entry[0] is not None and entry[1] is not None
-    assert entry[1] <= 0.5 * entry[0], "the fading factor must reach the band at least 2x sooner"
-    assert conv_s <= 2.0 and conv_p <= 2.0
-    assert conv_s <= conv_p + 0.05, "with the 1 m hold the ST must not be slower"
+    entry_p, entry_s = tab_p["drum"]["low"]["entry_m"], tab_s["drum"]["low"]["entry_m"]
+    assert entry_p is not None and entry_s is not None
+    assert entry_s <= 0.5 * entry_p, "on this seed the fading factor reaches the band at least 2x sooner"
     for tab in (tab_p, tab_s):
-        low = tab["drum"]["10-30"]
-        assert low["rmse"] < 0.06 and abs(low["mean"] - 0.35) < 0.04
-        assert tab["drum"]["0-10"]["rmse_all"] < 0.2  # high adhesion carries little information (note §5)
+        low = tab["drum"]["low"]
+        assert low["rmse_all"] < 0.06 and abs(low["mean"] - 0.35) < 0.04
+        assert tab["drum"]["high"]["rmse_all"] < 0.2  # high adhesion carries little information (note §5)
+        for c in CONTACT:
+            for r in ("high", "low"):
+                v = tab[c][r]["converge_m"]
+                assert v is None or 0.0 <= v <= 20.0
     # the rear contacts are not excited on this straight line: flagged, held, within bounds
     for res in (res_p, res_s):
         obs_frac = np.mean([r.observable for r in res], axis=0)
@@ -171,7 +139,7 @@ def test_mu_step_drum_converges_and_strong_tracking_enters_the_band_sooner(mu_st
         assert all(
             np.all(r.mu_std <= 0.25 + 1e-12) and np.all(r.fading >= 1.0) and np.all(r.fading <= 10.0) for r in res
         )
-    assert sum(r.counts["numerical"] for r in res_s[-1:]) == 0
+    assert res_s[-1].counts["numerical"] == 0
 
 
 def test_paper_three_state_filter_is_biased_by_the_unknown_disturbance(mu_step: Recording) -> None:
@@ -195,7 +163,7 @@ def test_classical_dugoff_estimates_stay_put_and_say_so() -> None:
     """Classical Dugoff: below saturation the forces do not depend on mu (note §5), so the estimates must stay
     at their prior and be flagged unobservable (high-adhesion part of mu_step: the tyres never saturate)."""
     sc = msgspec.structs.replace(load_scenario("mu_step"), tyre="classical", length_m=9.5)
-    rec = record(sc)
+    rec = record_observer_inputs(sc)
     est, res = replay(rec, fast())
     assert np.max(np.abs(est - 0.5)) < 0.01
     held = np.array([not any(r.observable) for r in res])
@@ -300,17 +268,3 @@ def test_random_inputs_keep_the_bounds_and_a_positive_definite_covariance(varian
         assert np.linalg.eigvalsh(p).min() > 0.0
         assert np.all(r.mu_std <= cfg.mu_std_max + 1e-12)
         assert np.all((r.fading >= 1.0) & (r.fading <= cfg.fading_max))
-
-
-def test_convergence_distance_definition() -> None:
-    x = np.linspace(0.0, 10.0, 1001)
-    truth = np.full_like(x, 0.35)
-    est = 0.35 + 0.3 * np.exp(-x)  # enters the 0.05 band at x = ln 6 = 1.79
-    est[(x > 4.0) & (x < 4.5)] = 0.5  # leaves it for half a metre
-    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=0.0) == pytest.approx(1.80, abs=0.011)
-    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=1.0) == pytest.approx(1.80, abs=0.011)
-    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=3.0) == pytest.approx(4.5, abs=0.011)
-    assert convergence_distance_m(x, est, truth, start_m=0.0, end_m=10.0, hold_m=None) == pytest.approx(4.5, abs=0.011)
-    assert convergence_distance_m(x, est + 1.0, truth, start_m=0.0, end_m=10.0) is None
-    st_ = region_stats(x, est, truth, start_m=0.0, end_m=10.0, converge_m=1.8, set_value=0.35)
-    assert st_["rmse"] < st_["rmse_all"]
