@@ -84,7 +84,9 @@ Excitation gating (note §5)
 The information a step carries about mu is, for the 3-state filter, H^T R^-1 H with the exact
 H = dh/dmu at the estimate (0 below saturation for the classical tyre: the sigma points' spread would see
 a slope that is not there); for the augmented filter the marginal information over the other states,
-Delta I = G E^-1 G^T with G = (P^-_mumu)^-1 P_xz,mu and E = S - P_xz,mu^T G. I_w sums it over
+Delta I = G E^-1 G^T with G = (P^-_mumu)^-1 P_xz,mu and E = S - P_xz,mu^T G (computed, by Woodbury, as the
+gain in the mu block's information, (P^-_mumu - P_xz,mu S^-1 P_xz,mu^T)^-1 - (P^-_mumu)^-1, with the S^-1
+the update needs anyway). I_w sums it over
 ``gate_window_s``. Directions (eigenvectors of I_w) with eigenvalue
 below ``gate_info_min`` are held: the mu rows of the gain are projected onto the passing directions (a
 Schmidt "consider" update, Schmidt 1966; the covariance with the general form
@@ -98,6 +100,13 @@ P symmetrised, variances capped (P <- D P D, D = diag(min(1, sigma_max/sigma_i))
 in per-state scaled coordinates, so P stays symmetric positive definite. :meth:`AdhesionObserver.step`
 never raises on data: a non-finite or out-of-range channel is dropped and counted by reason, and a
 numerical failure restores the last good estimate (counted).
+
+Cost per step (``bench/ukf.py``): filterpy's scaled sigma points (weights precomputed by
+``MerweScaledSigmaPoints``; the points themselves by :func:`merwe_sigma_points`, the same rows without
+filterpy's Python loop) and its ``unscented_transform``; the process model compiled to C and evaluated on
+all sigma points in one call; per-channel constants (indices, limits) built once; one S^-1 per update
+(two when the fading factor fires), the gate's information from it; the information window a ring buffer.
+About 0.25 ms per step on this machine, 0.9x filterpy's bare UKF of the same size in the same run.
 
 References
 ----------
@@ -178,6 +187,8 @@ _AUG_CHANNEL_STATE = {"a_fx_mps2": 11, "a_fy_mps2": 12, "yaw_accel_radps2": 13, 
 _AUG_CHANNEL_STATE |= {"vx_mps": 0, "vy_mps": 1, "drive_speed_mps": 5}
 _N_CORE = 11  # augmented states before the filtered accelerations
 _EIG_FLOOR = 1e-10  # smallest eigenvalue of P in per-state scaled coordinates (P_ij / (s_i s_j))
+_ONES3 = np.ones(3)  # "no fading" (shared, never written)
+_ONES3.flags.writeable = False
 
 SKIP_REASONS = (
     "y_non_finite",
@@ -316,7 +327,25 @@ class StepInputs:
     h_args: tuple[np.ndarray, ...]  # the measurement function's extra arguments (mu variant)
     channels: tuple[str, ...]
     z: np.ndarray
-    R: np.ndarray
+    r_var: np.ndarray  # measurement noise variances of the channels (R is diagonal)
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.diag(self.r_var)
+
+
+def merwe_sigma_points(x: np.ndarray, P: np.ndarray, *, scale: float) -> np.ndarray:
+    """``filterpy``'s ``MerweScaledSigmaPoints.sigma_points`` in one vectorised expression: rows x, x + U_k,
+    x - U_k (k = 1..n), U the upper Cholesky factor of ``scale`` P, ``scale`` = lambda + n. filterpy builds
+    the same rows in a Python loop of 2n assignments (0.1 ms at n = 13, a third of a step); the rows are
+    equal bit for bit (x - (-u) is x + u in IEEE arithmetic; ``test_stukf`` checks against filterpy)."""
+    n = x.size
+    u = np.linalg.cholesky(scale * P).T
+    sig = np.empty((2 * n + 1, n))
+    sig[0] = x
+    np.add(x, u, out=sig[1 : n + 1])
+    np.subtract(x, u, out=sig[n + 1 :])
+    return sig
 
 
 def _upper_cholesky(a: np.ndarray) -> np.ndarray:
@@ -482,11 +511,33 @@ class AdhesionObserver:
             "drive_speed_mps": cfg.wheel_speed_rel_std * 1.0,  # times the speed: set per sample
         }
         self._r_var = np.array([self._r_std[c] ** 2 for c in self.channels])
+        # per-step constants (no per-step lookups): each used channel's index in CHANNELS, its state (augmented),
+        # its plausibility limit; the sigma-point scale lambda + n and weights (filterpy's, precomputed there)
+        self._ch_of = np.array([CHANNELS.index(c) for c in self.channels], dtype=np.intp)
+        self._state_of = np.array([_AUG_CHANNEL_STATE.get(c, -1) for c in self.channels], dtype=np.intp)
+        self._drive_i = self.channels.index("drive_speed_mps") if "drive_speed_mps" in self.channels else -1
+        self._limits = (
+            cfg.accel_limit_mps2,
+            cfg.accel_limit_mps2,
+            cfg.yaw_accel_limit_radps2,
+            cfg.yaw_rate_limit_radps,
+            cfg.delta_limit_rad,
+            cfg.velocity_limit_mps,
+            cfg.velocity_limit_mps,
+            cfg.velocity_limit_mps,
+        )  # in CHANNELS order
+        self._y_used = [j for j in self._ch_of.tolist() if j < 3]
+        pts = self.points
+        self._sp_scale = (pts.alpha**2 * (pts.n + pts.kappa) - pts.n) + pts.n  # filterpy's (lambda + n)
+        self._wm, self._wc = pts.Wm, pts.Wc
+        self._aux_idx = [i for i, nm in enumerate(self.state_names) if not nm.startswith("mu_")] if aug else []
+        self._aux_names = [self.state_names[i] for i in self._aux_idx]
         self._gate_len = max(1, round(cfg.gate_window_s / self.period_s))
         v_lim = cfg.velocity_limit_mps
         self._x_lim = np.r_[v_lim, 3.0, 3.0, 1.0, 2.0, v_lim, np.inf, np.inf, np.inf, 10 * self._d_std]
         self._x_lim = np.r_[self._x_lim, np.full(max(self.n - _N_CORE, 0), 50.0)][: self.n]
         self._q_diag = self.Q.diagonal().copy()
+        self._neg_x_lim = -self._x_lim
         self._scale_outer = np.outer(self._scale, self._scale)
         self._floor_eye = np.eye(self.n) * _EIG_FLOOR
         self.reset()
@@ -501,7 +552,8 @@ class AdhesionObserver:
         self.steps = 0
         self._t: float | None = None
         self._v = np.full(len(CHANNELS), math.nan)  # per-channel innovation moment V_k (whitened)
-        self._info: deque[np.ndarray] = deque(maxlen=self._gate_len)
+        self._info = np.zeros((self._gate_len, 3, 3))  # ring buffer of the window's per-step information
+        self._info_pos = 0  # next slot
         self._info_sum = np.zeros((3, 3))
         self._info_count = 0
         self._u_prev: np.ndarray | None = None
@@ -558,7 +610,7 @@ class AdhesionObserver:
         (out,) = fm(sig.ravel(), u)
         return out.reshape(self.n_sigma, self.n).copy()
 
-    def _h_sigma(self, sig: np.ndarray, idx: list[int], h_args: tuple[np.ndarray, ...]) -> np.ndarray:
+    def _h_sigma(self, sig: np.ndarray, idx: np.ndarray, h_args: tuple[np.ndarray, ...]) -> np.ndarray:
         if self.config.variant == "augmented":
             return sig[:, [_AUG_CHANNEL_STATE[self.channels[i]] for i in idx]]
         hm = self.model.h_map
@@ -628,66 +680,58 @@ class AdhesionObserver:
         return (np.asarray(xb, float), np.array([mc]), np.array([vw]), np.asarray(wr, float))
 
     # --------------------------------------------------------------- measurement
-    def _channels(self, m: Measurement, drive: float | None = None) -> tuple[list[int], np.ndarray, list[str]]:
+    def _channels(self, m: Measurement, drive: float | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """Valid channels of this sample (indices into self.channels), their values, and the reasons
         (counted) for the channels dropped."""
-        cfg = self.config
-        vals = {
-            "a_fx_mps2": m.a_fx_mps2,
-            "a_fy_mps2": m.a_fy_mps2,
-            "yaw_accel_radps2": m.yaw_accel_radps2,
-            "yaw_rate_radps": m.yaw_rate_radps,
-            "delta_rad": m.delta_rad,
-            "vx_mps": m.ins_vx_mps,
-            "vy_mps": m.ins_vy_mps,
-            "drive_speed_mps": drive if drive is not None else m.drum_speed_radps * self.params.body.drum_radius_m,
-        }
-        lim = {
-            "a_fx_mps2": cfg.accel_limit_mps2,
-            "a_fy_mps2": cfg.accel_limit_mps2,
-            "yaw_accel_radps2": cfg.yaw_accel_limit_radps2,
-            "yaw_rate_radps": cfg.yaw_rate_limit_radps,
-            "delta_rad": cfg.delta_limit_rad,
-            "vx_mps": cfg.velocity_limit_mps,
-            "vy_mps": cfg.velocity_limit_mps,
-            "drive_speed_mps": cfg.velocity_limit_mps,
-        }
-        y_names = [c for c in self.channels if c in CHANNELS[:3]]
-        y_vals = [vals[c] for c in y_names]
-        y_ok = True
+        vals = (
+            m.a_fx_mps2,
+            m.a_fy_mps2,
+            m.yaw_accel_radps2,
+            m.yaw_rate_radps,
+            m.delta_rad,
+            m.ins_vx_mps,
+            m.ins_vy_mps,
+            drive if drive is not None else m.drum_speed_radps * self.params.body.drum_radius_m,
+        )  # in CHANNELS order
+        lim = self._limits
         why: list[str] = []
-        if not all(math.isfinite(v) for v in y_vals):
+        y_ok = True
+        if not all(math.isfinite(vals[j]) for j in self._y_used):
             why.append("y_non_finite")
             y_ok = False
-        elif any(abs(vals[c]) > lim[c] for c in y_names):
+        elif any(abs(vals[j]) > lim[j] for j in self._y_used):
             why.append("y_out_of_range")
             y_ok = False
         idx: list[int] = []
-        for i, c in enumerate(self.channels):
-            if c in y_names:
+        vs: list[float] = []
+        for i, j in enumerate(self._ch_of.tolist()):
+            v = vals[j]
+            if j < 3:  # the aligned accelerations: all or none
                 if y_ok:
                     idx.append(i)
+                    vs.append(v)
                 continue
-            v = vals[c]
-            if c in ("vx_mps", "vy_mps") and not m.has_ins:
+            if j in (5, 6) and not m.has_ins:
                 continue  # no new navigation sample: not a fault
-            if c in ("delta_rad", "drive_speed_mps") and not (c == "drive_speed_mps" and drive is not None):
-                ts = m.delta_stamp_s if c == "delta_rad" else m.wheel_stamp_s
+            if j == 4 or (j == 7 and drive is None):
+                c = CHANNELS[j]
+                ts = m.delta_stamp_s if j == 4 else m.wheel_stamp_s
                 if not (math.isfinite(ts) and ts > self._used[c] and abs(ts - m.stamp_s) < 0.5 * self.period_s):
                     continue  # no fresh reading for this sample (never use one twice)
             if not math.isfinite(v):
                 why.append("aux_non_finite")
-            elif abs(v) > lim[c]:
+            elif abs(v) > lim[j]:
                 why.append("aux_out_of_range")
             else:
                 idx.append(i)
-                if c == "delta_rad":
-                    self._used[c] = m.delta_stamp_s
-                elif c == "drive_speed_mps" and drive is None:
-                    self._used[c] = m.wheel_stamp_s
+                vs.append(v)
+                if j == 4:
+                    self._used["delta_rad"] = m.delta_stamp_s
+                elif j == 7 and drive is None:
+                    self._used["drive_speed_mps"] = m.wheel_stamp_s
         for r in why:
             self.counts[r] += 1
-        return idx, np.array([vals[self.channels[i]] for i in idx]), why
+        return np.array(idx, dtype=np.intp), np.array(vs, dtype=float), why
 
     # ---------------------------------------------------------------------- step
     def step(
@@ -757,7 +801,7 @@ class AdhesionObserver:
                 out = self._filter(steps, u, idx, z, h_args)
         except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError):
             ok, out = False, None
-        if not (ok and np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.P))):
+        if not (ok and np.isfinite(self.x).all() and np.isfinite(self.P).all()):
             self._restore(snap)  # e.g. a sigma point at locked-wheel slip (|S| = 1): keep the last good estimate
             self.counts["numerical"] += 1
             return self._result(t, "numerical", None)
@@ -765,164 +809,176 @@ class AdhesionObserver:
         return self._result(t, why[0] if why else None, out)
 
     def _filter(
-        self, steps: int, u: np.ndarray, idx: list[int], z: np.ndarray, h_args: tuple[np.ndarray, ...]
+        self, steps: int, u: np.ndarray, idx: np.ndarray, z: np.ndarray, h_args: tuple[np.ndarray, ...]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None:
         """Predict ``steps`` periods, then (if any channel) the strong-tracking, gated update.
 
         Returns (innovation, fading, pass projector, info eigenvalues, nis) or None if no update ran."""
         cfg = self.config
-        pts = self.points
-        wm, wc = pts.Wm, pts.Wc
+        wm, wc, q = self._wm, self._wc, self.Q
         p_bar = self.P
         x = self.x
-        for _ in range(steps):
-            sig = pts.sigma_points(x, p_bar if _ == 0 else p_bar + self.Q)
+        for k in range(steps):
+            sig = merwe_sigma_points(x, p_bar if k == 0 else p_bar + q, scale=self._sp_scale)
             fs = self._f_sigma(sig, u)
             x, p_bar = unscented_transform(fs, wm, wc)  # P-bar = F P F^T (no Q yet)
-        p_prior = p_bar + self.Q
-        channels = tuple(self.channels[i] for i in idx)
+        p_prior = p_bar + q
+        idx_l = idx.tolist()
+        names = self.channels
+        channels = tuple([names[i] for i in idx_l])
         r_diag = self._r_var[idx]
-        if "drive_speed_mps" in channels:  # relative noise
-            j = channels.index("drive_speed_mps")
+        if self._drive_i in idx_l:  # relative noise
+            j = idx_l.index(self._drive_i)
             r_diag[j] *= max(abs(float(z[j])), 0.1) ** 2
-        R = np.diag(r_diag)
-        self.last_inputs = StepInputs(steps, u.copy(), h_args, channels, z.copy(), R)
-        if not idx:
-            x[self.mu_slice] = np.clip(x[self.mu_slice], cfg.mu_min, cfg.mu_max)  # the prediction's rounding, too
+        self.last_inputs = StepInputs(steps, u.copy(), h_args, channels, z.copy(), r_diag)
+        im = self.mu_slice
+        if not idx_l:
+            x[im] = np.minimum(np.maximum(x[im], cfg.mu_min), cfg.mu_max)  # the prediction's rounding, too
             self.x, self.P = self._clamp(x), self._condition(p_prior)
             self._window_add(np.zeros((3, 3)))
-            self._last_fading = np.ones(3)
+            self._last_fading = _ONES3
             return None
-        zp, S, pxz = self._measurement_stats(x, p_prior, idx, h_args, R)
+        zp, S, pxz = self._measurement_stats(x, p_prior, idx, h_args, r_diag)
         gamma = z - zp
+        s_inv = np.linalg.inv(S)
         # --- information about mu in this step, the window, the gate
-        im = self.mu_slice
         if cfg.variant == "mu":  # H^T R^-1 H with the exact dh/dmu at the estimate (0 below saturation for
             # the classical tyre, where the sigma points' spread would see a slope that is not there)
             assert self.model.h_jac is not None
             (jac,) = self.model.h_jac(x, *h_args)
             hj = jac.reshape(3, 3, order="F")[idx]
             d_info = hj.T @ (hj / r_diag[:, None])
-        else:  # the marginal information on mu: G E^-1 G^T, G = P_mumu^-1 P_xz,mu, E = S - P_xz,mu^T G
-            pmm = p_prior[im, im]
-            g = np.linalg.solve(pmm, pxz[im])  # (3, m)
-            e = S - pxz[im].T @ g
-            d_info = g @ np.linalg.solve(e, g.T)
+        else:  # the marginal information on mu, G E^-1 G^T (G = P_mumu^-1 P_xz,mu, E = S - P_xz,mu^T G), as
+            # the gain in the mu block's information by Woodbury: (P_mumu - P_xz,mu S^-1 P_xz,mu^T)^-1 - P_mumu^-1
+            c = pxz[im]
+            pair = np.empty((2, 3, 3))
+            pair[0] = p_prior[im, im]
+            pair[1] = pair[0] - c @ s_inv @ c.T
+            inv_pair = np.linalg.inv(pair)
+            d_info = inv_pair[1] - inv_pair[0]
         d_info = 0.5 * (d_info + d_info.T)
         info_w = self._window_add(d_info)
         ev, vec = np.linalg.eigh(info_w)
         excited = ev >= cfg.gate_info_min
-        proj = vec[:, excited] @ vec[:, excited].T  # onto the excited directions (sets `observable`)
+        ve = vec[:, excited]
+        proj = ve @ ve.T  # onto the excited directions (sets `observable`)
         share = proj.diagonal()
-        keep = excited if cfg.gating else np.ones(3, dtype=bool)
         # --- strong tracking: fading factors from the innovation (Zhou & Frank 1996), whitened
-        lam = np.ones(self.n)
+        lam_mu = _ONES3
         if cfg.strong_tracking:
             lam = self._fading(idx, gamma, r_diag, p_bar, p_prior, pxz)
-            if cfg.gating:
-                lam[im] = np.where(share >= cfg.observable_share, lam[im], 1.0)
-            if np.any(lam > 1.0):
-                sq = np.sqrt(lam)
-                p_prior = sq[:, None] * p_bar * sq[None, :] + self.Q
-                zp, S, pxz = self._measurement_stats(x, p_prior, idx, h_args, R)
-                gamma = z - zp
-        self._last_fading = lam[im].copy()
-        s_inv = np.linalg.inv(S)
+            if lam is not None:
+                if cfg.gating:
+                    lam[im] = np.where(share >= cfg.observable_share, lam[im], 1.0)
+                if lam.max() > 1.0:
+                    sq = np.sqrt(lam)
+                    p_prior = sq[:, None] * p_bar * sq[None, :] + q
+                    zp, S, pxz = self._measurement_stats(x, p_prior, idx, h_args, r_diag)
+                    gamma = z - zp
+                    s_inv = np.linalg.inv(S)
+                lam_mu = lam[im].copy()
+        self._last_fading = lam_mu
         k_gain = pxz @ s_inv
-        held = not np.all(keep)
-        if held:  # Schmidt: no update along the held mu directions; covariance for this (suboptimal) gain
+        if cfg.gating and not excited.all():
+            # Schmidt: no update along the held mu directions; covariance for this (suboptimal) gain
             k_gain[im] = proj @ k_gain[im]
-            p_post = p_prior - k_gain @ pxz.T - pxz @ k_gain.T + k_gain @ S @ k_gain.T
+            kp = k_gain @ pxz.T
+            p_post = p_prior - kp - kp.T + k_gain @ S @ k_gain.T
         else:
             p_post = p_prior - k_gain @ S @ k_gain.T
         x = x + k_gain @ gamma
-        x[im] = np.clip(x[im], cfg.mu_min, cfg.mu_max)
+        x[im] = np.minimum(np.maximum(x[im], cfg.mu_min), cfg.mu_max)
         self.x, self.P = self._clamp(x), self._condition(p_post)
         nis = float(gamma @ s_inv @ gamma)
-        return gamma, lam[im], proj, ev, nis
+        return gamma, lam_mu, proj, ev, nis
 
     def _snapshot(self) -> tuple[object, ...]:
         return (
             self.x.copy(),
             self.P.copy(),
             self._v.copy(),
-            deque(self._info, maxlen=self._info.maxlen),
+            self._info_pos,
+            self._info[self._info_pos].copy(),  # the slot the next step overwrites
             self._info_sum.copy(),
             self._info_count,
             self._last_fading.copy(),
         )
 
     def _restore(self, snap: tuple[object, ...]) -> None:
-        x, p, v, info, info_sum, count, fading = snap
+        x, p, v, pos, slot, info_sum, count, fading = snap
         assert isinstance(x, np.ndarray) and isinstance(p, np.ndarray) and isinstance(v, np.ndarray)
-        assert isinstance(info, deque) and isinstance(info_sum, np.ndarray) and isinstance(count, int)
-        assert isinstance(fading, np.ndarray)
-        self.x, self.P, self._v, self._info, self._info_sum = x, p, v, info, info_sum
-        self._info_count, self._last_fading = count, fading
+        assert isinstance(pos, int) and isinstance(slot, np.ndarray) and isinstance(info_sum, np.ndarray)
+        assert isinstance(count, int) and isinstance(fading, np.ndarray)
+        self.x, self.P, self._v, self._info_sum = x, p, v, info_sum
+        self._info_pos, self._info_count, self._last_fading = pos, count, fading
+        self._info[pos] = slot
 
     def _measurement_stats(
-        self, x: np.ndarray, p_prior: np.ndarray, idx: list[int], h_args: tuple[np.ndarray, ...], R: np.ndarray
+        self, x: np.ndarray, p_prior: np.ndarray, idx: np.ndarray, h_args: tuple[np.ndarray, ...], r_var: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Predicted measurement, its covariance S and the cross-covariance P_xz: the unscented transform of
         sigma points drawn from (x^-, P^-), as filterpy's update does. For the augmented filter the
         measurement is a selection C of states, for which the transform is exact: z^- = C x^-,
         S = C P^- C^T + R, P_xz = P^- C^T, computed directly (equal to rounding, without the draw)."""
         if self.config.variant == "augmented":
-            sel = [_AUG_CHANNEL_STATE[self.channels[i]] for i in idx]
+            sel = self._state_of[idx]
             pxz = p_prior[:, sel]
-            return x[sel].copy(), pxz[sel] + R, pxz.copy()
-        pts = self.points
-        sig = pts.sigma_points(x, p_prior)
+            S = pxz[sel]
+            S.flat[:: sel.size + 1] += r_var
+            return x[sel], S, pxz
+        sig = merwe_sigma_points(x, p_prior, scale=self._sp_scale)
         hs = self._h_sigma(sig, idx, h_args)
-        zp, S = unscented_transform(hs, pts.Wm, pts.Wc, R)
-        return zp, S, ((sig - x).T * pts.Wc) @ (hs - zp)
+        zp, S = unscented_transform(hs, self._wm, self._wc, np.diag(r_var))
+        return zp, S, ((sig - x).T * self._wc) @ (hs - zp)
 
     def _window_add(self, d_info: np.ndarray) -> np.ndarray:
-        """Add a step's information to the window; its sum (running, re-summed now and then against drift)."""
-        if len(self._info) == self._info.maxlen:
-            self._info_sum -= self._info[0]
-        self._info.append(d_info)
+        """Add a step's information to the window (a ring buffer); its running sum (re-summed now and then
+        against drift)."""
+        pos = self._info_pos
+        if self._info_count >= self._gate_len:
+            self._info_sum -= self._info[pos]
+        self._info[pos] = d_info
         self._info_sum += d_info
+        self._info_pos = (pos + 1) % self._gate_len
         self._info_count += 1
         if self._info_count % 1000 == 0:
-            self._info_sum = np.sum(self._info, axis=0)
+            self._info_sum = self._info[: min(self._info_count, self._gate_len)].sum(axis=0)
         return self._info_sum.copy()
 
     def _fading(
         self,
-        idx: list[int],
+        idx: np.ndarray,
         gamma: np.ndarray,
         r_diag: np.ndarray,
         p_bar: np.ndarray,
         p_prior: np.ndarray,
         pxz: np.ndarray,
-    ) -> np.ndarray:
-        """lambda_i = clip(max(1, alpha_i c), 1, lambda_max), c = tr N / sum alpha_i M_ii (whitened)."""
+    ) -> np.ndarray | None:
+        """lambda_i = clip(max(1, alpha_i c), 1, lambda_max), c = tr N / sum alpha_i M_ii (whitened); None
+        when tr N <= 0 or the denominator vanishes (no fading this step)."""
         cfg = self.config
         rho, beta = cfg.forgetting_rho, cfg.softening_beta
-        w = 1.0 / np.sqrt(r_diag)
-        gw2 = (gamma * w) ** 2
-        ch = np.array([CHANNELS.index(self.channels[i]) for i in idx])
+        w2 = 1.0 / r_diag
+        gw2 = gamma * gamma * w2
+        ch = self._ch_of[idx]
         v_old = self._v[ch]
-        v_new = np.where(np.isfinite(v_old), (rho * v_old + gw2) / (1.0 + rho), gw2)
+        v_new = np.where(np.isnan(v_old), gw2, (rho * v_old + gw2) / (1.0 + rho))
         self._v[ch] = v_new
         if self.config.variant == "mu":
-            h = np.linalg.solve(p_prior, pxz).T * w[:, None]  # whitened statistical linearisation (m, n)
-            hqh = np.einsum("ij,jk,ik->i", h, self.Q, h)
-            m_diag = np.einsum("ij,ji->i", p_bar, h.T @ h)
-            den = float(self._alpha @ m_diag)
+            h = np.linalg.solve(p_prior, pxz).T * np.sqrt(w2)[:, None]  # whitened statistical linearisation
+            hqh = float(np.einsum("ij,jk,ik->", h, self.Q, h))
+            den = float(self._alpha @ np.einsum("ij,ji->i", p_bar, h.T @ h))
         else:
             # The measurement is a selection of states (H exact: unit rows), so H Q H^T and H P-bar H^T are
             # the selected diagonals. Zhou & Frank's multiple factors weigh M_ii by alpha_i; here mu is not
             # measured directly (M_mu,mu = 0), so the criterion is the single factor's, tr N / tr M, and
             # alpha only distributes it (fading the velocities too would let them, not mu, absorb it).
-            sel = [_AUG_CHANNEL_STATE[self.channels[i]] for i in idx]
-            w2 = w**2
-            hqh = self._q_diag[sel] * w2
+            sel = self._state_of[idx]
+            hqh = float(self._q_diag[sel] @ w2)
             den = float(p_bar.diagonal()[sel] @ w2)
-        tr_n = float(np.sum(v_new - beta - hqh))
+        tr_n = float(v_new.sum()) - beta * v_new.size - hqh
         if not (tr_n > 0.0 and den > 1e-12 * max(1.0, abs(tr_n))):
-            return np.ones(self.n)
+            return None
         c = tr_n / den
         return np.clip(np.maximum(1.0, self._alpha * c), 1.0, cfg.fading_max)
 
@@ -930,14 +986,14 @@ class AdhesionObserver:
     def _clamp(self, x: np.ndarray) -> np.ndarray:
         """Keep the augmented filter's states physically plausible (velocities, articulation, d, m)."""
         if self.config.variant == "augmented":
-            np.clip(x, -self._x_lim, self._x_lim, out=x)
+            np.minimum(np.maximum(x, self._neg_x_lim, out=x), self._x_lim, out=x)
         return x
 
     def _condition(self, p: np.ndarray) -> np.ndarray:
         """Symmetric positive definite, always: eigenvalues floored in per-state scaled coordinates
         (P_ij / (s_i s_j) >= 1e-10 I), then the variances capped by P <- D P D, D = diag(min(1, sigma_max_i /
-        sigma_i)), which keeps it positive definite, then symmetrised exactly."""
-        p = 0.5 * (p + p.T)
+        sigma_i)), which keeps it positive definite, then symmetrised exactly. (Cholesky and ``eigh`` read one
+        triangle only: the symmetrisation is needed once, at the end.)"""
         ss = self._scale_outer
         try:  # a Cholesky factor of P/ss - floor I exists: positive definite with the margin
             np.linalg.cholesky(p / ss - self._floor_eye)
@@ -946,7 +1002,7 @@ class AdhesionObserver:
             p = ((vec * np.maximum(ev, 2.0 * _EIG_FLOOR)) @ vec.T) * ss
         sd = np.sqrt(np.maximum(p.diagonal(), 0.0))
         over = sd > self._std_max
-        if np.any(over):
+        if over.any():
             f = np.where(over, self._std_max / np.maximum(sd, 1e-300), 1.0)
             p = f[:, None] * p * f[None, :]
         return 0.5 * (p + p.T)
@@ -988,12 +1044,12 @@ class AdhesionObserver:
         gated = tuple(cfg.gating and not o for o in obs)
         aux: dict[str, float] = {}
         if cfg.variant == "augmented" and self.initialised:
-            aux = {n: float(self.x[i]) for i, n in enumerate(self.state_names) if not n.startswith("mu_")}
+            aux = dict(zip(self._aux_names, self.x[self._aux_idx].tolist()))
         return MuEstimate(
             stamp_s=t,
             mu=mu,
             mu_std=std,
-            fading=np.asarray(lam, float).copy(),
+            fading=np.array(lam, dtype=float),
             gated=gated,  # type: ignore[arg-type]
             observable=obs,  # type: ignore[arg-type]
             reason=reason,  # type: ignore[arg-type]
@@ -1015,4 +1071,5 @@ __all__ = [
     "MuEstimate",
     "StepInputs",
     "StukfConfig",
+    "merwe_sigma_points",
 ]

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from uarr.services.estimator.signals import Measurement
-from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
+from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig, merwe_sigma_points
 from uarr.services.experiment.observer_study import mu_figures, replay
 from uarr.services.experiment.runner import ObserverRecording, record_observer_inputs
 from uarr.shared.model.params import default_params
@@ -52,6 +52,19 @@ def test_plain_filter_equals_filterpy_step_for_step(mu_step: Recording, variant:
     obs.step(mu_step.meas[0], state=mu_step.states[0])  # the first sample initialises the filter
     worst = _filterpy_replay_from(obs, mu_step, 400)
     assert worst < 1e-9, f"{variant}: max scaled difference to filterpy {worst:.2e}"
+
+
+def test_sigma_points_equal_filterpys_bit_for_bit() -> None:
+    rng = np.random.default_rng(7)
+    for n, alpha, kappa in ((13, 1.0, 0.0), (3, 1.0, 0.0), (5, 0.3, 1.0)):
+        pts = MerweScaledSigmaPoints(
+            n, alpha=alpha, beta=2.0, kappa=kappa, sqrt_method=lambda a: np.linalg.cholesky(a).T
+        )
+        a = rng.normal(size=(n, n))
+        p = a @ a.T + 0.1 * np.eye(n)
+        x = rng.normal(size=n)
+        scale = (alpha**2 * (n + kappa) - n) + n
+        assert np.array_equal(merwe_sigma_points(x, p, scale=scale), pts.sigma_points(x, p))
 
 
 def _filterpy_replay_from(obs: AdhesionObserver, rec: Recording, n: int) -> float:
