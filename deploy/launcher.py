@@ -79,9 +79,9 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
         sets.append("lockstep=true")
     if name == "sim":
         sets.append(f'scenario="{sc or "step_dry"}"')
+        parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder")]
+        sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
         if opt.lockstep:
-            parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder")]
-            sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
             sets.append('barrier=["control"]')
         if sc is None:
             sets.append("end_on_completion=false")

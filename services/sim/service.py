@@ -100,7 +100,7 @@ async def run(cfg: SimConfig, ctx: Context) -> int:
     ctx.ready()
 
     tick_ns = to_ns(sim.tick_s)
-    t0_ns = 0 if cfg.lockstep else ctx.clock.now_ns()
+    t0_ns = 0  # real time: the monotonic clock at the start (set below, once the stack is up)
     held = Command(0.0, scenario.speed_mps)
     start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
     hint: int | None = None
@@ -151,8 +151,12 @@ async def run(cfg: SimConfig, ctx: Context) -> int:
         held = Command(steer, speed)
         return held
 
-    if cfg.lockstep and not await _wait_participants(ctx, cfg):
+    # both modes: the simulated roller starts once the stack is up (in real time it would otherwise drive
+    # off at its initial speed while the controller is still loading)
+    if not await _wait_participants(ctx, cfg):
         return EXIT_STALL
+    if not cfg.lockstep:
+        t0_ns = ctx.clock.now_ns()
     pending: list = []  # type: ignore[type-arg]
     tick = 0
     publish(0)

@@ -1,0 +1,148 @@
+"""Recording and replay of sessions (issue 8): MCAP readable by the mcap library, a kill -9 loses at most
+a second, replay at 10x, process replay as a golden regression test.
+
+The golden recording is made by (see README, "Recording and replay"):
+    uarr up --scenario tests/golden/golden_step.toml --controller hcc_mu --lockstep --record DIR \
+        --record-keys "state,mu,sensing/observer_input,cmd/*,clock/done/control"
+    cp DIR/session-0000.mcap tests/golden/golden_step_hcc_mu.mcap
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
+from uarr.deploy.replay import replay
+from uarr.services.control.node import ControlNode
+from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
+from uarr.services.recorder import process_replay as pr
+from uarr.services.recorder.mcapio import Recorded, is_complete, read_messages, recording_info
+from uarr.shared.codec import decode_any
+from uarr.shared.messages import tag_of
+
+GOLDEN = Path(__file__).parent / "golden" / "golden_step_hcc_mu.mcap"
+SHORT = Path(__file__).parent / "golden" / "golden_step.toml"
+
+
+def test_mcap_library_lists_channels_and_schemas_and_reads_every_message() -> None:
+    with GOLDEN.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        channels = {c.topic: c for c in summary.channels.values()}
+        schemas = summary.schemas
+        assert {"uarr/roller1/state", "uarr/roller1/mu", "uarr/roller1/cmd/steering"} <= set(channels)
+        for c in channels.values():
+            s = schemas[c.schema_id]
+            assert c.message_encoding == "msgpack" and s.encoding == "jsonschema" and s.name.endswith("/1")
+        n = 0
+        for schema, _channel, message in reader.iter_messages():
+            msg = decode_any(message.data)  # every payload is a valid message of its channel's schema
+            assert tag_of(type(msg)) == schema.name
+            assert message.publish_time == msg.stamp_ns
+            n += 1
+    assert n == summary.statistics.message_count > 2000
+
+
+def test_process_replay_passes_on_the_golden_recording() -> None:
+    report = pr.process_replay(GOLDEN)
+    print("\n" + report.text())
+    assert report.ok, report.text()
+    assert {d.output for d in report.diffs} == {"mu", "cmd/steering", "cmd/speed"}
+    assert all(d.compared > 300 for d in report.diffs)
+
+
+def test_process_replay_fails_when_a_controller_gain_changes(monkeypatch: pytest.MonkeyPatch) -> None:
+    build = ControlNode._build
+
+    def detuned(self: ControlNode) -> None:
+        build(self)
+        assert self._cascade is not None
+        self._cascade.rate_feedback_nmspr *= 1.2  # the cascade's plan-feedback gain, +20 %
+
+    monkeypatch.setattr(ControlNode, "_build", detuned)
+    report = pr.process_replay(GOLDEN, estimator=False)
+    assert not report.ok
+    steer = next(d for d in report.diffs if d.output == "cmd/steering")
+    assert steer.max_abs > 100 * steer.tolerance and steer.first_bad
+
+
+def test_process_replay_fails_when_an_estimator_setting_changes(monkeypatch: pytest.MonkeyPatch) -> None:
+    def plain(params, **kw):  # type: ignore[no-untyped-def]
+        return AdhesionObserver(params, config=dataclasses.replace(StukfConfig(), strong_tracking=False), **kw)
+
+    monkeypatch.setattr(pr, "AdhesionObserver", plain)
+    report = pr.process_replay(GOLDEN, control=False)
+    assert not report.ok and report.diffs[0].output == "mu"
+
+
+def test_replay_at_10x_delivers_everything_on_the_recorded_schedule() -> None:
+    info = recording_info(GOLDEN)
+    span_s = (info.end_ns - info.start_ns) * 1e-9
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    done: dict[str, float] = {}
+
+    def run() -> None:
+        t0 = time.monotonic()
+        replay(str(GOLDEN), speed=10.0, endpoint=endpoint, wait_s=1.5)
+        done["wall_s"] = time.monotonic() - t0 - 1.5
+
+    th = threading.Thread(target=run)
+    th.start()
+    watch = Watch(endpoint)
+    watch.open()
+    th.join(timeout=120)
+    time.sleep(0.3)
+    watch.close()
+    got = sum(len(v) for v in watch.samples.values())
+    assert got == info.count, f"received {got} of {info.count}"
+    assert span_s / 10 * 0.9 <= done["wall_s"] <= span_s / 10 + 1.0, (span_s, done)
+    states = watch.of("state")
+    assert [s.seq for s in states] == sorted(s.seq for s in states), "in recorded order"
+
+
+def test_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_a_second(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    rec_dir = tmp_path / "rec"
+    proc = start_stack(["--scenario", str(SHORT), "--realtime", "--record", str(rec_dir)], endpoint=endpoint)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        deadline = time.monotonic() + 120
+        while "alive/recorder" not in watch.alive() or "alive/control" not in watch.alive():
+            assert time.monotonic() < deadline, "stack did not come up"
+            time.sleep(0.2)
+        time.sleep(2.5)
+        pid = next(int(p) for p in os.listdir("/proc") if p.isdigit() and _cmdline(p).find("recorder.service") >= 0)
+        killed_ns = time.monotonic_ns()
+        os.kill(pid, signal.SIGKILL)
+        rc, out = stop_stack(proc, timeout_s=60) if proc.wait(timeout=60) is not None else (None, "")
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    cut = rec_dir / "session-0000.mcap"
+    assert cut.exists() and not is_complete(cut)
+    got = [r for r in read_messages(cut) if isinstance(r, Recorded)]
+    assert got, "the cut-off file is readable"
+    lost_s = (killed_ns - got[-1].log_time_ns) * 1e-9
+    print(f"\nkill -9: {len(got)} samples readable, the last {lost_s:.2f} s before the kill lost")
+    assert lost_s <= 1.0 + 0.1  # flush period + the time between our clock read and the signal
+    assert "recorder died" in out and "restart" in out, "the launcher restarts the recorder (on-failure)"
+    assert (rec_dir / "session-0001.mcap").exists(), "the restarted recorder does not overwrite"
+    assert rc == 0, out[-2000:]
+
+
+def _cmdline(pid: str) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+    except OSError:
+        return ""
