@@ -189,6 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-control", action="store_true")
     s.set_defaults(func=_cmd_process_replay)
 
+    s = sub.add_parser("report", help="the experiment's metrics, tables and plots from recordings")
+    s.add_argument("files", nargs="+", help="recordings of simulator runs (uarr up --scenario ... --record DIR)")
+    s.add_argument("--out", required=True, help="output folder (results.json, report.md, plots)")
+    s.set_defaults(func=_cmd_report)
+
     s = sub.add_parser("service", help="run one service process (what the launcher starts)")
     s.add_argument("name", choices=sorted(SERVICES))
     s.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--config, --set, --connect)")
@@ -262,6 +267,23 @@ def _cmd_process_replay(args: argparse.Namespace) -> int:
     print(report.text())
     print("process replay:", "PASS" if report.ok else "FAIL")
     return 0 if report.ok else 1
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from uarr.services.experiment.paper import results
+    from uarr.services.experiment.report import write_report
+    from uarr.services.recorder.session import runlogs
+
+    logs = runlogs(args.files)
+    res = results(logs)
+    out = Path(args.out)
+    for p in write_report(logs, res, out):
+        print(p)
+    for s, per in res["scenarios"].items():
+        for c, e in per.items():
+            print(f"{s} / {c}: lateral RMSE {e['lateral_rmse_cm']:.2f} cm, max {e['lateral_max_abs_cm']:.2f} cm,"
+                  f" within 5 cm {e['within_5cm_pct']:.1f} %")  # fmt: skip
+    return 0
 
 
 def _cmd_service(args: argparse.Namespace) -> int:

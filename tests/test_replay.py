@@ -146,3 +146,32 @@ def _cmdline(pid: str) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
     except OSError:
         return ""
+
+
+def test_report_from_a_recording_equals_the_in_process_experiment(tmp_path: Path) -> None:
+    import re
+
+    from uarr.services.experiment.paper import results, scenario_info
+    from uarr.services.experiment.runner import run_closed_loop
+    from uarr.services.recorder.session import runlog_from_recording
+    from uarr.shared.scenarios import load_scenario
+
+    src = Path(__file__).parents[1] / "shared" / "scenarios" / "step_dry.toml"
+    sc = tmp_path / "step_dry_8m.toml"
+    body = re.sub(r"^length_m = .*$", "length_m = 8.0", src.read_text(), count=1, flags=re.M)
+    sc.write_text(re.sub(r'^name = ".*"$', 'name = "step_dry_8m"', body, count=1, flags=re.M))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(["--scenario", str(sc), "--lockstep", "--record", str(tmp_path / "rec")], endpoint=endpoint)
+    proc.wait(timeout=300)
+    rc, out = stop_stack(proc)
+    assert rc == 0, out[-2000:]
+    rec = runlog_from_recording(tmp_path / "rec" / "session-0000.mcap")
+    ref = run_closed_loop(load_scenario(sc), "hcc")
+    ref.meta["scenario_info"] = scenario_info(load_scenario(sc))
+    a = results([rec])["scenarios"]["step_dry_8m"]["hcc"]
+    b = results([ref])["scenarios"]["step_dry_8m"]["hcc"]
+    print(f"\nreport from the recording: RMSE {a['lateral_rmse_cm']:.4f} cm (in-process {b['lateral_rmse_cm']:.4f})")
+    for k in ("lateral_rmse_cm", "lateral_max_abs_cm"):
+        assert a[k] == pytest.approx(b[k], abs=0.05), k  # the lockstep stack is within 0.1 cm of the runner
+    assert a["within_5cm_pct"] == pytest.approx(b["within_5cm_pct"], abs=1.0)
+    assert a["upper_solves"] == pytest.approx(b["upper_solves"], abs=2)
