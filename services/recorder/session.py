@@ -65,7 +65,7 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
         hint = pe.index
         lat[i], head[i], prog[i] = pe.lateral_m, pe.heading_rad, pe.progress_m - start
 
-    def series(key: str, typ: type, field: str, default: float) -> np.ndarray:
+    def series(key: str, typ: type[m.Message], field: str, default: float) -> np.ndarray:
         msgs = sorted((q for q in by.get(key, []) if isinstance(q, typ)), key=lambda q: q.stamp_ns)
         st = np.array([q.stamp_ns for q in msgs], dtype=np.int64)
         vals = np.array([getattr(q, field) for q in msgs], dtype=float)
