@@ -1,0 +1,145 @@
+"""The viewers' side of zenoh: a client-mode subscription on ``uarr/<vehicle>/**`` that never blocks.
+
+The zenoh callback only stamps the sample, drops it if its key was forwarded less than the key's minimum
+period ago (downsampling: viewers need 10-20 Hz, not the control loop's 100 Hz), and appends it to a
+bounded deque; when the deque is full the *oldest* sample goes (counted in :attr:`Feed.dropped`). A worker
+thread decodes and hands each message to the viewer's ``handler(key, msg)``. So a slow viewer (rendering,
+a slow browser, a disk) loses samples of its own and never holds up zenoh's threads, the link to the
+vehicle, or control. Viewers only subscribe: this module declares no publisher and no queryable.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import zenoh
+
+from uarr.shared.bus import BusConfig, zenoh_config
+from uarr.shared.codec import DecodeError, decode_any
+from uarr.shared.messages import AnyMessage
+from uarr.shared.topics import Keys
+
+log = logging.getLogger("uarr.viewer")
+
+# minimum period per relative key [s] (0: every sample); keys not listed use ``default_period_s``
+VIEWER_PERIODS_S: Mapping[str, float] = {
+    "state": 0.05,
+    "sim/truth": 0.05,
+    "mu": 0.05,
+    "control/torque": 0.05,
+    "cmd/steering": 0.05,
+    "cmd/speed": 0.1,
+    "control/plan": 0.0,  # 10 Hz already
+    "control/status": 0.0,
+    "mission/state": 0.0,
+    "health/*": 0.0,
+}
+SKIPPED_PREFIXES = ("clock", "sensors/", "sensing/", "can/")  # lockstep and raw traffic: not for viewers
+
+Handler = Callable[[str, AnyMessage], None]
+
+
+def _pattern(rel: str) -> str:
+    return rel.split("/")[0] + "/*" if rel.startswith("health/") else rel
+
+
+@dataclass
+class Feed:
+    """One viewer's subscription: ``start()``, then ``handler(key, msg)`` runs on the worker thread."""
+
+    endpoint: str
+    handler: Handler
+    vehicle: str = "roller1"
+    queue_size: int = 2048
+    default_period_s: float = 0.1
+    periods_s: Mapping[str, float] = field(default_factory=lambda: dict(VIEWER_PERIODS_S))
+    dropped: int = 0  # samples dropped because the queue was full (oldest first)
+    skipped: int = 0  # samples left out by downsampling
+    undecodable: int = 0
+    handled: int = 0
+    handler_errors: int = 0
+
+    def __post_init__(self) -> None:
+        self.keys = Keys(self.vehicle)
+        self._q: deque[tuple[str, bytes]] = deque()
+        self._cv = threading.Condition()
+        self._last_s: dict[str, float] = {}
+        self._stop = threading.Event()
+        self._session: zenoh.Session | None = None
+        self._sub: zenoh.Subscriber[None] | None = None
+        self._worker: threading.Thread | None = None
+
+    # -- zenoh thread: O(1), never blocks on the viewer
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        rel = self.keys.relative(str(sample.key_expr))
+        if rel.startswith(SKIPPED_PREFIXES):
+            return
+        now_s = time.monotonic()
+        period_s = self.periods_s.get(_pattern(rel), self.default_period_s)
+        if period_s > 0.0:
+            last = self._last_s.get(rel)
+            if last is not None and now_s - last < period_s:
+                self.skipped += 1
+                return
+            self._last_s[rel] = now_s
+        data = sample.payload.to_bytes()
+        with self._cv:
+            if len(self._q) >= self.queue_size:
+                self._q.popleft()
+                self.dropped += 1
+            self._q.append((rel, data))
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._q and not self._stop.is_set():
+                    self._cv.wait(0.2)
+                if not self._q and self._stop.is_set():
+                    return
+                rel, data = self._q.popleft()
+            try:
+                msg = decode_any(data)
+            except DecodeError:
+                self.undecodable += 1
+                continue
+            try:
+                self.handler(rel, msg)
+                self.handled += 1
+            except Exception:  # a viewer bug must not end the feed: count it, log the first
+                self.handler_errors += 1
+                if self.handler_errors == 1:
+                    log.exception("viewer handler failed on %s (further failures are counted)", rel)
+
+    def start(self, *, timeout_s: float = 20.0) -> None:
+        cfg = zenoh_config(BusConfig(mode="client", connect=(self.endpoint,), vehicle=self.vehicle))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._session = zenoh.open(cfg)
+                break
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self._worker = threading.Thread(target=self._run, name="viewer-feed", daemon=True)
+        self._worker.start()
+        self._sub = self._session.declare_subscriber(self.keys.all, self._on_sample)
+
+    def stop(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        self._stop.set()
+        with self._cv:
+            self._cv.notify()
+        if self._worker is not None:
+            self._worker.join(timeout=5.0)
+        if self._session is not None:
+            self._session.close()  # type: ignore[no-untyped-call]
+            self._session = None
