@@ -49,8 +49,9 @@ def lanes_stream(
             yield "cmd/steering", SteeringCommand(**h, steer_wheel_rad=2.0 * delta, input_stamp_ns=t_ns)
             yield "cmd/speed", SpeedCommand(**h, speed_mps=speed_mps, input_stamp_ns=t_ns)
             mu = 0.8 if x < 0.5 * length_m else 0.4
+            no, yes = (False, False, False), (True, True, True)
             yield "mu", MuEstimate(**h, mu=(mu, mu, mu), mu_std=(0.05, 0.05, 0.05), fading=(1.0, 1.0, 1.0),
-                                   gated=(False, False, False), observable=(True, True, True), reason=("", "", ""))  # fmt: skip
+                                   gated=no, observable=yes, reason=("", "", ""))  # fmt: skip
             x_plant = [0.0] * N_PLANT_X
             yield "sim/truth", Truth(**h, x=tuple(x_plant), mu=(mu, mu, mu), mj_nm=0.0)
             if i % 5 == 0:

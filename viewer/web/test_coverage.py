@@ -80,7 +80,7 @@ def test_curved_pass_covers_its_band_once() -> None:
 def test_swept_cells_outside_the_grid_are_empty_and_colours_follow_the_target() -> None:
     spec = grid()
     far = np.array([100.0, 100.0])
-    ii, _ = swept_cells(spec, far, far + 1, far + (1, 0), far + (2, 1))
+    ii, _ = swept_cells(spec, far, far + 1.0, far + np.array([1.0, 0.0]), far + np.array([2.0, 1.0]))
     assert ii.size == 0
     p = np.zeros((spec.nx, spec.ny), dtype=np.int32)
     p[0, 0], p[1, 0], p[2, 0] = 1, 3, 4
