@@ -153,8 +153,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the stack's zenoh endpoint (clients join here)")
     s.add_argument("--vehicle", default="roller1", help="vehicle id (key prefix uarr/<vehicle>/)")
     s.add_argument("--params", help="vehicle parameter file")
-    s.add_argument("--record", help="session folder: the CAN bridge writes the bus log to DIR/can.blf")
+    s.add_argument("--record", help="session folder: DIR/can.blf (CAN bridge) and DIR/session.rrd (rerun bridge)")
+    s.add_argument("--no-viewers", action="store_true", help="start neither viewer (default: both in the sim profile)")
+    s.add_argument("--no-rerun", action="store_true", help="no live rerun viewer")
+    s.add_argument("--no-web", action="store_true", help="no viser web app")
+    s.add_argument("--viewers", action="store_true", help="start both viewers in any profile")
+    s.add_argument("--web-port", type=int, default=8080, help="viser web app on 127.0.0.1:PORT")
+    s.add_argument("--rerun-port", type=int, default=9090, help="rerun web viewer on 127.0.0.1:PORT")
+    s.add_argument("--rerun-grpc-port", type=int, default=9876, help="rerun gRPC proxy on 127.0.0.1:PORT")
     s.set_defaults(func=_cmd_up)
+
+    s = sub.add_parser("view", help="a viewer on its own against a running vehicle (client mode on --endpoint)")
+    s.add_argument("which", choices=["rerun", "web"])
+    s.add_argument("rest", nargs=argparse.REMAINDER, help="the viewer's options (--endpoint, --rrd, --port, ...)")
+    s.set_defaults(func=_cmd_view)
 
     from uarr.shared.topics import MISSION_ACTIONS
 
@@ -198,8 +210,27 @@ def _cmd_up(args: argparse.Namespace) -> int:
         vehicle=args.vehicle,
         params=args.params or "",
         record=args.record or "",
+        viewers=_viewers(args),
+        viewer_ports=(args.web_port, args.rerun_port, args.rerun_grpc_port),
     )
     return run_up(opt)
+
+
+def _viewers(args: argparse.Namespace) -> tuple[str, ...] | None:
+    if args.no_viewers:
+        return ()
+    if not (args.no_rerun or args.no_web or args.viewers):
+        return None  # the profile's default
+    chosen = ("rerun", "web") if args.viewers or args.profile == "sim" else ()
+    return tuple(v for v in chosen if not (v == "rerun" and args.no_rerun) and not (v == "web" and args.no_web))
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    if args.which == "rerun":
+        from uarr.viewer.rerun_bridge import main as view_main
+    else:
+        from uarr.viewer.web.app import main as view_main
+    return view_main(args.rest)
 
 
 def _cmd_mission(args: argparse.Namespace) -> int:

@@ -98,9 +98,13 @@ class Watch:
             self.session = None
 
 
-def start_stack(args: Sequence[str], *, endpoint: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
-    """``uarr up ARGS --endpoint ENDPOINT`` as a child (its output captured)."""
+def start_stack(
+    args: Sequence[str], *, endpoint: str, env: dict[str, str] | None = None, viewers: bool = False
+) -> subprocess.Popen[str]:
+    """``uarr up ARGS --endpoint ENDPOINT`` as a child (its output captured); without the viewers unless asked."""
     cmd = [sys.executable, "-m", "uarr.deploy.cli", "up", *args, "--endpoint", endpoint]
+    if not viewers:
+        cmd.append("--no-viewers")
     return subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **(env or {})}
     )

@@ -48,7 +48,9 @@ class UpOptions:
     params: str = ""
     topology: Path = TOPOLOGY
     grace_s: float = 1.5
-    record: str = ""  # session folder: the CAN bridge's bus log goes to <record>/can.blf
+    record: str = ""  # session folder: the CAN bridge's bus log to <record>/can.blf, the rerun log to session.rrd
+    viewers: tuple[str, ...] | None = None  # "rerun", "web"; None: the profile's default (sim: both, else none)
+    viewer_ports: tuple[int, int, int] = (8080, 9090, 9876)  # viser HTTP, rerun web viewer HTTP, rerun gRPC
     extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
 
 
@@ -60,6 +62,7 @@ class Child:
     max_restarts: int
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
+    essential: bool = True  # a viewer is not: when it dies the run goes on (logged once)
 
 
 def _die_with_parent() -> None:  # runs in the child before exec (Linux): SIGKILL when the launcher dies
@@ -120,7 +123,29 @@ def plan(opt: UpOptions) -> list[Child]:
         for s in [*prof.get("overrides", {}).get(name, ()), *service_sets(name, opt, services)]:
             argv += ["--set", s]
         children.append(Child(name, argv, spec.get("restart", "never"), int(spec.get("max_restarts", 3))))
-    return children
+    return children + viewer_children(opt)
+
+
+def viewer_children(opt: UpOptions) -> list[Child]:
+    """The viewers (client-mode subscribers, never essential): on by default in the sim profile; with
+    ``--record DIR`` the rerun bridge also writes ``DIR/session.rrd`` (even with the live viewers off)."""
+    viewers = opt.viewers if opt.viewers is not None else (("rerun", "web") if opt.profile == "sim" else ())
+    web_port, rerun_port, grpc_port = opt.viewer_ports
+    common = ["--endpoint", opt.endpoint, "--vehicle", opt.vehicle] + (
+        ["--scenario", opt.scenario] if opt.scenario else []
+    )
+    out: list[Child] = []
+    if "rerun" in viewers or opt.record:
+        argv = [sys.executable, "-m", "uarr.viewer.rerun_bridge", *common]
+        if opt.record:
+            argv += ["--rrd", str(Path(opt.record) / "session.rrd")]
+        if "rerun" in viewers:
+            argv += ["--serve", "--port", str(rerun_port), "--grpc-port", str(grpc_port)]
+        out.append(Child("view-rerun", argv, "never", 0, essential=False))
+    if "web" in viewers:
+        argv = [sys.executable, "-m", "uarr.viewer.web.app", *common, "--port", str(web_port)]
+        out.append(Child("view-web", argv, "never", 0, essential=False))
+    return out
 
 
 async def up(opt: UpOptions) -> int:
@@ -152,9 +177,14 @@ async def up(opt: UpOptions) -> int:
                 rc = 130
                 break
             for c in children:
-                assert c.proc is not None
+                if c.proc is None:
+                    continue
                 code = c.proc.poll()
                 if code is None:
+                    continue
+                if not c.essential:
+                    log.warning("%s ended (exit %d): the stack goes on without it", c.name, code)
+                    c.proc = None
                     continue
                 if c.name == "sim" and opt.scenario is not None:
                     log.info(

@@ -92,7 +92,7 @@ def test_a_dying_service_ends_the_run_non_zero_and_is_named() -> None:
 
 def test_plan_gives_each_service_its_config() -> None:
     opt = UpOptions(scenario="mu_step", lockstep=True, controller="hcc_mu")
-    names = [c.name for c in plan(opt)]
+    names = [c.name for c in plan(opt) if c.essential]  # the viewers come after the services
     assert names == list(SERVICES)
     ctl = service_sets("control", opt, names)
     assert 'wait_for=["sensing","estimator"]' in ctl and "autostart=true" in ctl and "lockstep=true" in ctl

@@ -133,7 +133,7 @@ class Feed:
 
     def stop(self) -> None:
         if self._sub is not None:
-            self._sub.undeclare()
+            self._sub.undeclare()  # type: ignore[no-untyped-call]
             self._sub = None
         self._stop.set()
         with self._cv:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from typing import Any
 
 from uarr.shared.messages import (
     ControlStatus,
@@ -39,7 +40,7 @@ def lanes_stream(
         for i in range(n):
             x = i * speed_mps * dt_s
             t_ns += int(dt_s * 1e9)
-            h = {"stamp_ns": t_ns, "source": SCRIPT_SOURCE, "seq": seq}
+            h: dict[str, Any] = {"stamp_ns": t_ns, "source": SCRIPT_SOURCE, "seq": seq}
             seq += 1
             delta = 0.05 * math.sin(0.5 * x)
             yield "state", State(**h, x_m=x, y_m=y, yaw_rad=0.0, delta_rad=delta, vx_mps=speed_mps, vy_mps=0.0,

@@ -143,11 +143,11 @@ class WebApp:
         )
         self.drum.visible = self.rear.visible = False
         if reference_xy_m is not None and len(reference_xy_m) > 1:
-            sc.add_line_segments("/paths/reference", _segments(reference_xy_m, 0.03), colors=REF_RGB, line_width=2.0)
-        self._cov_img = None
-        self._trail = None
-        self._plan = None
-        self._mu = None
+            sc.add_line_segments("/paths/reference", _segments(reference_xy_m, 0.03), colors=REF_RGB, thickness=0.06)
+        self._cov_img: viser.ImageHandle | None = None
+        self._trail: viser.LineSegmentsHandle | None = None
+        self._plan: viser.LineSegmentsHandle | None = None
+        self._mu: viser.PointCloudHandle | None = None
         gui = self.server.gui
         gui.configure_theme(dark_mode=False, control_width="medium")
         with gui.add_folder("Status"):
@@ -218,13 +218,13 @@ class WebApp:
         if trail is not None:
             segs = _segments(trail, 0.05)
             if self._trail is None:
-                self._trail = sc.add_line_segments("/paths/trail", segs, colors=TRAIL_RGB, line_width=2.0)
+                self._trail = sc.add_line_segments("/paths/trail", segs, colors=TRAIL_RGB, thickness=0.06)
             else:
                 self._trail.points = segs
         if plan is not None and len(plan.x_m) > 1:
             segs = _segments(np.column_stack([plan.x_m, plan.y_m]), 0.08)
             if self._plan is None:
-                self._plan = sc.add_line_segments("/paths/plan", segs, colors=PLAN_RGB, line_width=3.0)
+                self._plan = sc.add_line_segments("/paths/plan", segs, colors=PLAN_RGB, thickness=0.08)
             else:
                 self._plan.points = segs
         if mu_pts is not None:

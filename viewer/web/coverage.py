@@ -87,8 +87,8 @@ def swept_cells(
     if i1 < i0 or j1 < j0:
         return np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32)
     ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
-    px = spec.x_min_m + (ii + 0.5) * spec.cell_m
-    py = spec.y_min_m + (jj + 0.5) * spec.cell_m
+    px = np.asarray(spec.x_min_m + (ii + 0.5) * spec.cell_m, dtype=np.float64)
+    py = np.asarray(spec.y_min_m + (jj + 0.5) * spec.cell_m, dtype=np.float64)
     inside = (
         _in_triangle(a0, b0, b1, px, py)
         | _in_triangle(a0, b1, a1, px, py)
