@@ -16,6 +16,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -34,11 +35,17 @@ ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"
 
 
 def jitter(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
+    if len(stamps_ns) < 3:
+        return {"n": 0, "period_median_ms": float("nan"), "jitter_p50_ms": float("nan"),
+                "jitter_p99_ms": float("nan"), "jitter_max_ms": float("nan")}  # fmt: skip
     p = np.diff(np.sort(np.array(stamps_ns, dtype=np.int64))) * 1e-9
     j = np.abs(p - nominal_s)
     return {"n": int(p.size), "period_median_ms": float(np.median(p) * 1e3),
             "jitter_p50_ms": float(np.percentile(j, 50) * 1e3), "jitter_p99_ms": float(np.percentile(j, 99) * 1e3),
             "jitter_max_ms": float(j.max() * 1e3)}  # fmt: skip
+
+
+WINDOW_OFFSET_NS = [0]  # set by the run with viewers, used by the run without
 
 
 def run(scenario: Path, *, viewers: bool, record: Path | None) -> tuple[dict[str, Any], str]:
@@ -49,48 +56,70 @@ def run(scenario: Path, *, viewers: bool, record: Path | None) -> tuple[dict[str
         args += ["--web-port", str(web_port), "--rerun-port", str(free_port()), "--rerun-grpc-port", str(free_port())]
     if record is not None:
         args += ["--record", str(record)]
+    t_start_ns = time.monotonic_ns()
     proc = start_stack(args, endpoint=endpoint, viewers=viewers)
     watch = Watch(endpoint)
     watch.open()
-    pw = browser = None
-    pages_ok = 0
-    if viewers:
+    attached = threading.Event()
+    done = threading.Event()
+    pages_ok = [0]
+    t_attach_ns = [0]
+
+    def browsers() -> None:  # two pages on the web app for the whole run (playwright stays on this thread)
         from playwright.sync_api import sync_playwright
 
-        pw = sync_playwright().start()
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        for _ in range(2):
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            for _attempt in range(60):  # the app starts with the stack
-                try:
-                    page.goto(f"http://127.0.0.1:{web_port}/", timeout=5000)
-                    page.wait_for_selector("text=Connected", timeout=20_000)
-                    pages_ok += 1
-                    break
-                except Exception:
-                    time.sleep(0.5)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            for _ in range(2):
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                for _attempt in range(40):  # the app starts with the stack
+                    try:
+                        page.goto(f"http://127.0.0.1:{web_port}/", timeout=5000)
+                        page.wait_for_selector("text=Connected", timeout=20_000)
+                        pages_ok[0] += 1
+                        break
+                    except Exception:
+                        if done.is_set():
+                            break
+                        time.sleep(0.5)
+            t_attach_ns[0] = time.monotonic_ns()
+            attached.set()
+            done.wait()
+            browser.close()
+
+    th = threading.Thread(target=browsers, daemon=True) if viewers else None
+    if th is not None:
+        th.start()
     while proc.poll() is None:
         time.sleep(0.05)
     rc, out = stop_stack(proc)
-    if browser is not None and pw is not None:
-        browser.close()
-        pw.stop()
+    done.set()
+    if th is not None:
+        th.join(timeout=30)
     watch.close()
+    # the window: from when the browsers were attached (without viewers: the same offset from the start)
+    t_from_ns = t_attach_ns[0] if viewers else t_start_ns + WINDOW_OFFSET_NS[0]
+    if viewers:
+        WINDOW_OFFSET_NS[0] = t_attach_ns[0] - t_start_ns
     with watch._lock:
         cmd = [msg.stamp_ns for _, msg in watch.samples["cmd/steering"] if isinstance(msg, m.SteeringCommand)]
         st = [msg.stamp_ns for _, msg in watch.samples["control/status"] if isinstance(msg, m.ControlStatus)]
-    return {"rc": rc, "browsers": pages_ok, "cmd": jitter(cmd, 0.01), "status": jitter(st, 0.1)}, out
+    cmd = [t for t in cmd if t >= t_from_ns]
+    st = [t for t in st if t >= t_from_ns]
+    window_s = (t_from_ns - t_start_ns) * 1e-9
+    return {"rc": rc, "browsers": pages_ok[0], "window_from_s": window_s, "cmd": jitter(cmd, 0.01),
+            "status": jitter(st, 0.1)}, out  # fmt: skip
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0] if __doc__ else "")
-    ap.add_argument("--length-m", type=float, default=15.0, help="metres of step_dry per run (1 m/s)")
+    ap.add_argument("--length-m", type=float, default=30.0, help="metres of step_dry per run (1 m/s)")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="uarr-viewer-bench-"))
     sc = short_scenario(tmp, a.length_m)
-    base, out0 = run(sc, viewers=False, record=None)
     rec = tmp / "session"
     with_v, out1 = run(sc, viewers=True, record=rec)
+    base, out0 = run(sc, viewers=False, record=None)
     for r, out in ((base, out0), (with_v, out1)):
         if r["rc"] != 0:
             print(out[-3000:], file=sys.stderr)
