@@ -156,9 +156,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record-keys", help="comma-separated key globs to record (default all), e.g. state,mu,cmd/*")
     s.add_argument(
         "--record",
-        help="session folder: every message into DIR/session-NNNN.mcap, the CAN bus log into DIR/can.blf",
+        help="session folder: every message into DIR/session-NNNN.mcap, DIR/session.rrd (rerun), DIR/can.blf (CAN)",
     )
+    s.add_argument("--no-viewers", action="store_true", help="start neither viewer (default: both in the sim profile)")
+    s.add_argument("--no-rerun", action="store_true", help="no live rerun viewer")
+    s.add_argument("--no-web", action="store_true", help="no viser web app")
+    s.add_argument("--viewers", action="store_true", help="start both viewers in any profile")
+    s.add_argument("--web-port", type=int, default=8080, help="viser web app on 127.0.0.1:PORT")
+    s.add_argument("--rerun-port", type=int, default=9090, help="rerun web viewer on 127.0.0.1:PORT")
+    s.add_argument("--rerun-grpc-port", type=int, default=9876, help="rerun gRPC proxy on 127.0.0.1:PORT")
     s.set_defaults(func=_cmd_up)
+
+    s = sub.add_parser("view", help="a viewer on its own against a running vehicle (client mode on --endpoint)")
+    s.add_argument("which", choices=["rerun", "web"])
+    s.add_argument("rest", nargs=argparse.REMAINDER, help="the viewer's options (--endpoint, --rrd, --port, ...)")
+    s.set_defaults(func=_cmd_view)
 
     from uarr.shared.topics import MISSION_ACTIONS
 
@@ -225,8 +237,27 @@ def _cmd_up(args: argparse.Namespace) -> int:
         params=args.params or "",
         record=args.record or "",
         record_keys=tuple(k for k in (args.record_keys or "").split(",") if k),
+        viewers=_viewers(args),
+        viewer_ports=(args.web_port, args.rerun_port, args.rerun_grpc_port),
     )
     return run_up(opt)
+
+
+def _viewers(args: argparse.Namespace) -> tuple[str, ...] | None:
+    if args.no_viewers:
+        return ()
+    if not (args.no_rerun or args.no_web or args.viewers):
+        return None  # the profile's default
+    chosen = ("rerun", "web") if args.viewers or args.profile == "sim" else ()
+    return tuple(v for v in chosen if not (v == "rerun" and args.no_rerun) and not (v == "web" and args.no_web))
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    if args.which == "rerun":
+        from uarr.viewer.rerun_bridge import main as view_main
+    else:
+        from uarr.viewer.web.app import main as view_main
+    return view_main(args.rest)
 
 
 def _cmd_mission(args: argparse.Namespace) -> int:
