@@ -206,6 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output folder (results.json, report.md, plots)")
     s.set_defaults(func=_cmd_report)
 
+    s = sub.add_parser("export-rrd", help="convert a recording (.mcap) into a rerun .rrd")
+    s.add_argument("file")
+    s.add_argument("--out", help="the .rrd (default: next to the recording)")
+    s.set_defaults(func=_cmd_export_rrd)
+
     s = sub.add_parser("service", help="run one service process (what the launcher starts)")
     s.add_argument("name", choices=sorted(SERVICES))
     s.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--config, --set, --connect)")
@@ -314,6 +319,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
         for c, e in per.items():
             print(f"{s} / {c}: lateral RMSE {e['lateral_rmse_cm']:.2f} cm, max {e['lateral_max_abs_cm']:.2f} cm,"
                   f" within 5 cm {e['within_5cm_pct']:.1f} %")  # fmt: skip
+    return 0
+
+
+def _cmd_export_rrd(args: argparse.Namespace) -> int:
+    from uarr.viewer.export import export_rrd
+
+    out = args.out or str(Path(args.file).with_suffix(".rrd"))
+    n = export_rrd(args.file, out)
+    print(f"{n} messages -> {out}")
     return 0
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import signal
 import threading
 import time
@@ -175,3 +176,32 @@ def test_report_from_a_recording_equals_the_in_process_experiment(tmp_path: Path
         assert a[k] == pytest.approx(b[k], abs=0.05), k  # the lockstep stack is within 0.1 cm of the runner
     assert a["within_5cm_pct"] == pytest.approx(b["within_5cm_pct"], abs=1.0)
     assert a["upper_solves"] == pytest.approx(b["upper_solves"], abs=2)
+
+
+def test_replay_at_10x_drives_the_rerun_viewer_and_export_rrd_verifies(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from uarr.viewer.export import export_rrd
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    info = recording_info(GOLDEN)
+    span_s = (info.end_ns - info.start_ns) * 1e-9
+    live = tmp_path / "live.rrd"
+    th = threading.Thread(target=lambda: replay(str(GOLDEN), speed=10.0, endpoint=endpoint, wait_s=4.0))
+    th.start()
+    viewer = subprocess.run(
+        [sys.executable, "-m", "uarr.deploy.cli", "view", "rerun", "--endpoint", endpoint, "--rrd", str(live),
+         "--duration-s", f"{4.0 + span_s / 10 + 2.0:.1f}"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    th.join(timeout=60)
+    assert viewer.returncode == 0, viewer.stderr[-2000:]
+    logged = int(re.search(r"logged (\d+) messages", viewer.stderr + viewer.stdout).group(1))  # type: ignore[union-attr]
+    assert logged >= 10, "the replay at 10x reached the viewer (its feed downsamples per key on wall time)"
+    rerun = Path(sys.executable).with_name("rerun")
+    for rrd in (live, tmp_path / "export.rrd"):
+        if rrd.name == "export.rrd":
+            assert export_rrd(GOLDEN, rrd) > 1000
+        v = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+        assert v.returncode == 0, v.stderr
