@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     from uarr.shared.bus import DEFAULT_ENDPOINT
 
     s = sub.add_parser("up", help="start the whole stack (default: on the simulator, real time) and supervise it")
-    s.add_argument("--profile", default="sim", help="topology profile in deploy/topology.toml: sim | vehicle")
+    s.add_argument("--profile", default="sim", help="topology profile in deploy/topology.toml: sim | sim-can | vehicle")
     s.add_argument("--scenario", help="run this scenario and end when it ends (exit 0 if completed)")
     mode = s.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="simulated clock, as fast as the services allow")
@@ -187,7 +187,7 @@ SERVICES = {
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    from uarr.deploy.launcher import UpOptions, run_up
+    from uarr.deploy.launcher import UpOptions, plan, run_up
 
     opt = UpOptions(
         profile=args.profile,
@@ -199,6 +199,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
         params=args.params or "",
         record=args.record or "",
     )
+    try:
+        plan(opt)  # refuse impossible combinations (e.g. --lockstep with the CAN bridge) before starting anything
+    except ValueError as err:
+        print(f"uarr: error: {err}", file=sys.stderr)
+        return 2
     return run_up(opt)
 
 

@@ -1,9 +1,11 @@
 """Run ``uarr up`` as a child process and watch it from outside as a zenoh client (tests, benchmarks, and
-``uarr watch``): every sample on ``uarr/<vehicle>/**`` decoded and kept per key, with its receive time."""
+``uarr watch``): every sample on ``uarr/<vehicle>/**`` decoded and kept per key, with its receive time.
+Also the multi-process tests' helpers: shortened scenario files, a watched run, the documented-topic check."""
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -11,15 +13,17 @@ import sys
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
 from uarr.shared.bus import BusConfig, zenoh_config
 from uarr.shared.codec import DecodeError, decode_any, encode
 from uarr.shared.messages import AnyMessage, MissionReply, MissionRequest
-from uarr.shared.topics import Keys
+from uarr.shared.scenarios import SCENARIO_DIR
+from uarr.shared.topics import Keys, published_in
 
 
 def free_port() -> int:
@@ -115,3 +119,74 @@ def stop_stack(proc: subprocess.Popen[str], *, timeout_s: float = 10.0) -> tuple
         proc.kill()
         out, _ = proc.communicate()
     return proc.returncode, out
+
+
+def short_scenario(
+    tmp: Path, name: str = "step_dry", *, length_m: float = 12.0, initial_speed_mps: float | None = None
+) -> Path:
+    """A copy of shipped scenario ``name`` (as ``<name>_short``) ending after ``length_m``; with
+    ``initial_speed_mps`` the roller starts at that speed (e.g. 0: standing, as behind a latched CAN gate)."""
+    body = (SCENARIO_DIR / f"{name}.toml").read_text()
+    body = re.sub(r"^length_m = .*$", f"length_m = {length_m}", body, count=1, flags=re.M)
+    body = re.sub(r'^name = ".*"$', f'name = "{name}_short"', body, count=1, flags=re.M)
+    if initial_speed_mps is not None:
+        if re.search(r"^\[initial\]", body, flags=re.M):
+            raise ValueError(f"{name}: has its own [initial] section")
+        body += f"\n[initial]\nspeed_mps = {initial_speed_mps}\n"
+    out = tmp / f"{name}_short.toml"
+    out.write_text(body)
+    return out
+
+
+During = Callable[[Watch, "subprocess.Popen[str]"], None]
+
+
+def run_watched(
+    args: Sequence[str], *, timeout_s: float = 240.0, during: During | None = None
+) -> tuple[int, str, Watch]:
+    """``uarr up ARGS`` on a free loopback port, watched by a client session until it ends (or ``timeout_s``);
+    ``during(watch, proc)`` runs once the watcher is connected. Returns (exit code, output, watch)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(args, endpoint=endpoint)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        t0 = time.monotonic()
+        if during is not None:
+            during(watch, proc)
+        while proc.poll() is None and time.monotonic() - t0 < timeout_s:
+            time.sleep(0.1)
+        time.sleep(0.2)
+    finally:
+        rc, out = stop_stack(proc)
+        watch.close()
+    return rc, out, watch
+
+
+def undocumented_gaps(watch: Watch, profile: str) -> list[str]:
+    """What is wrong with the documented ``pub`` topics of ``profile`` as the watcher saw them: a topic
+    without a sample, or a sample of the wrong type. Empty when every one was seen, typed."""
+    seen = set(watch.samples)
+    gaps = []
+    for t in published_in(profile):
+        hits = [k for k in seen if t.pattern().match(k)]
+        if not hits:
+            gaps.append(f"no sample on {t.key}")
+        wrong = [k for k in hits if not all(isinstance(x, t.type) for x in watch.of(k))]
+        gaps += [f"{k} carries not only {t.type.__name__}" for k in wrong]
+    return gaps
+
+
+def child_pids(pid: int) -> dict[int, str]:
+    """The direct children of ``pid`` (Linux ``/proc``): pid -> command line."""
+    out = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out[int(d)] = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError, IndexError):
+            pass
+    return out

@@ -5,7 +5,12 @@ one documented loopback endpoint (default ``tcp/127.0.0.1:7447``; multicast scou
 service's entry point (``python -m MODULE``) with its config, and does nothing else:
 
 - ``--scenario NAME``: the control service runs the scenario's path from the start and the run ends when
-  the simulator ends it: exit 0 if the scenario was completed, non-zero otherwise;
+  the simulator ends it: exit 0 if the scenario was completed, non-zero otherwise. With the CAN bridge in
+  the profile (``sim-can``), whose gate starts latched, the launcher re-arms the gate once the loop is up
+  (commands on ``cmd/*`` and motor feedback through the bridge), through ``canbridge/rearm`` with the
+  reason ``scenario <name> start`` (logged by both);
+- ``--lockstep`` with the CAN bridge in the profile is refused at plan time (the bridge and the motor
+  watchdogs run on the monotonic clock);
 - a service that dies ends the run (exit 1, naming it) or is restarted, by the topology's policy;
 - SIGINT / SIGTERM: every service gets SIGTERM, then SIGKILL after ``grace_s``; children also die with the
   launcher (``PR_SET_PDEATHSIG``), so no orphans are left.
@@ -28,7 +33,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from uarr.shared.bus import DEFAULT_ENDPOINT, Bus, BusConfig, open_session
-from uarr.shared.messages import Health
+from uarr.shared.codec import decode_any, encode
+from uarr.shared.messages import (
+    Health,
+    Message,
+    MissionReply,
+    MissionRequest,
+    MotorFeedback,
+    SpeedCommand,
+    SteeringCommand,
+)
 from uarr.shared.topics import Keys
 
 log = logging.getLogger("uarr.up")
@@ -111,6 +125,11 @@ def plan(opt: UpOptions) -> list[Child]:
         raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
     if opt.scenario is not None and "sim" not in services:
         raise ValueError(f"--scenario needs the simulator; profile {opt.profile!r} has none")
+    if opt.lockstep and "canbridge" in services:
+        raise ValueError(
+            f"--lockstep is not supported with the CAN bridge (profile {opt.profile!r}): the bridge's gate and the "
+            "motor controllers' watchdogs run on the monotonic clock; run it in real time (--realtime)"
+        )
     children = []
     for name in services:
         spec = topo["services"][name]
@@ -143,6 +162,9 @@ async def up(opt: UpOptions) -> int:
 
     for c in children:
         start(c)
+    rearm: asyncio.Task[bool] | None = None
+    if opt.scenario is not None and any(c.name == "canbridge" for c in children):
+        rearm = asyncio.create_task(rearm_when_up(bus, keys, reason=f"scenario {Path(opt.scenario).stem} start"))
     rc: int | None = None
     t0 = time.monotonic()
     try:
@@ -176,6 +198,8 @@ async def up(opt: UpOptions) -> int:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=0.1)
     finally:
+        if rearm is not None and not rearm.done():
+            rearm.cancel()
         await _stop_all(children, grace_s=opt.grace_s)
         for name, h in sorted(health.items()):
             errs = {k: v for k, v in h.errors.items() if v}
@@ -183,6 +207,59 @@ async def up(opt: UpOptions) -> int:
                      f" degraded {list(h.degraded)}" if h.degraded else "")  # fmt: skip
         bus.close()
     return rc
+
+
+async def rearm_when_up(
+    bus: Bus, keys: Keys, *, reason: str, fresh_s: float = 0.05, attempts: int = 5, settle_s: float = 1.5
+) -> bool:
+    """Re-arm the CAN bridge's gate once the loop is up: commands on both ``cmd/*`` topics and the motors'
+    feedback through the bridge, each newer than ``fresh_s``. The bridge arms on the fresh commands after
+    the call; if its health still reports the latch ``settle_s`` later (e.g. the commands paused), retry,
+    up to ``attempts`` calls. True once armed."""
+    seen: dict[str, int] = {}  # relative key -> last receive (monotonic ns)
+
+    def mark(_msg: Message, key: str, recv_ns: int) -> None:
+        seen[keys.relative(key)] = recv_ns
+
+    bus.subscribe(keys.cmd_steering, SteeringCommand, mark, name="cmd/steering")
+    bus.subscribe(keys.cmd_speed, SpeedCommand, mark, name="cmd/speed")
+    for motor in ("steering", "drive"):
+        bus.subscribe(keys.motor_feedback(motor), MotorFeedback, mark, name=f"canbridge/feedback/{motor}")
+    health: list[Health] = []
+    bus.subscribe(keys.health("canbridge"), Health, lambda h, _k, _r: health.append(h), name="health/canbridge")
+    want = ("cmd/steering", "cmd/speed", "canbridge/feedback/steering", "canbridge/feedback/drive")
+    for attempt in range(1, attempts + 1):
+        while True:
+            now = time.monotonic_ns()
+            if all(k in seen and (now - seen[k]) * 1e-9 <= fresh_s for k in want):
+                break
+            await asyncio.sleep(0.02)
+        req = MissionRequest(stamp_ns=time.monotonic_ns(), source="launcher", reason=reason)
+        t_call = time.monotonic_ns()
+        reply = await asyncio.to_thread(_query, bus, keys.canbridge_rearm, encode(req))
+        if reply is None:
+            log.warning("canbridge re-arm (%s): no reply (attempt %d/%d)", reason, attempt, attempts)
+            await asyncio.sleep(0.5)
+            continue
+        log.info("canbridge re-arm (%s): %s — %s", reason, "ok" if reply.ok else "refused", reply.message)
+        await asyncio.sleep(settle_s)
+        after = [h for h in health if h.stamp_ns > t_call]
+        if reply.ok and after and not any(d.startswith("latched") for d in after[-1].degraded):
+            log.info("canbridge gate armed: the loop runs through the CAN bus")
+            return True
+        why = [d for d in after[-1].degraded if d.startswith("latched")] if after else ["no health since the call"]
+        log.warning("canbridge gate not armed after the re-arm (%s): attempt %d/%d", "; ".join(why), attempt, attempts)
+    log.error("canbridge gate could not be re-armed (%d attempts): the roller stays stopped", attempts)
+    return False
+
+
+def _query(bus: Bus, key: str, payload: bytes, *, timeout_s: float = 2.0) -> MissionReply | None:
+    for r in bus.session.get(key, payload=payload, timeout=timeout_s):
+        if r.ok is not None:
+            msg = decode_any(r.ok.payload.to_bytes())
+            if isinstance(msg, MissionReply):
+                return msg
+    return None
 
 
 async def _stop_all(children: Sequence[Child], *, grace_s: float) -> None:

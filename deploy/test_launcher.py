@@ -101,3 +101,22 @@ def test_plan_gives_each_service_its_config() -> None:
         plan(UpOptions(profile="vehicle", lockstep=True))
     with pytest.raises(ValueError, match="no profile"):
         plan(UpOptions(profile="moon"))
+
+
+def test_sim_can_plan_closes_the_loop_through_the_bus_and_refuses_lockstep() -> None:
+    opt = UpOptions(profile="sim-can", scenario="step_dry")
+    children = {c.name: c for c in plan(opt)}
+    assert set(children) == {*SERVICES, "canbridge"}, "the motor controllers live in the simulator"
+    assert 'actuators="can"' in children["sim"].argv
+    assert not any("actuators" in a for a in children["control"].argv)
+    with pytest.raises(ValueError, match="--lockstep is not supported with the CAN bridge"):
+        plan(UpOptions(profile="sim-can", scenario="step_dry", lockstep=True))
+
+
+def test_cli_refuses_lockstep_with_a_can_profile_before_starting_anything(capsys: pytest.CaptureFixture[str]) -> None:
+    from uarr.deploy.cli import main
+
+    t0 = time.monotonic()
+    assert main(["up", "--profile", "sim-can", "--scenario", "step_dry", "--lockstep"]) == 2
+    assert time.monotonic() - t0 < 2.0
+    assert "--lockstep is not supported with the CAN bridge" in capsys.readouterr().err

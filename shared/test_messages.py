@@ -180,3 +180,21 @@ def test_topic_table_and_keys() -> None:
         k.mission("launch")
     table = readme_table()
     assert all(f"`{t.key}`" in table for t in TOPICS)
+
+
+def test_topic_profiles_are_the_topology_profiles() -> None:
+    import tomllib
+    from pathlib import Path
+
+    from uarr.shared.topics import PROFILES, published_in
+
+    topo = tomllib.loads((Path(__file__).parents[1] / "deploy" / "topology.toml").read_text())
+    assert set(PROFILES) == set(topo["profiles"])
+    assert all(set(t.profiles) <= set(PROFILES) and t.profiles for t in TOPICS)
+    sim, can = {t.key for t in published_in("sim")}, {t.key for t in published_in("sim-can")}
+    assert "can/<channel>" in can and "canbridge/feedback/*" in can and "sim/truth" in can
+    assert not {k for k in sim if k.startswith(("can", "canbridge"))}
+    assert "sim/truth" not in {t.key for t in published_in("vehicle")}
+    assert next(t for t in TOPICS if t.key == "can/<channel>").pattern().match("can/sim")
+    with pytest.raises(ValueError):
+        published_in("moon")

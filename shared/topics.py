@@ -14,6 +14,9 @@ from uarr.shared import messages as m
 VEHICLE_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
 PREFIX = "uarr"
 MISSION_ACTIONS = ("load_path", "arm", "start", "pause", "stop", "clear_stop", "set_controller")
+PROFILES = ("sim", "sim-can", "vehicle")  # deploy/topology.toml's profiles
+SIM = ("sim", "sim-can")  # the simulator's topics
+CAN = ("sim-can", "vehicle")  # the CAN bridge's topics
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,11 +27,26 @@ class Topic:
     publisher: str
     subscribers: str
     note: str = ""
-    kind: str = "pub"  # "pub" | "queryable"
+    kind: str = "pub"  # "pub" | "queryable" | "liveliness"
+    profiles: tuple[str, ...] = PROFILES  # the topology profiles in which it is published / served
+
+    def pattern(self) -> re.Pattern[str]:
+        """The relative keys it stands for: ``*`` and ``<name>`` are one chunk each."""
+        parts = re.split(r"(\*|<[^>]+>)", self.key)
+        chunks = ("[^/]+" if p == "*" or p.startswith("<") else re.escape(p) for p in parts)
+        return re.compile("^" + "".join(chunks) + "$")
 
 
 TOPICS: tuple[Topic, ...] = (
-    Topic("clock", m.Clock, "per tick (lockstep)", "sim", "all services", "simulated time; absent in real time"),
+    Topic(
+        "clock",
+        m.Clock,
+        "per tick (lockstep)",
+        "sim",
+        "all services",
+        "simulated time; absent in real time",
+        profiles=("sim",),  # lockstep only; sim-can runs in real time
+    ),
     Topic(
         "clock/done/*",
         m.Done,
@@ -36,8 +54,9 @@ TOPICS: tuple[Topic, ...] = (
         "sensing, estimator, control",
         "sim, control",
         "lockstep barrier: the service's outputs for the tick are out",
+        profiles=("sim",),
     ),
-    Topic("sim/truth", m.Truth, "100 Hz", "sim", "recorder, viewers", "ground truth (simulator only)"),
+    Topic("sim/truth", m.Truth, "100 Hz", "sim", "recorder, viewers", "ground truth (simulator only)", profiles=SIM),
     Topic("sensors/ins", m.Ins, "50 Hz", "sim (vehicle: INS driver)", "sensing"),
     Topic("sensors/imu", m.Imu, "100 Hz", "sim (vehicle: IMU driver)", "sensing"),
     Topic("sensors/wheels", m.Wheels, "50 Hz", "sim (vehicle: encoders)", "sensing"),
@@ -72,10 +91,10 @@ TOPICS: tuple[Topic, ...] = (
         "can/<channel>",
         m.CanFrame,
         "every CAN frame (STEER_CMD 100 Hz, DRIVE_CMD 50 Hz, feedback, heartbeats)",
-        "canbridge, sim motors (python-can interface uarr_zenoh)",
-        "canbridge, sim motors, can_logger / can_viewer",
+        "canbridge, sim (its motor controllers; python-can interface uarr_zenoh)",
+        "canbridge, sim, can_logger / can_viewer",
         "the simulated CAN bus (deploy/can/uarr.dbc) between processes; the vehicle uses socketcan on can0",
-        kind="can",
+        profiles=("sim-can",),
     ),
     Topic(
         "canbridge/feedback/*",
@@ -84,7 +103,7 @@ TOPICS: tuple[Topic, ...] = (
         "canbridge",
         "sensing, viewers, recorder",
         "decoded motor feedback frames with their E2E verdict and fault bits",
-        kind="can",
+        profiles=CAN,
     ),
     Topic(
         "canbridge/rearm",
@@ -94,6 +113,7 @@ TOPICS: tuple[Topic, ...] = (
         "canbridge",
         "queryable: re-arm the latched command gate (a reason is required, logged); reply MissionReply",
         kind="queryable",
+        profiles=CAN,
     ),
     Topic("health/*", m.Health, "1 Hz", "every service", "launcher, viewers"),
     Topic(
@@ -219,10 +239,19 @@ SENSOR_TYPES: dict[str, type[m.Message]] = {
 }
 
 
+def published_in(profile: str) -> tuple[Topic, ...]:
+    """The ``pub`` topics of a topology profile: what an outside client must see under ``uarr up --profile``."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; expected one of {PROFILES}")
+    return tuple(t for t in TOPICS if t.kind == "pub" and profile in t.profiles)
+
+
 def readme_table() -> str:
     """The README's topic table (Markdown), generated from :data:`TOPICS`."""
-    rows = ["| key (`uarr/<vehicle>/…`) | type | rate | publisher | subscribers |", "|---|---|---|---|---|"]
+    head = "| key (`uarr/<vehicle>/…`) | type | rate | publisher | subscribers | profiles |"
+    rows = [head, "|---|---|---|---|---|---|"]
     for t in TOPICS:
         note = f" — {t.note}" if t.note else ""
-        rows.append(f"| `{t.key}` | `{m.tag_of(t.type)}`{note} | {t.rate} | {t.publisher} | {t.subscribers} |")
+        prof = "all" if t.profiles == PROFILES else ", ".join(t.profiles)
+        rows.append(f"| `{t.key}` | `{m.tag_of(t.type)}`{note} | {t.rate} | {t.publisher} | {t.subscribers} | {prof} |")
     return "\n".join(rows)

@@ -15,40 +15,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
+from uarr.deploy import harness
+from uarr.deploy.harness import Watch
 from uarr.services.experiment.runner import run_closed_loop
 from uarr.shared import messages as m
 from uarr.shared.scenarios import load_scenario
-from uarr.shared.topics import TOPICS
 
 SHORT = 12.0  # m of the step scenario: the step and its settling
 
 
 def short_scenario(tmp: Path, name: str = "step_dry", *, length_m: float = SHORT) -> Path:
-    src = Path(__file__).parents[1] / "shared" / "scenarios" / f"{name}.toml"
-    body = re.sub(r"^length_m = .*$", f"length_m = {length_m}", src.read_text(), count=1, flags=re.M)
-    body = re.sub(r'^name = ".*"$', f'name = "{name}_short"', body, count=1, flags=re.M)
-    out = tmp / f"{name}_short.toml"
-    out.write_text(body)
-    return out
+    return harness.short_scenario(tmp, name, length_m=length_m)
+
+
+def check_documented_topics(watch: Watch, profile: str) -> None:
+    """Every ``pub`` topic the profile publishes (:func:`uarr.shared.topics.published_in`) was seen, typed."""
+    gaps = harness.undocumented_gaps(watch, profile)
+    assert not gaps, f"profile {profile}: {gaps}"
 
 
 def run_stack(args: list[str], *, timeout_s: float = 240.0, during=None):  # type: ignore[no-untyped-def]
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_stack(args, endpoint=endpoint)
-    watch = Watch(endpoint)
-    try:
-        watch.open()
-        t0 = time.monotonic()
-        if during is not None:
-            during(watch, proc)
-        while proc.poll() is None and time.monotonic() - t0 < timeout_s:
-            time.sleep(0.1)
-        time.sleep(0.2)
-    finally:
-        rc, out = stop_stack(proc)
-        watch.close()
-    return rc, out, watch
+    return harness.run_watched(args, timeout_s=timeout_s, during=during)
 
 
 @pytest.fixture(scope="module")
@@ -101,14 +88,8 @@ def test_lockstep_stack_equals_the_in_process_runner(lockstep_run) -> None:  # t
 def test_outside_client_reads_every_documented_topic(lockstep_run) -> None:  # type: ignore[no-untyped-def]
     _rc, _, watch, _, bad = lockstep_run
     seen = set(watch.samples)
-    for t in TOPICS:
-        if t.kind != "pub":
-            continue
-        pattern = "^" + re.escape(t.key).replace(r"\*", "[^/]+") + "$"
-        hits = [k for k in seen if re.match(pattern, k)]
-        assert hits, f"no sample on documented topic {t.key}"
-        for k in hits:
-            assert all(isinstance(x, t.type) for x in watch.of(k)), f"{k} carries {t.type.__name__}"
+    check_documented_topics(watch, "sim")
+    assert not [k for k in seen if k.startswith(("can/", "canbridge/"))], "no CAN topics without the bridge"
     for svc in ("sim", "sensing", "estimator", "control"):
         assert f"health/{svc}" in seen
     assert dict(watch.undecodable) == {"sensors/imu": bad["msgpack"] + bad["range"]}, "only our own garbage"

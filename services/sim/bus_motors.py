@@ -6,7 +6,12 @@ drive motor controller as nodes of the roller's CAN bus, for the bridge to talk 
 their heartbeats (100 ms). ``tamper`` rewrites outgoing feedback frames (fault-injection tests).
 
 As a process (``python -m uarr.services.sim.bus_motors --channel sim --endpoint tcp/127.0.0.1:7447``) it
-joins the simulated bus over zenoh (interface ``uarr_zenoh``).
+joins the simulated bus over zenoh (interface ``uarr_zenoh``): the bridge's contract and fault tests use it
+stand-alone, with the motors' own dynamics.
+
+:class:`PlantBusNode` is the simulator's side of the bus (profile ``sim-can``): the controllers of
+:class:`uarr.services.sim.motors.PlantMotors`, driven by the simulator's tick on its own loop (no thread):
+drain the received frames, give the plant its inputs, report the plant's actuator state in the feedback.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from collections.abc import Callable, Sequence
 import can
 
 from uarr.services.canbridge import frames as fr
-from uarr.services.sim.motors import DriveMotor, SteeringMotor
+from uarr.services.sim.motors import DriveMotor, PlantMotors, SteeringMotor
 from uarr.shared.bus import DEFAULT_ENDPOINT
 
 Tamper = Callable[[fr.Frame], fr.Frame]
@@ -78,6 +83,55 @@ class MotorNode:
             for k, t in due.items():
                 if t <= now:
                     due[k] = max(t + period[k], now - period[k])
+
+
+class PlantBusNode:
+    """The motor controllers of the simulated plant on a python-can bus, stepped by the simulator's tick.
+
+    ``tick`` k (``tick_s`` apart) sends ``STEER_FB`` every 10 ms, ``DRIVE_FB`` every 20 ms and the two
+    heartbeats every 100 ms (the DBC's cycle times, rounded to whole ticks). Frames are read without
+    blocking (``recv(timeout=0)``): a command frame reaches the plant at the first tick after it arrived.
+    """
+
+    def __init__(self, bus: can.BusABC, *, tick_s: float, motors: PlantMotors | None = None) -> None:
+        self.bus = bus
+        self.tick_s = tick_s
+        self.motors = motors or PlantMotors()
+        self.every = {name: max(1, round(period_s / tick_s)) for name, period_s in (("steer", 0.01), ("drive", 0.02),
+                                                                                   ("hb", 0.1))}  # fmt: skip
+        self.rx_frames = 0
+        self.tx_errors = 0
+
+    def receive(self, *, now_ns: int) -> int:
+        """Hand every frame received since the last call to the controllers; how many there were."""
+        n = 0
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            if not msg.is_error_frame:
+                self.motors.on_frame(fr.Frame(msg.arbitration_id, bytes(msg.data)), now_ns=now_ns)
+                n += 1
+        self.rx_frames += n
+        return n
+
+    def command(self, *, now_ns: int) -> tuple[float, float]:
+        return self.motors.command(self.tick_s, now_ns=now_ns)
+
+    def report(self, tick: int, *, angle_rad: float, rate_radps: float, speed_mps: float, now_ns: int) -> None:
+        """After the plant's tick: its actuator state into the controllers, the feedback frames that are due."""
+        m = self.motors
+        m.follow(angle_rad=angle_rad, rate_radps=rate_radps, speed_mps=speed_mps, dt_s=self.tick_s)
+        if tick % self.every["steer"] == 0:
+            self._send(m.steering.feedback(now_ns=now_ns))
+        if tick % self.every["drive"] == 0:
+            self._send(m.drive.feedback(now_ns=now_ns))
+        if tick % self.every["hb"] == 0:
+            self._send(fr.heartbeat(fr.STEER_HB, state=fr.HB_OPERATIONAL))
+            self._send(fr.heartbeat(fr.DRIVE_HB, state=fr.HB_OPERATIONAL))
+
+    def _send(self, frame: fr.Frame) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
+        except can.CanError:  # a controller on a broken bus keeps going; the bridge sees the missing feedback
+            self.tx_errors += 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:

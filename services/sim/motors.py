@@ -9,6 +9,14 @@ feedback until valid frames come back. A bad frame never refreshes the watchdog.
 
 Steering: first-order lag ``lag_s`` towards the target, limited in rate (the motor's and the frame's
 ``RateLimit_radps``), in acceleration and in angle (the steering stops).
+
+:class:`PlantMotors` is the same pair of controllers coupled to the simulator's plant (profile ``sim-can``):
+the controllers keep their CAN side (E2E checks, enable, watchdog, angle range, the frame's rate limit on
+the target, fault bits, feedback frames) and hand the plant the **accepted target**; the dynamics (servo
+lag, rate and acceleration limits of the steering motor, the hydrostatic drive's lag) are the plant's own
+(:func:`uarr.shared.model.steering.steering_motor_accel`, the drive state of the plant), the ones the
+controllers were designed and the in-process runner is run against, so no lag is counted twice. The
+feedback frames report the plant's actual steering-wheel angle, rate and drive speed.
 """
 
 from __future__ import annotations
@@ -187,3 +195,57 @@ class DriveMotor:
         )
         self.counter = f.next_counter(self.counter)
         return fr
+
+
+@dataclass
+class PlantMotors:
+    """The steering and drive motor controllers whose dynamics are the plant's (see the module docstring).
+
+    Per simulator tick: :meth:`on_frame` for every command frame received, :meth:`command` for the plant's
+    actuator inputs, the plant steps, :meth:`follow` with the plant's new actuator state, then the feedback
+    frames (``steering.feedback`` / ``drive.feedback``) at their cycle times.
+
+    - **Accepted target**: the newest valid frame's, clipped to the angle range (steering) and speed range
+      (drive), the steering target moved at most at ``min(frame rate limit, motor rate limit)``.
+    - **Stop** (watchdog: no valid frame for ``watchdog_s``; or ``Enable`` = 0): steering command = the
+      plant's actual angle (its servo brakes at its acceleration limit and holds; no re-centring), drive
+      target 0 (the drive ramps down at its own limits).
+    """
+
+    steering: SteeringMotor = field(default_factory=SteeringMotor)
+    drive: DriveMotor = field(default_factory=DriveMotor)
+    steer_cmd_rad: float | None = None  # the rate-limited target handed to the plant (None: not commanded yet)
+
+    def on_frame(self, frame: f.Frame, *, now_ns: int) -> None:
+        self.steering.on_frame(frame, now_ns=now_ns)
+        self.drive.on_frame(frame, now_ns=now_ns)
+
+    def steering_stopped(self, now_ns: int) -> bool:
+        return self.steering.link.timed_out(now_ns) or not self.steering.enabled
+
+    def drive_stopped(self, now_ns: int) -> bool:
+        return self.drive.link.timed_out(now_ns) or not self.drive.enabled
+
+    def command(self, dt_s: float, *, now_ns: int) -> tuple[float, float]:
+        """``(steer_wheel_cmd_rad, speed_cmd_mps)`` for the plant over the next ``dt_s``."""
+        s = self.steering
+        if self.steering_stopped(now_ns):
+            self.steer_cmd_rad = None  # hold: resume from the actual angle when commanded again
+            steer = s.angle_rad
+        else:
+            lim = s.config.angle_limit_rad
+            target = _clip(s.target_rad, -lim, lim)
+            step = min(s.config.rate_limit_radps, s.rate_cmd_radps) * dt_s
+            prev = s.angle_rad if self.steer_cmd_rad is None else self.steer_cmd_rad
+            self.steer_cmd_rad = _clip(target, prev - step, prev + step)
+            steer = self.steer_cmd_rad
+        speed = 0.0 if self.drive_stopped(now_ns) else self.drive.target_mps
+        return steer, speed
+
+    def follow(self, *, angle_rad: float, rate_radps: float, speed_mps: float, dt_s: float) -> None:
+        """The plant's actuator state after the tick: what the feedback frames report."""
+        s, d = self.steering, self.drive
+        if dt_s > 0:
+            s.current_a = _clip(abs(rate_radps - s.rate_radps) / dt_s * s.config.amps_per_radps2, 0.0, 127.5)
+            d.current_a = _clip((speed_mps - d.speed_mps) / dt_s * d.config.amps_per_mps2, -3000.0, 3000.0)
+        s.angle_rad, s.rate_radps, d.speed_mps = angle_rad, rate_radps, speed_mps

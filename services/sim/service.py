@@ -1,8 +1,17 @@
 """Simulator service: the plant, the site and the sensors of :mod:`uarr.services.sim.core` on zenoh.
 
 Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) and the truth on
-``sim/truth``; applies the latest ``cmd/steering`` and ``cmd/speed``. A command older than the motor
-watchdog (250 ms, CiA 402 0x6007 style) stops the drive and holds the steering.
+``sim/truth``. The plant's actuator inputs (steering-wheel angle command, drive speed target) come from:
+
+- ``actuators = "topics"`` (profile ``sim``): the latest ``cmd/steering`` and ``cmd/speed``. A command
+  older than the motor watchdog (250 ms, CiA 402 0x6007 style) stops the drive and holds the steering.
+- ``actuators = "can"`` (profile ``sim-can``): the simulated steering and drive motor controllers, hosted
+  here and on the CAN bus (python-can interface ``can_interface``, default ``uarr_zenoh`` over the
+  service's zenoh endpoint), commanded by the CAN bridge's frames: the loop is control -> ``cmd/*`` ->
+  canbridge (gate) -> CAN frames -> motor controllers -> plant. The controllers check the frames (E2E,
+  watchdog, enable, ranges) and hand the plant the accepted targets; the plant's own actuator models do
+  the dynamics (:class:`uarr.services.sim.motors.PlantMotors`). The ``cmd/*`` topics are not read. Real
+  time only (the bridge and the motors' watchdogs run on the monotonic clock).
 
 - **Real time**: one tick per ``tick_s`` of the monotonic clock; stamps are monotonic ns.
 - **Lockstep**: waits until the participants are up (liveliness), then for every tick k publishes the
@@ -20,16 +29,19 @@ import logging
 import math
 import time
 from collections.abc import Sequence
+from typing import Any
 
+import can
 import msgspec
 
+from uarr.services.sim.bus_motors import PlantBusNode
 from uarr.services.sim.core import Command, SimCore, SimulationError
-from uarr.shared.bus import Latest
+from uarr.shared.bus import DEFAULT_ENDPOINT, Latest
 from uarr.shared.clock import SimTime
 from uarr.shared.codec import reading_to_message, to_ns
 from uarr.shared.lockstep import Barrier
 from uarr.shared.messages import Clock, Done, Message, SpeedCommand, SteeringCommand, Truth
-from uarr.shared.model.dynamics import IY
+from uarr.shared.model.dynamics import IPX, IY
 from uarr.shared.model.params import default_params, load_params
 from uarr.shared.readings import ArticulationReading, ImuReading, InsReading, SteeringReading, WheelReading
 from uarr.shared.runtime import Context, serve
@@ -63,9 +75,32 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     motor_watchdog_s: float = 0.25
     end_on_completion: bool = True
     speed_factor: float = 1.0  # real time: simulated seconds per wall second
+    actuators: str = "topics"  # "topics": cmd/steering, cmd/speed; "can": the motor controllers on the CAN bus
+    can_interface: str = "uarr_zenoh"  # python-can interface of the motors' bus (actuators = "can")
+    can_channel: str = "sim"
 
 
-async def run(cfg: SimConfig, ctx: Context) -> int:
+async def run(cfg: SimConfig, ctx: Context, *, endpoint: str = DEFAULT_ENDPOINT) -> int:
+    """``endpoint``: the zenoh endpoint the ``uarr_zenoh`` CAN bus joins (``actuators = "can"``)."""
+    if cfg.actuators not in ("topics", "can"):
+        log.error("actuators = %r: expected 'topics' or 'can'", cfg.actuators)
+        return EXIT_ERROR
+    if cfg.actuators == "topics":
+        return await _run(cfg, ctx, None)
+    if cfg.lockstep:
+        log.error("actuators = 'can' needs real time (the bridge and the motor watchdogs run on the monotonic clock)")
+        return EXIT_ERROR
+    zenoh_bus = cfg.can_interface == "uarr_zenoh"
+    kw: dict[str, Any] = {"endpoint": endpoint, "vehicle": ctx.keys.vehicle} if zenoh_bus else {}
+    can_bus = can.Bus(interface=cfg.can_interface, channel=cfg.can_channel, **kw)
+    log.info("actuators: the motor controllers on CAN bus %s %s", cfg.can_interface, cfg.can_channel)
+    try:
+        return await _run(cfg, ctx, can_bus)
+    finally:
+        can_bus.shutdown()
+
+
+async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     scenario = load_scenario(cfg.scenario)
     params = load_params(cfg.params) if cfg.params else default_params()
     sim = SimCore(scenario, params=params)
@@ -88,8 +123,10 @@ async def run(cfg: SimConfig, ctx: Context) -> int:
 
         return handler
 
-    bus.subscribe(keys.cmd_steering, SteeringCommand, on_cmd(steer_in, "cmd/steering"), name="cmd/steering")
-    bus.subscribe(keys.cmd_speed, SpeedCommand, on_cmd(speed_in, "cmd/speed"), name="cmd/speed")
+    motors = PlantBusNode(can_bus, tick_s=sim.tick_s) if can_bus is not None else None
+    if motors is None:
+        bus.subscribe(keys.cmd_steering, SteeringCommand, on_cmd(steer_in, "cmd/steering"), name="cmd/steering")
+        bus.subscribe(keys.cmd_speed, SpeedCommand, on_cmd(speed_in, "cmd/speed"), name="cmd/speed")
 
     def on_done(msg: Done, _key: str, _recv: int) -> None:
         barrier.on_done(msg)
@@ -133,6 +170,24 @@ async def run(cfg: SimConfig, ctx: Context) -> int:
 
     def command(tick: int, now_ns: int) -> Command:
         nonlocal held
+        if motors is not None:
+            motors.receive(now_ns=now_ns)
+            held = Command(*motors.command(now_ns=now_ns))
+            pm = motors.motors
+            flags = [
+                f"{name} stopped ({'watchdog' if link.timed_out(now_ns) else 'disabled'})"
+                for name, stopped, link in (
+                    ("steering", pm.steering_stopped(now_ns), pm.steering.link),
+                    ("drive", pm.drive_stopped(now_ns), pm.drive.link),
+                )
+                if stopped
+            ]
+            if flags:
+                ctx.degraded["motors"] = ", ".join(flags)
+            else:
+                ctx.degraded.pop("motors", None)
+            ctx.note = f"CAN: {motors.rx_frames} command frames received, {motors.tx_errors} tx errors"
+            return held
         st, sp = steer_in.value, speed_in.value
         if cfg.lockstep:
             steer = st.steer_wheel_rad if st is not None and st.tick == tick else held.steer_wheel_rad
@@ -181,6 +236,15 @@ async def run(cfg: SimConfig, ctx: Context) -> int:
             log.error("simulation error at tick %d: %s", tick, err)
             return EXIT_ERROR
         tick += 1
+        if motors is not None:
+            x = sim.x
+            motors.report(
+                tick,
+                angle_rad=float(x[IPX["steer_wheel_rad"]]),
+                rate_radps=float(x[IPX["steer_wheel_rate_radps"]]),
+                speed_mps=float(x[IPX["drive_speed_mps"]]),
+                now_ns=ctx.clock.now_ns(),
+            )
         if isinstance(ctx.clock, SimTime):
             ctx.clock.advance(tick=tick, stamp_ns=tick * tick_ns)
         publish(tick)
@@ -237,7 +301,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_service_args("sim", argv)
     cfg = load_config(args.config, SimConfig, args.set)
     own = SimTime() if cfg.lockstep else None
-    return serve("sim", lambda ctx: run(cfg, ctx), bus=args.bus, lockstep=cfg.lockstep, own_clock=own)
+    endpoint = ",".join(args.bus.connect) or DEFAULT_ENDPOINT
+    return serve(
+        "sim", lambda ctx: run(cfg, ctx, endpoint=endpoint), bus=args.bus, lockstep=cfg.lockstep, own_clock=own
+    )
 
 
 if __name__ == "__main__":
