@@ -18,5 +18,8 @@ def test_vehicle_profile_runs_the_bridge_on_socketcan_can0() -> None:
 
 def test_record_gives_the_bridge_its_bus_log(tmp_path: Path) -> None:
     children = plan(UpOptions(profile="sim-can", record=str(tmp_path)))
-    assert {c.name for c in children} >= {"canbridge", "motors", "sim", "control"}
+    names = {c.name for c in children}
+    assert names >= {"canbridge", "sim", "control"} and "motors" not in names, "the motors live in the simulator"
+    assert 'actuators="can"' in _argv(children, "sim")
+    assert "feedback_timeout_s=0.3" in _argv(children, "canbridge")
     assert f'record="{tmp_path / "can.blf"}"' in _argv(children, "canbridge")

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from uarr.services.canbridge import frames as f
-from uarr.services.sim.motors import DriveMotor, SteeringMotor
+from uarr.services.sim.motors import DriveMotor, PlantMotors, SteeringMotor
 
 MS = 1_000_000
 
@@ -80,3 +80,53 @@ def test_bad_crc_and_counter_are_refused_and_flagged() -> None:
     assert m.target_mps == 3.0
     m.on_frame(f.drive_command(speed_mps=2.0, enable=True, counter=1), now_ns=60 * MS)  # repeated counter
     assert m.target_mps == 3.0 and "FaultCounter" in f.faults_of(_dec(m.feedback(now_ns=60 * MS)))
+
+
+# ----------------------------------------------------------------------------- coupled to the plant (sim-can)
+def _steer(angle_rad: float, counter: int, *, enable: bool = True, rate_radps: float = 8.0) -> f.Frame:
+    return f.steering_command(angle_rad=angle_rad, rate_limit_radps=rate_radps, enable=enable, counter=counter)
+
+
+def test_plant_motors_hand_the_plant_the_accepted_targets_and_report_its_state() -> None:
+    pm = PlantMotors()
+    ms = 1_000_000
+    # never commanded: the steering holds the actual angle, the drive target is 0
+    pm.follow(angle_rad=0.3, rate_radps=0.0, speed_mps=1.0, dt_s=0.01)
+    assert pm.command(0.01, now_ns=0) == (0.3, 0.0)
+    pm.on_frame(_steer(2.0, 0, rate_radps=5.0), now_ns=10 * ms)
+    pm.on_frame(f.drive_command(speed_mps=1.5, enable=True, counter=0), now_ns=10 * ms)
+    steer, speed = pm.command(0.01, now_ns=10 * ms)
+    assert speed == 1.5
+    assert steer == pytest.approx(0.3 + 5.0 * 0.01), "the target moves at the frame's rate limit, from the actual angle"
+    for k in range(1, 100):  # the target is reached, never passed; the lag is the plant's, not added here
+        steer, _ = pm.command(0.01, now_ns=(10 + k) * ms)
+    assert steer == 2.0
+    # the feedback frames carry the plant's actuator state
+    pm.follow(angle_rad=1.25, rate_radps=0.5, speed_mps=1.4, dt_s=0.01)
+    fb = f.decode(pm.steering.feedback(now_ns=120 * ms))
+    fd = f.decode(pm.drive.feedback(now_ns=120 * ms))
+    assert isinstance(fb, f.Decoded) and isinstance(fd, f.Decoded)
+    assert fb.signals["AngleActual_rad"] == pytest.approx(1.25, abs=0.01)
+    assert fd.signals["SpeedActual_mps"] == pytest.approx(1.4, abs=0.01)
+    assert fb.signals["FaultWatchdog"] == 0 and fd.signals["FaultWatchdog"] == 0
+
+
+def test_plant_motors_stop_on_the_watchdog_and_ignore_bad_frames() -> None:
+    pm = PlantMotors()
+    ms = 1_000_000
+    pm.on_frame(_steer(1.0, 0), now_ns=0)
+    pm.on_frame(f.drive_command(speed_mps=1.0, enable=True, counter=0), now_ns=0)
+    assert pm.command(0.01, now_ns=0)[1] == 1.0
+    bad = f.drive_command(speed_mps=2.0, enable=True, counter=1)
+    bad = f.Frame(bad.arbitration_id, bytes([bad.data[0] ^ 0xFF, *bad.data[1:]]))  # wrong CRC
+    for t in range(10, 260, 10):
+        pm.on_frame(bad, now_ns=t * ms)  # never refreshes the watchdog, never a target
+    assert pm.command(0.01, now_ns=240 * ms)[1] == 1.0
+    pm.follow(angle_rad=0.7, rate_radps=0.0, speed_mps=1.0, dt_s=0.01)
+    steer, speed = pm.command(0.01, now_ns=260 * ms)  # 260 ms without a valid frame
+    assert speed == 0.0 and steer == 0.7, "drive target 0, steering held where it is (no re-centring)"
+    fd = f.decode(pm.drive.feedback(now_ns=260 * ms))
+    assert isinstance(fd, f.Decoded) and fd.signals["FaultWatchdog"] == 1
+    # a disabled frame stops too
+    pm.on_frame(f.drive_command(speed_mps=1.0, enable=False, counter=2), now_ns=270 * ms)
+    assert pm.command(0.01, now_ns=270 * ms)[1] == 0.0
