@@ -63,6 +63,7 @@ class UpOptions:
     topology: Path = TOPOLOGY
     grace_s: float = 1.5
     record_keys: tuple[str, ...] = ()  # what the recorder records (relative key globs; default all)
+    record_parts: tuple[str, ...] = ("mcap", "rrd", "can")  # which of the session's files --record writes
     record: str = ""  # session folder: session-NNNN.mcap (recorder), session.rrd (rerun bridge), can.blf (CAN)
     viewers: tuple[str, ...] | None = None  # "rerun", "web"; None: the profile's default (sim: both, else none)
     viewer_ports: tuple[int, int, int] = (8080, 9090, 9876)  # viser HTTP, rerun web viewer HTTP, rerun gRPC
@@ -121,7 +122,7 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
             sets.append("keys=[" + ",".join(f'"{k}"' for k in opt.record_keys) + "]")
         if sc is not None:
             sets.append(f'scenario="{sc}"')
-    if name == "canbridge" and opt.record:
+    if name == "canbridge" and opt.record and "can" in opt.record_parts:
         sets.append(f'record="{Path(opt.record) / "can.blf"}"')
     sets.extend(opt.extra.get(name, ()))
     return sets
@@ -133,7 +134,7 @@ def plan(opt: UpOptions) -> list[Child]:
     if prof is None:
         raise ValueError(f"{opt.topology}: no profile {opt.profile!r} (have {sorted(topo.get('profiles', {}))})")
     services: list[str] = list(prof["services"])
-    if opt.record and "recorder" not in services:
+    if opt.record and "mcap" in opt.record_parts and "recorder" not in services:
         services.append("recorder")  # --record DIR: every message into DIR/session-NNNN.mcap
     if opt.lockstep and "sim" not in services:
         raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
@@ -165,9 +166,10 @@ def viewer_children(opt: UpOptions) -> list[Child]:
         ["--scenario", opt.scenario] if opt.scenario else []
     )
     out: list[Child] = []
-    if "rerun" in viewers or opt.record:
+    rrd = bool(opt.record) and "rrd" in opt.record_parts
+    if "rerun" in viewers or rrd:
         argv = [sys.executable, "-m", "uarr.viewer.rerun_bridge", *common]
-        if opt.record:
+        if rrd:
             argv += ["--rrd", str(Path(opt.record) / "session.rrd")]
         if "rerun" in viewers:
             argv += ["--serve", "--port", str(rerun_port), "--grpc-port", str(grpc_port)]

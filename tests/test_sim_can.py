@@ -78,7 +78,9 @@ def scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.closed_loop
 def test_sim_can_scenario_runs_closed_loop_through_the_bus(scenario: Path, tmp_path: Path) -> None:
     rec = tmp_path / "session"
-    rc, out, watch = run_watched(["--profile", "sim-can", "--scenario", str(scenario), "--record", str(rec)])
+    rc, out, watch = run_watched(
+        ["--profile", "sim-can", "--scenario", str(scenario), "--record", str(rec), "--record-parts", "can"]
+    )
     assert rc == 0, out[-4000:]
     assert "canbridge re-arm (scenario step_dry_short start): ok" in out, out[-4000:]
     assert "gate armed: fresh commands on both channels" in out
@@ -156,7 +158,8 @@ def test_sim_can_killing_control_gives_a_speed_zero_frame_within_200_ms(scenario
         proc.wait(timeout=20)
 
     rc, out, _watch = run_watched(
-        ["--profile", "sim-can", "--scenario", str(scenario), "--record", str(rec)], during=kill_control_when_moving
+        ["--profile", "sim-can", "--scenario", str(scenario), "--record", str(rec), "--record-parts", "can"],
+        during=kill_control_when_moving,
     )
     assert rc not in (0, None) and "control died" in out, out[-3000:]
     msgs, _ = read_bus_log(rec / "can.blf")

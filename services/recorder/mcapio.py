@@ -39,6 +39,7 @@ from uarr.shared.codec import DecodeError, decode_any, encode
 from uarr.shared.messages import ALL_TYPES, AnyMessage, Message, tag_of
 
 PROFILE = "uarr"
+MAGIC = b"\x89MCAP0\r\n"
 LIBRARY = "uarr-mcapio/1"
 MESSAGE_ENCODING = MessageEncoding.MessagePack  # "msgpack"
 SCHEMA_ENCODING = SchemaEncoding.JSONSchema  # "jsonschema"
@@ -294,6 +295,9 @@ def read_messages(
     """
     topics = None if keys is None else list(keys)
     with _open(path) as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise RecordingError(f"{path}: not a readable MCAP recording: no MCAP magic at the start")
+        f.seek(0)
         seeking = recover is False or is_complete(path)
         try:
             if seeking:
@@ -332,7 +336,7 @@ def read_messages(
 
 def is_complete(path: str | os.PathLike[str]) -> bool:
     """Whether the file ends with the MCAP footer and magic (it was closed, not cut off)."""
-    magic = b"\x89MCAP0\r\n"
+    magic = MAGIC
     try:
         with open(path, "rb") as f:
             f.seek(0, os.SEEK_END)
