@@ -140,6 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("build", help="compile and cache the NMPC's rollouts (ahead of deployment)")
     s.add_argument("--params", help="vehicle parameter file")
     s.set_defaults(func=_cmd_build)
+
+    from uarr.services.identify.cli import add_commands as add_identify_commands
+
+    add_identify_commands(sub)  # record-drive, identify, validate
     return p
 
 

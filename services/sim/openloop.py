@@ -55,6 +55,15 @@ def scripted_steer_rad(scenario: Scenario, t_s: float) -> float:
     return math.radians(float(np.interp(t_s, ts, vs)))
 
 
+def scripted_speed_mps(scenario: Scenario, t_s: float) -> float:
+    """The open-loop drive-speed command at ``t_s``: the speed knots (piecewise linear, held at the ends),
+    or the scenario's constant speed when there are none."""
+    knots = scenario.open_loop.speed_mps
+    if not knots:
+        return scenario.speed_mps
+    return float(np.interp(t_s, [k[0] for k in knots], [k[1] for k in knots]))
+
+
 def run_open_loop(scenario: Scenario, *, params: VehicleParams | None = None) -> Trajectory:
     """Run the scenario with its scripted steering until the drum has covered ``length_m`` of the path
     (or the time limit); returns the ground truth at every tick."""
@@ -71,7 +80,7 @@ def run_open_loop(scenario: Scenario, *, params: VehicleParams | None = None) ->
     n = 1
     t0 = time.perf_counter()
     while n < n_max:
-        cmd = Command(scripted_steer_rad(scenario, sim.t_s), scenario.speed_mps)
+        cmd = Command(scripted_steer_rad(scenario, sim.t_s), scripted_speed_mps(scenario, sim.t_s))
         sim.step(cmd)
         xs[n], ys[n], mus[n] = sim.truth.x, sim.truth.y, sim.truth.mu
         us[n] = (cmd.steer_wheel_rad, cmd.speed_mps)

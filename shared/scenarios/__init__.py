@@ -145,16 +145,21 @@ class SensorSpec(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
 
 
 class OpenLoop(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Scripted inputs for ``uarr sim`` (model checks): piecewise-linear steering-wheel angle vs time."""
+    """Scripted inputs for ``uarr sim`` / ``uarr record-drive``: piecewise-linear steering-wheel angle and
+    (optionally) drive-speed command vs time; without speed knots the drive runs at the scenario's speed."""
 
     steer_wheel_deg: list[tuple[float, float]] = msgspec.field(
         default_factory=lambda: [(0.0, 0.0)]
     )  # (t_s, angle_deg) knots, t ascending
+    speed_mps: list[tuple[float, Annotated[float, Meta(ge=-3.0, le=3.0)]]] = []  # (t_s, speed) knots; [] = constant
 
     def __post_init__(self) -> None:
         ts = [k[0] for k in self.steer_wheel_deg]
         if not ts or any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError("steer_wheel_deg: needs at least one knot and strictly ascending times")
+        vs = [k[0] for k in self.speed_mps]
+        if any(b <= a for a, b in itertools.pairwise(vs)):
+            raise ValueError("speed_mps: knot times must be strictly ascending")
 
 
 class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
