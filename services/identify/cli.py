@@ -122,7 +122,8 @@ def load_drives(paths: list[str], *, keys: Keys) -> list[DriveData]:
         name = Path(p).stem
         if any(d.name == name for d in drives):
             name = f"{name}_{i}"
-        d = drive_data(read_messages(p, keys=None), name=name, keys=keys)
+        used = [keys.cmd_steering, keys.cmd_speed, keys.sensor("ins"), keys.sensor("imu"), keys.sensor("articulation")]
+        d = drive_data(read_messages(p, keys=used), name=name, keys=keys)  # never the truth channel
         if isinstance(d, DataError):
             raise RecordingError(f"{p}: {d.reason}")
         drives.append(d)
@@ -403,7 +404,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     keys = Keys(args.vehicle)
     params = load_params_file(args.params)
     drives = load_drives([args.recording], keys=keys)
-    ds = DriveSet(params, drives, config=_replay_config(args), batch=1)
+    ds = DriveSet(params, drives, config=_replay_config(args), batch=1, start=args.start)
     v = validate_drive(ds, drives[0], nominal_q(params))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -412,7 +413,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     (out / "validation.json").write_text(
         json.dumps({"recording": args.recording, "params": args.params, **figs, "paper": PAPER}, indent=2) + "\n"
     )
-    print(f"validation of {args.params} on {args.recording} (correlation coefficients; paper in brackets):")
+    print(f"validation of {args.params} on {args.recording}, start {args.start} (correlations; paper in brackets):")
     print(f"  yaw angle     {100 * v.corr_yaw:7.3f} %   [95.58 / 97.22 %]")
     print(f"  yaw rate      {100 * v.corr_yaw_rate:7.3f} %")
     print(f"  lateral Y     {100 * v.corr_lateral:7.3f} %   [92.84 / 91.81 %]")
@@ -472,5 +473,11 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--params", required=True, help="parameter file to validate")
     s.add_argument("--out", default="validation", help="folder for the plots and validation.json")
     s.add_argument("--json", action="store_true", help="also print the figures as one JSON line")
+    s.add_argument(
+        "--start",
+        choices=["measured", "fit"],
+        default="measured",
+        help="start state of the replay: as measured at rest (default) or fitted like the identification does",
+    )
     _replay_args(s)
     s.set_defaults(func=cmd_validate)

@@ -41,6 +41,7 @@ class DriveData:
     start_pose: np.ndarray  # (3,) x, y, yaw at t = 0 (mean over the rest)
     start_delta_rad: float  # articulation at rest (mean of the joint encoder; 0 if none was recorded)
     rest_s: float
+    rest_samples: int  # INS samples averaged for the start pose
     t0_ns: int  # stamp of the first command
 
     @property
@@ -140,5 +141,6 @@ def drive_data(
         start_pose=start,
         start_delta_rad=float(np.mean(art_rest)) if art_rest else 0.0,
         rest_s=rest_s,
+        rest_samples=int(rest.sum()),
         t0_ns=t0,
     )

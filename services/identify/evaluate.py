@@ -4,11 +4,14 @@ step needs. Pure (the process pool that spreads it over cores is the shell's, :m
 The start state's errors are removed per candidate and drive (``start="fit"``,
 :func:`uarr.services.identify.objectives.fit_start_pose`): the rigid start pose exactly, the start articulation
 to first order through the replay's sensitivity to it, computed at a reference parameter vector (the base set
-during the genetic search, the current iterate during the refinement, so exact at its solution).
+during the genetic search, the current iterate during the refinement, so exact at its solution). The fit is a
+maximum a posteriori estimate with the measured start as prior (INS rest average: 1 cm / sqrt(n) and
+0.1 deg / sqrt(n); joint encoder calibration 0.1 deg).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -23,6 +26,7 @@ from uarr.shared.model.params import VehicleParams
 StartFit = Literal["fit", "measured"]
 PENALTY = 1.0e6  # objective of a candidate whose replay did not stay finite [m^2 and rad^2 per sample]
 DELTA_STEP_RAD = 1e-4  # finite-difference step of the start articulation
+DELTA_PRIOR_RAD = math.radians(0.1)  # prior on the start articulation: the joint encoder's calibration
 
 
 @dataclass(frozen=True)
@@ -132,9 +136,21 @@ class DriveSet:
         else:
             pred, ok = self.raw(q, drive)
         pred, corr = fit_start_pose(
-            pred, drive.measured, center_xy=drive.start_pose[:2], sigma=self.sigma, delta_sensitivity=sens
+            pred,
+            drive.measured,
+            center_xy=drive.start_pose[:2],
+            sigma=self.sigma,
+            delta_sensitivity=sens,
+            prior_sigma=self.start_prior(drive),
         )
         return pred, ok, corr
+
+    def start_prior(self, drive: DriveData) -> np.ndarray:
+        """Standard deviations of the measured start state: the rest average of the INS, the encoder's calibration."""
+        n = max(drive.rest_samples, 1)
+        return np.array(
+            [self.sigma[0] / math.sqrt(n), self.sigma[1] / math.sqrt(n), self.sigma[2] / math.sqrt(n), DELTA_PRIOR_RAD]
+        )
 
     def __call__(self, q: np.ndarray, *, residuals: bool = False, reference: np.ndarray | None = None) -> Evaluation:
         q = np.atleast_2d(np.asarray(q, dtype=float))

@@ -29,6 +29,7 @@ def fit_start_pose(
     center_xy: np.ndarray,
     sigma: np.ndarray,
     delta_sensitivity: np.ndarray | None = None,
+    prior_sigma: np.ndarray | None = None,
     iterations: int = 3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Correct each simulated drive for the errors of its start state, by weighted least squares (Gauss-Newton):
@@ -48,6 +49,9 @@ def fit_start_pose(
     meas : (n, 3) measured x, y, yaw (unwrapped).
     center_xy : (2,) the start position (rotation centre).
     sigma : (3,) noise of x, y, yaw (weights 1/sigma^2).
+    prior_sigma : (4,) standard deviations of the start state as measured (dx, dy, dpsi, ddelta): a Gaussian
+        prior on the corrections (maximum a posteriori), so that a poor candidate cannot buy a fit by moving its
+        start by metres. None: no prior (least squares).
 
     Returns
     -------
@@ -75,6 +79,10 @@ def fit_start_pose(
         h = np.einsum("nka,nkb->nab", jx, jx) + np.einsum("nka,nkb->nab", jy, jy) + np.einsum("nka,nkb->nab", jp, jp)
         g = np.einsum("nka,nk->na", jx, r[:, :, 0]) + np.einsum("nka,nk->na", jy, r[:, :, 1])
         g += np.einsum("nka,nk->na", jp, r[:, :, 2])
+        if prior_sigma is not None:
+            pw = 1.0 / np.asarray(prior_sigma, dtype=float)[:k] ** 2
+            h = h + np.diag(pw)[None]
+            g = g - total[:, :k] * pw
         d = np.linalg.solve(h, g[:, :, None])[:, :, 0]  # (N, k)
         total[:, :k] += d
         if np.all(np.abs(d) < 1e-13):

@@ -10,7 +10,7 @@ Paper §3.2/§3.4: the circle test at 3 m/s with 650 deg of steering wheel, plus
    circles at the kinematic radius (steady cornering: the lateral stiffnesses C_y and the mass
    distribution L_f2, L_r2 through the understeer), then back to zero;
 4. **steering steps** of +-``step_wheel_deg`` held ``step_hold_s`` each (yaw transients: the inertias);
-5. optionally the **right circle** (``both_directions``), the mirror of 3.
+5. the **right circle**, the mirror of 3 (``circles`` lists the circles' directions, +1 left, -1 right).
 
 On the orbitrol plant (S2) the articulation follows the wheel's *motion* (flow metering):
 sin(delta) = D_m theta_F / (2 pi a A_e), so 650 deg gives ~17 deg and a ~10 m radius. Pure: knots out.
@@ -41,13 +41,16 @@ class CommissioningProgramme:
     step_hold_s: float = 4.0
     steps: int = 3  # +, -, + ... then back to zero
     settle_s: float = 4.0
-    both_directions: bool = True
+    circles: tuple[float, ...] = (1.0, -1.0)  # direction of each circle (+1 left); the steps follow the first
+    straight_s: float = 0.0  # extra straight driving at the end (variants without circles)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.speed_mps <= 3.0:
             raise ValueError(f"speed_mps: must be in (0, 3], got {self.speed_mps}")
         if self.wheel_rate_dps <= 0 or self.circle_wheel_deg <= 0 or self.circle_turns < 0 or self.steps < 0:
             raise ValueError("wheel_rate_dps, circle_wheel_deg must be > 0; circle_turns, steps >= 0")
+        if any(abs(c) != 1.0 for c in self.circles) or self.straight_s < 0:
+            raise ValueError("circles: each +1 (left) or -1 (right); straight_s >= 0")
 
     def articulation_rad(self, wheel_deg: float, params: VehicleParams) -> float:
         """Steady articulation after turning the wheel by ``wheel_deg`` on the orbitrol: the metered volume
@@ -75,15 +78,21 @@ class CommissioningProgramme:
             return t1
 
         hold = self.circle_hold_s(params)
-        circles = [1.0, -1.0] if self.both_directions else [1.0]
-        for k, sign in enumerate(circles):
+
+        def steps(t: float) -> float:
+            for i in range(self.steps):
+                t = ramp_to(self.step_wheel_deg * (1.0 if i % 2 == 0 else -1.0), t) + self.step_hold_s
+            return ramp_to(0.0, t) + self.settle_s if self.steps else t
+
+        for k, sign in enumerate(self.circles):
             t = ramp_to(sign * self.circle_wheel_deg, t)
             t = ramp_to(0.0, t + hold)
             t += self.settle_s
-            if k == 0 and self.steps:
-                for i in range(self.steps):
-                    t = ramp_to(self.step_wheel_deg * (1.0 if i % 2 == 0 else -1.0), t) + self.step_hold_s
-                t = ramp_to(0.0, t) + self.settle_s
+            if k == 0:
+                t = steps(t)
+        if not self.circles:
+            t = steps(t)
+        t += self.straight_s
         steer.append((t, 0.0))
         speed: Knots = [(0.0, 0.0), (self.standstill_s, 0.0), (self.standstill_s + 0.01, self.speed_mps)]
         speed.append((t, self.speed_mps))

@@ -82,10 +82,10 @@ class ReplayModel:
         self.batch = batch
         plant = build_plant(params, actuator=c.actuator, tyre=c.tyre, dt_s=c.dt_s, substeps=substeps)
         x, u, w, q = ca.SX.sym("x", N_PLANT_X), ca.SX.sym("u", N_U), ca.SX.sym("w", N_W), ca.SX.sym("q", N_Q)
-        step = ca.Function("uarr_ident_step", [x, u, w, q], [plant.step(x, u, w, q)[0]])  # state only
-        fmap = step.map(f"uarr_ident_step_{c.actuator}_{batch}", "serial", batch, [1, 2], [])
-        fn, self.compiled = compiled(fmap, enabled=c.compile)
-        self._ev = Evaluator(fn)
+        step = ca.Function(f"uarr_ident_step_{c.actuator}", [x, u, w, q], [plant.step(x, u, w, q)[0]])  # state only
+        # one compiled step (cached on disk, any batch size), mapped over the batch by CasADi (u, w shared)
+        one, self.compiled = compiled(step, enabled=c.compile)
+        self._ev = Evaluator(one.map(f"uarr_ident_map_{batch}", "serial", batch, [1, 2], []))
         self._w = nominal_w(c.mu)
 
     def initial_state(self, data: DriveData) -> np.ndarray:

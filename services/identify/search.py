@@ -16,6 +16,7 @@ Cramer-Rao bounds reported with the result.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -67,6 +68,10 @@ class SearchConfig:
     refine: bool = True
     refine_max_nfev: int = 100  # least-squares iterations (each one batch of 1 + 8 replays); most stop earlier
     refine_step: float = 1e-4  # finite-difference step in ln q
+    # stop when the cost changes by < 1e-7 relative (~1e-3 of chi^2 on a drive) or ln q by < 1e-5 (0.001 %):
+    # far below the statistical resolution (chi^2 1, ln q 1e-2), so the last crawl along the valley is skipped
+    refine_ftol: float = 1e-7
+    refine_xtol: float = 1e-5
 
 
 @dataclass(frozen=True)
@@ -85,8 +90,6 @@ class SearchState:
     wall_s: float = 0.0
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        import json
-
         return {
             "gen": np.array(self.gen),
             "n_eval": np.array(self.n_eval),
@@ -101,8 +104,6 @@ class SearchState:
 
     @staticmethod
     def from_arrays(a: dict[str, np.ndarray]) -> SearchState:
-        import json
-
         return SearchState(
             gen=int(a["gen"]),
             n_eval=int(a["n_eval"]),
@@ -252,6 +253,8 @@ def refine(evaluate: BatchEvaluator, q0: np.ndarray, cfg: SearchConfig) -> tuple
         bounds=(zlo, zhi),
         x_scale="jac",
         max_nfev=cfg.refine_max_nfev,
+        ftol=cfg.refine_ftol,
+        xtol=cfg.refine_xtol,
     )
     jac = res.jac
     try:

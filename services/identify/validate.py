@@ -3,8 +3,12 @@
 Correlation coefficients (Pearson) of the yaw angle (INS heading), the yaw rate (IMU gyro), the drum's lateral
 position Y and its longitudinal position X (earth frame, X along the start heading). The paper reports yaw
 95.58 % / 97.22 % and lateral 92.84 % / 91.81 % on its two roads. RMS errors are reported beside them: over a
-drive with whole circles every correlation is close to 1 and says less than the error in metres.
-Pure (the plots are the shell's).
+drive with whole circles every correlation is close to 1 and says less than the error in metres (the shipped
+defaults, 30 % off the test roller, still correlate at 99 % while missing the path by metres).
+
+The replay starts from the start state *as measured* by default (``DriveSet(start="measured")``): fitting the
+start pose and articulation, as the identification does for its nuisance parameters, would let a poor model
+buy a fit by moving its start. Pure (the plots are the shell's).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ class Validation:
     rms_position_m: float
     rms_yaw_rad: float
     rms_yaw_rate_radps: float
-    start_correction: np.ndarray  # [dx, dy, dpsi, ddelta] of the start fit
+    start_correction: np.ndarray  # [dx, dy, dpsi, ddelta] of the start fit (zeros for the measured start)
     # series for the plots
     t_ins_s: np.ndarray
     meas: np.ndarray  # (n, 3) x, y, yaw
@@ -52,7 +56,7 @@ class Validation:
 
 
 def validate_drive(drives: DriveSet, drive: DriveData, q: np.ndarray) -> Validation:
-    """Replay ``drive`` with parameters ``q`` (start state fitted as in the identification) and compare."""
+    """Replay ``drive`` with parameters ``q`` (start as configured in ``drives``: measured or fitted) and compare."""
     q = np.asarray(q, dtype=float)[None, :]
     _, ok, corr = drives.predict(q, drive, reference=q[0])
     if not ok[0]:

@@ -80,15 +80,16 @@ def with_q(params: VehicleParams, q: Any) -> VehicleParams:
 
 
 def render_params_file(base_text: str, changes: Mapping[str, float], *, note: str, source: str = "") -> str:
-    """The text of ``base_text`` with the fields ``changes`` (Q_NAMES, or ``section.field``) set, each with
-    the comment ``note`` (its source), every other line unchanged. The result is validated before return."""
+    """The text of ``base_text`` with the fields ``changes`` (Q_NAMES, or ``section.field``) set to six
+    significant digits, each with the comment ``note`` (its source), every other line unchanged. The result is
+    validated before return."""
     doc = tomlkit.parse(base_text)
     for name, value in changes.items():
         section, field = name.split(".", 1) if "." in name else (Q_SECTIONS.get(name, ""), name)
         table = doc.get(section)
         if table is None or field not in table:
             raise ConfigError(source or "<params>", f"{section}.{field}", "no such field in the base file")
-        item = tomlkit.item(float(value))
+        item = tomlkit.item(float(f"{float(value):.6g}"))  # six significant digits: the file is for people too
         item.comment(note)
         table[field] = item
     text = tomlkit.dumps(doc)
