@@ -43,8 +43,11 @@ def test_smoke_record_identify_resume_validate(tmp_path: Path, capsys: pytest.Ca
     args = ["record-drive", "--scenario", "commissioning_drive", "--params", str(truth), "--duration", "14"]
     assert main([*args, "--out", str(rec), "--seed", "5"]) == 0
     assert "recorded commissioning_drive (seed 5" in capsys.readouterr().out
+    rec2 = tmp_path / "short2.mcap"
+    assert main([*args, "--out", str(rec2), "--seed", "6"]) == 0
     out = tmp_path / "p.toml"
-    ident = ["identify", str(rec), "--out", str(out), "--pop", "8", "--no-refine", "--workers", "1", "--quiet"]
+    ident = ["identify", str(rec), str(rec2), "--out", str(out), "--pop", "8", "--no-refine", "--workers", "1"]
+    ident.append("--quiet")
     assert main([*ident, "--gen", "1"]) == 0
     ckpt = tmp_path / "p.ckpt.npz"
     with np.load(ckpt) as z:
@@ -60,10 +63,30 @@ def test_smoke_record_identify_resume_validate(tmp_path: Path, capsys: pytest.Ca
     assert out.read_text().count("[I] uarr identify") == 8
     report = json.loads(out.with_suffix(".json").read_text())
     assert report["nsga2"]["generations"] == 2 and report["choice"]["front_size"] >= 1
+    assert report["recordings"] == [str(rec), str(rec2)] and report["samples"] == 2 * 699
     vdir = tmp_path / "val"
     assert main(["validate", str(rec), "--params", str(out), "--out", str(vdir)]) == 0
     names = {f.name for f in vdir.iterdir()}
     assert names == {"short_yaw.png", "short_position.png", "short_path.png", "validation.json"}
+
+
+def test_the_process_pool_evaluates_like_the_process(tmp_path: Path) -> None:
+    from uarr.services.identify.cli import load_drives
+    from uarr.services.identify.evaluate import DriveSet
+    from uarr.services.identify.parallel import PoolEvaluator, batch_sizes
+    from uarr.shared.topics import Keys
+
+    truth, q_true = _truth_file(tmp_path)
+    rec = tmp_path / "short.mcap"
+    argv = ["record-drive", "--scenario", "commissioning_drive", "--params", str(truth), "--duration", "12"]
+    assert main([*argv, "--out", str(rec)]) == 0
+    drives = load_drives([str(rec)], keys=Keys())
+    q = q_true * np.exp(np.random.default_rng(1).normal(0.0, 0.1, (5, len(Q_NAMES))))
+    local = DriveSet(default_params(), drives, batch=batch_sizes(5, 1))(q, residuals=True, reference=q[0])
+    with PoolEvaluator(default_params(), drives, workers=2, batches=batch_sizes(5, 2)) as pool:
+        spread = pool(q, residuals=True, reference=q[0])
+    assert np.array_equal(local.f, spread.f) and np.array_equal(local.residuals, spread.residuals)
+    assert np.array_equal(local.start, spread.start)
 
 
 def test_bad_inputs_are_reported_by_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
