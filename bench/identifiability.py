@@ -54,7 +54,7 @@ def record(prog: CommissioningProgramme, *, seed: int, mu_variation: float, trut
     )
     recs = [
         Recorded(o.key, o.log_time_ns, o.message.stamp_ns, o.message)
-        for o in drive_messages(sc, params=with_q(p, truth_q))
+        for o in drive_messages(sc, params=with_q(p, q=truth_q))
     ]  # type: ignore[arg-type]
     d = drive_data(recs, name=f"{seed}")
     assert isinstance(d, DriveData), d

@@ -261,7 +261,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise ConfigError(
             args.params or str(DEFAULT_FILE), "$", f"base parameters outside the search box {DEFAULT_BOUNDS}"
         )
-    sig = signature([d.name for d in drives], lo, hi, cfg)
+    sig = signature([d.name for d in drives], lo=lo, hi=hi, cfg=cfg)
     resume = None
     if args.resume:
         if not ckpt.exists():
@@ -296,7 +296,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             def on_refine(msg: str) -> None:
                 bar.set_description("NSGA-II done; " + msg)
 
-            res = identify(evaluate, cfg, signature_=sig, resume=resume, on_generation=on_gen, on_refine=on_refine)
+            res = identify(evaluate, cfg=cfg, signature_=sig, resume=resume, on_generation=on_gen, on_refine=on_refine)
     finally:
         if pool is not None:
             pool.close()
@@ -310,7 +310,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     text = DEFAULT_FILE.read_text()
     for key, value in changes.items():
         name = key.split(".", 1)[1]
-        text = render_params_file(text, {key: value}, note=notes.get(name, "[base] from " + str(args.params)))
+        text = render_params_file(text, changes={key: value}, note=notes.get(name, "[base] from " + str(args.params)))
     out.write_text(
         f"# Identified by `uarr identify` from {', '.join(Path(p).name for p in args.recordings)} "
         f"({time.strftime('%Y-%m-%d')}); [I] marks the identified values.\n" + text
@@ -405,7 +405,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     params = load_params_file(args.params)
     drives = load_drives([args.recording], keys=keys)
     ds = DriveSet(params, drives, config=_replay_config(args), batch=1, start=args.start)
-    v = validate_drive(ds, drives[0], nominal_q(params))
+    v = validate_drive(ds, drive=drives[0], q=nominal_q(params))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = plot_validation(v, out)

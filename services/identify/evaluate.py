@@ -88,13 +88,15 @@ class DriveSet:
     def compiled(self) -> bool:
         return all(m.compiled for m in self._models.values())
 
-    def replay(self, drive: DriveData, q: np.ndarray, *, start_delta_offset_rad: np.ndarray | None = None) -> Replay:
+    def replay(self, drive: DriveData, *, q: np.ndarray, start_delta_offset_rad: np.ndarray | None = None) -> Replay:
         """The full replay of up to ``batch`` candidates (states at every tick), e.g. for plots."""
         q = np.atleast_2d(q)
         model = self._models[(round(drive.tick_s, 9), next(b for b in self.batches if b >= q.shape[0]))]
-        return model.run(drive, q, start_delta_offset_rad=start_delta_offset_rad)
+        return model.run(drive, q=q, start_delta_offset_rad=start_delta_offset_rad)
 
-    def raw(self, q: np.ndarray, drive: DriveData, offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _raw(
+        self, q: np.ndarray, *, drive: DriveData, offsets: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(N, n, 3) replayed x, y, yaw at the drive's INS stamps, uncorrected, and finiteness (N,)."""
         q = np.atleast_2d(q)
         tick = round(drive.tick_s, 9)
@@ -103,7 +105,7 @@ class DriveSet:
             m = min(self.batch, q.shape[0] - j)
             model = self._models[(tick, next(b for b in self.batches if b >= m))]
             off = None if offsets is None else offsets[j : j + m]
-            rep = model.run(drive, q[j : j + m], start_delta_offset_rad=off)
+            rep = model.run(drive, q=q[j : j + m], start_delta_offset_rad=off)
             preds.append(np.stack([rep.at(drive.t_ins_s, n) for n in ("x_m", "y_m", "yaw_rad")], axis=-1))
             finite.append(rep.finite)
         pred = np.concatenate(preds)
@@ -112,13 +114,13 @@ class DriveSet:
         return pred, ok
 
     def predict(
-        self, q: np.ndarray, drive: DriveData, *, reference: np.ndarray | None = None
+        self, q: np.ndarray, *, drive: DriveData, reference: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, n, 3) model x, y, yaw at the drive's INS stamps after the start fit, finiteness, corrections."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         n = q.shape[0]
         if self.start == "measured":
-            pred, ok = self.raw(q, drive)
+            pred, ok = self._raw(q, drive=drive)
             return pred, ok, np.zeros((n, 4))
         ref = self.reference_q if reference is None else np.asarray(reference, dtype=float)
         key = (drive.name, ref.tobytes())
@@ -127,17 +129,17 @@ class DriveSet:
             qq = np.vstack([q, ref, ref])
             off = np.zeros(n + 2)
             off[-1] = DELTA_STEP_RAD
-            raw, ok = self.raw(qq, drive, off)
+            raw, ok = self._raw(qq, drive=drive, offsets=off)
             sens = (raw[-1] - raw[-2]) / DELTA_STEP_RAD
             if len(self._sens) > 8:
                 self._sens.clear()
             self._sens[key] = sens
             pred, ok = raw[:n], ok[:n]
         else:
-            pred, ok = self.raw(q, drive)
+            pred, ok = self._raw(q, drive=drive)
         pred, corr = fit_start_pose(
             pred,
-            drive.measured,
+            meas=drive.measured,
             center_xy=drive.start_pose[:2],
             sigma=self.sigma,
             delta_sensitivity=sens,
@@ -160,10 +162,10 @@ class DriveSet:
         starts = []
         ok = np.ones(n, dtype=bool)
         for d in self.drives:
-            pred, fin, corr = self.predict(q, d, reference=reference)
+            pred, fin, corr = self.predict(q, drive=d, reference=reference)
             ok &= fin
             meas = d.measured
-            sq += objectives(pred, meas) * d.t_ins_s.size
+            sq += objectives(pred, meas=meas) * d.t_ins_s.size
             starts.append(corr)
             if residuals:
                 res.append(((meas[None] - pred) / self.sigma).reshape(n, -1))

@@ -24,8 +24,8 @@ def sigma3(sigma_position_m: float = SIGMA_POSITION_M, sigma_heading_rad: float 
 
 def fit_start_pose(
     pred: np.ndarray,
-    meas: np.ndarray,
     *,
+    meas: np.ndarray,
     center_xy: np.ndarray,
     sigma: np.ndarray,
     delta_sensitivity: np.ndarray | None = None,
@@ -62,7 +62,7 @@ def fit_start_pose(
     sens = None if delta_sensitivity is None else np.asarray(delta_sensitivity, dtype=float)
     k = 3 if sens is None else 4
     for _ in range(iterations):
-        out = apply_start_correction(pred, total, sens, center_xy)
+        out = apply_start_correction(pred, corrections=total, delta_sensitivity=sens, center_xy=center_xy)
         r = (meas[None, :, :] - out) * w  # (N, n, 3)
         ox = out[:, :, 0] - center_xy[0] - total[:, 0:1]  # rotated arm about the centre
         oy = out[:, :, 1] - center_xy[1] - total[:, 1:2]
@@ -87,14 +87,15 @@ def fit_start_pose(
         total[:, :k] += d
         if np.all(np.abs(d) < 1e-13):
             break
-    return apply_start_correction(pred, total, sens, center_xy), total
+    return apply_start_correction(pred, corrections=total, delta_sensitivity=sens, center_xy=center_xy), total
 
 
 def apply_start_correction(
-    pred: np.ndarray, total: np.ndarray, sens: np.ndarray | None, center_xy: np.ndarray
+    pred: np.ndarray, *, corrections: np.ndarray, delta_sensitivity: np.ndarray | None, center_xy: np.ndarray
 ) -> np.ndarray:
     """Apply start corrections (N, 4) to predictions (N, n, 3): R(dpsi) (pred + ddelta sens - c) + c + (dx, dy),
     yaw + dpsi (``sens`` None: the articulation term is left out)."""
+    total, sens = corrections, delta_sensitivity
     shifted = pred if sens is None else pred + total[:, 3:4, None] * sens[None, :, :]
     px = shifted[:, :, 0] - center_xy[0]
     py = shifted[:, :, 1] - center_xy[1]
@@ -106,15 +107,9 @@ def apply_start_correction(
     return out
 
 
-def objectives(pred: np.ndarray, meas: np.ndarray) -> np.ndarray:
+def objectives(pred: np.ndarray, *, meas: np.ndarray) -> np.ndarray:
     """(N, 3) J1, J2, J3 as mean squared errors per sample [m^2, m^2, rad^2] of (N, n, 3) predictions."""
     return np.mean((meas[None, :, :] - pred) ** 2, axis=1)
-
-
-def weighted_residuals(pred: np.ndarray, meas: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """(N, 3 n) residuals (meas - model) / sigma, stacked sample-major (x, y, psi per sample)."""
-    r = (meas[None, :, :] - pred) / np.asarray(sigma)[None, None, :]
-    return r.reshape(pred.shape[0], -1)
 
 
 # ------------------------------------------------------------------------------- choice from the front
@@ -130,7 +125,7 @@ class FrontChoice:
     crowding: np.ndarray  # (n_front,) crowding distances used (inf at the extremes)
 
 
-def choose_from_front(f_front: np.ndarray, crowding: np.ndarray, *, quantile: float = 0.5) -> FrontChoice:
+def choose_from_front(f_front: np.ndarray, *, crowding: np.ndarray, quantile: float = 0.5) -> FrontChoice:
     """§3.4's rule, made explicit: among the first-front solutions with a *small error* (normalised distance to
     the ideal point within the best ``quantile`` of the front), take the one with the *largest crowding
     distance* (the most isolated, i.e. least redundant, of them); ties by the smaller error.

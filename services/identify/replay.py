@@ -98,7 +98,7 @@ class ReplayModel:
         x0[IPX["sleeve_rad"]] = theta0 if self.config.actuator == "S2" else 0.0
         return x0
 
-    def run(self, data: DriveData, q: np.ndarray, *, start_delta_offset_rad: np.ndarray | None = None) -> Replay:
+    def run(self, data: DriveData, *, q: np.ndarray, start_delta_offset_rad: np.ndarray | None = None) -> Replay:
         """Replay ``data`` for each row of ``q`` (N, 8), N <= batch (padded with the first row); optionally
         with the start articulation of column n offset by ``start_delta_offset_rad[n]``."""
         q = np.atleast_2d(np.asarray(q, dtype=float))

@@ -152,7 +152,7 @@ class SearchResult:
     wall_s: float
 
 
-def signature(names: list[str], lo: np.ndarray, hi: np.ndarray, cfg: SearchConfig) -> str:
+def signature(names: list[str], *, lo: np.ndarray, hi: np.ndarray, cfg: SearchConfig) -> str:
     parts = ["|".join(names), np.array2string(lo, precision=6), np.array2string(hi, precision=6)]
     parts += [f"pop={cfg.pop_size}", f"seed={cfg.seed}"]
     return ";".join(parts)
@@ -160,8 +160,8 @@ def signature(names: list[str], lo: np.ndarray, hi: np.ndarray, cfg: SearchConfi
 
 def run_nsga2(
     evaluate: BatchEvaluator,
-    cfg: SearchConfig,
     *,
+    cfg: SearchConfig,
     signature_: str,
     resume: SearchState | None = None,
     on_generation: Callable[[SearchState], None] | None = None,
@@ -218,7 +218,7 @@ def first_front(state: SearchState) -> tuple[np.ndarray, np.ndarray]:
     return idx, np.asarray(calc_crowding_distance(state.f[idx]), dtype=float)
 
 
-def refine(evaluate: BatchEvaluator, q0: np.ndarray, cfg: SearchConfig) -> tuple[Refinement, int]:
+def refine(evaluate: BatchEvaluator, *, q0: np.ndarray, cfg: SearchConfig) -> tuple[Refinement, int]:
     """Trust-region least squares on the weighted residuals from ``q0`` within the bounds, in ln q.
 
     Returns the refinement and the number of replays it ran."""
@@ -278,8 +278,8 @@ def refine(evaluate: BatchEvaluator, q0: np.ndarray, cfg: SearchConfig) -> tuple
 
 def identify(
     evaluate: BatchEvaluator,
-    cfg: SearchConfig,
     *,
+    cfg: SearchConfig,
     signature_: str,
     resume: SearchState | None = None,
     on_generation: Callable[[SearchState], None] | None = None,
@@ -287,11 +287,11 @@ def identify(
 ) -> SearchResult:
     """NSGA-II (or its continuation), the §3.4 choice from the first front, then the refinement."""
     t0 = time.perf_counter()
-    state = run_nsga2(evaluate, cfg, signature_=signature_, resume=resume, on_generation=on_generation)
+    state = run_nsga2(evaluate, cfg=cfg, signature_=signature_, resume=resume, on_generation=on_generation)
     idx, cd = first_front(state)
     f_front = state.f[idx]
     q_front = np.exp(state.z[idx])
-    choice = choose_from_front(f_front, cd, quantile=cfg.front_quantile)
+    choice = choose_from_front(f_front, crowding=cd, quantile=cfg.front_quantile)
     q_choice = q_front[choice.index]
     n_eval = state.n_eval
     ref = None
@@ -299,7 +299,7 @@ def identify(
     if cfg.refine:
         if on_refine is not None:
             on_refine("refining the chosen solution (least squares)")
-        ref, replays = refine(evaluate, q_choice, cfg)
+        ref, replays = refine(evaluate, q0=q_choice, cfg=cfg)
         n_eval += replays
         q = ref.q
     f_final = evaluate(q[None, :], reference=q).f[0]

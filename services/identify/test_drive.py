@@ -63,7 +63,7 @@ def short_drive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndar
     sc = load_scenario("commissioning_drive")
     path = tmp_path_factory.mktemp("drive") / "short.mcap"
     with RecordingWriter(path) as rec:
-        for o in drive_messages(sc, params=with_q(P, q), keys=K, duration_s=20.0):
+        for o in drive_messages(sc, params=with_q(P, q=q), keys=K, duration_s=20.0):
             rec.write(o.key, o.message, log_time_ns=o.log_time_ns)
     return path, q
 
@@ -123,7 +123,7 @@ def test_replay_with_the_true_parameters_is_the_simulated_truth(short_drive: tup
     truth = np.array([r.message.x for r in records if r.key == K.truth and isinstance(r.message, m.Truth)])
     exact = dataclasses.replace(d, start_pose=np.zeros(3), start_delta_rad=0.0)  # the simulator's start
     model = ReplayModel(P, tick_s=d.tick_s, batch=3)
-    rep = model.run(exact, np.vstack([q, nominal_q(P), q]), start_delta_offset_rad=np.array([0.0, 0.0, 1e-3]))
+    rep = model.run(exact, q=np.vstack([q, nominal_q(P), q]), start_delta_offset_rad=np.array([0.0, 0.0, 1e-3]))
     assert rep.states.shape == (3, 2001, 5) and np.all(rep.finite)
     for j, name in enumerate(("x_m", "y_m", "yaw_rad", "yaw_rate_radps", "delta_rad")):
         assert np.allclose(rep.states[0, 1:, j], truth[:, IPX[name]], rtol=0, atol=1e-9), name

@@ -55,20 +55,22 @@ class Validation:
         }
 
 
-def validate_drive(drives: DriveSet, drive: DriveData, q: np.ndarray) -> Validation:
+def validate_drive(drives: DriveSet, *, drive: DriveData, q: np.ndarray) -> Validation:
     """Replay ``drive`` with parameters ``q`` (start as configured in ``drives``: measured or fitted) and compare."""
     q = np.asarray(q, dtype=float)[None, :]
-    _, ok, corr = drives.predict(q, drive, reference=q[0])
+    _, ok, corr = drives.predict(q, drive=drive, reference=q[0])
     if not ok[0]:
         raise ValueError(f"{drive.name}: the replay with these parameters did not stay finite")
     # the yaw rate of the replay with the fitted start articulation (the pose does not change it)
-    rep = drives.replay(drive, q, start_delta_offset_rad=corr[:, 3])
+    rep = drives.replay(drive, q=q, start_delta_offset_rad=corr[:, 3])
     yaw_rate = rep.at(drive.t_imu_s, "yaw_rate_radps")[0]
     # re-apply the pose part to the corrected replay (consistent with pred to first order in ddelta)
     full = np.stack([rep.at(drive.t_ins_s, n)[0] for n in ("x_m", "y_m", "yaw_rad")], axis=-1)[None]
     pose_only = corr.copy()
     pose_only[:, 3] = 0.0
-    model_xyz = apply_start_correction(full, pose_only, None, drive.start_pose[:2])[0]
+    model_xyz = apply_start_correction(
+        full, corrections=pose_only, delta_sensitivity=None, center_xy=drive.start_pose[:2]
+    )[0]
     meas = drive.measured
     err = meas - model_xyz
     return Validation(

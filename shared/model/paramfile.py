@@ -67,7 +67,7 @@ def load_params_file(file: str | os.PathLike[str], *, base: str | os.PathLike[st
     return decode_toml(tomlkit.dumps(merged), VehicleParams, source=str(path))
 
 
-def with_q(params: VehicleParams, q: Any) -> VehicleParams:
+def with_q(params: VehicleParams, *, q: Any) -> VehicleParams:
     """``params`` with the eight identification parameters set from ``q`` (ordered as Q_NAMES)."""
     if len(q) != N_Q:
         raise ValueError(f"q must have {N_Q} entries ({', '.join(Q_NAMES)}), got {len(q)}")
@@ -79,7 +79,7 @@ def with_q(params: VehicleParams, q: Any) -> VehicleParams:
     return msgspec.convert(msgspec.to_builtins(out), VehicleParams)
 
 
-def render_params_file(base_text: str, changes: Mapping[str, float], *, note: str, source: str = "") -> str:
+def render_params_file(base_text: str, *, changes: Mapping[str, float], note: str, source: str = "") -> str:
     """The text of ``base_text`` with the fields ``changes`` (Q_NAMES, or ``section.field``) set to six
     significant digits, each with the comment ``note`` (its source), every other line unchanged. The result is
     validated before return."""

@@ -44,18 +44,20 @@ def test_bad_override_files_name_file_field_and_reason(tmp_path: Path, text: str
 
 def test_q_round_trip_and_geometry_check() -> None:
     q = nominal_q(P) * np.array([1.3, 0.7, 0.7, 1.3, 1.3, 0.7, 0.7, 0.7])
-    assert np.allclose(nominal_q(with_q(P, q)), q)
+    assert np.allclose(nominal_q(with_q(P, q=q)), q)
     bad = q.copy()
     bad[Q_NAMES.index("lr2_m")] = 1.7  # beyond the rear axle
     with pytest.raises(ValueError, match="lr2_m"):
-        with_q(P, bad)
+        with_q(P, q=bad)
     with pytest.raises(ValueError, match="8 entries"):
-        with_q(P, q[:3])
+        with_q(P, q=q[:3])
 
 
 def test_rendered_file_keeps_every_other_line_and_loads(tmp_path: Path) -> None:
     base = DEFAULT_FILE.read_text()
-    text = render_params_file(base, {"cy_front": 7.25, "body.iz_rear_kgm2": 8123.5}, note="[I] identified (test)")
+    text = render_params_file(
+        base, changes={"cy_front": 7.25, "body.iz_rear_kgm2": 8123.5}, note="[I] identified (test)"
+    )
     changed = [ln for ln in text.splitlines() if ln not in base.splitlines()]
     assert len(changed) == 2
     assert any(ln.startswith("cy_front = 7.25") and "[I] identified (test)" in ln for ln in changed)
@@ -64,6 +66,6 @@ def test_rendered_file_keeps_every_other_line_and_loads(tmp_path: Path) -> None:
     p = load_params(out)  # the loader the simulator and the controller use
     assert p.tyre.cy_front == 7.25 and p.body.iz_rear_kgm2 == 8123.5
     with pytest.raises(ConfigError, match="no such field"):
-        render_params_file(base, {"body.nope": 1.0}, note="x")
+        render_params_file(base, changes={"body.nope": 1.0}, note="x")
     with pytest.raises(ConfigError, match="lf2_m"):
-        render_params_file(base, {"lf2_m": 2.0}, note="x")
+        render_params_file(base, changes={"lf2_m": 2.0}, note="x")
