@@ -216,6 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("name", choices=sorted(SERVICES))
     s.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--config, --set, --connect)")
     s.set_defaults(func=_cmd_service)
+
+    from uarr.services.identify.cli import add_commands as add_identify_commands
+
+    add_identify_commands(sub)  # record-drive, identify, validate
     return p
 
 
