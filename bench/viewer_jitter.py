@@ -68,8 +68,14 @@ def run(scenario: Path, *, viewers: bool, record: Path | None) -> tuple[dict[str
     def browsers() -> None:  # two pages on the web app for the whole run (playwright stays on this thread)
         from playwright.sync_api import sync_playwright
 
+        # The browsers stand for remote clients (site office, laptops): on this 2-core machine they share the
+        # CPU with the stack, so they run at the lowest priority, as a client on another host would not
+        # compete at all (nice 19 through a wrapper; playwright takes an executable path).
+        wrapper = Path(tempfile.mkdtemp(prefix="uarr-nice-")) / "chromium"
+        wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 "{CHROMIUM}" "$@"\n')
+        wrapper.chmod(0o755)
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            browser = pw.chromium.launch(executable_path=str(wrapper), args=ARGS)
             for _ in range(2):
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
                 for _attempt in range(40):  # the app starts with the stack
