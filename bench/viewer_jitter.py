@@ -69,15 +69,16 @@ def run(scenario: Path, *, viewers: bool, record: Path | None) -> tuple[dict[str
         from playwright.sync_api import sync_playwright
 
         # The browsers stand for remote clients (site office, laptops): on this 2-core machine they share the
-        # CPU with the stack, so they run at the lowest priority, as a client on another host would not
-        # compete at all (nice 19 through a wrapper; playwright takes an executable path).
+        # CPU with the stack, where a client on another host would not compete at all. They run under
+        # SCHED_IDLE (chrt -i: CPU only when nothing else wants it): nice alone is not enough, chromium raises
+        # its GPU and compositor threads' priority (setpriority) and starved the stack at nice 10-19.
         wrapper = Path(tempfile.mkdtemp(prefix="uarr-nice-")) / "chromium"
-        wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 "{CHROMIUM}" "$@"\n')
+        wrapper.write_text(f'#!/bin/sh\nexec chrt -i 0 "{CHROMIUM}" "$@"\n')
         wrapper.chmod(0o755)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=str(wrapper), args=ARGS)
             for _ in range(2):
-                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page = browser.new_page(viewport={"width": 640, "height": 400})
                 for _attempt in range(40):  # the app starts with the stack
                     try:
                         page.goto(f"http://127.0.0.1:{web_port}/", timeout=5000)

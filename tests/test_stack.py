@@ -127,3 +127,35 @@ def test_real_time_mode_runs_at_1x_with_the_nmpc_at_its_period(tmp_path: Path) -
     assert all(s.solve_status in ("ok", "max_iter") for s in status), {s.solve_status for s in status}
     rate = len(cmds) / ((cmds[-1][0] - cmds[0][0]) * 1e-9)
     assert 70 < rate < 110, f"steering commands at {rate:.0f} Hz"
+
+
+def test_real_time_stack_recovers_after_the_simulator_was_stopped(tmp_path: Path) -> None:
+    """A simulator process starved or stopped for 0.6 s (here: SIGSTOP/SIGCONT) realigns its clock: its
+    stamps stay on the monotonic clock, control's state is fresh again, commands resume, the run completes.
+    (Before the fix the stamps stayed 0.6 s in the past and control refused every state from then on.)"""
+    import os
+    import signal
+
+    sc = short_scenario(tmp_path, length_m=8.0)
+    stopped_at_ns = [0]
+
+    def pause_sim(watch: Watch, proc) -> None:  # type: ignore[no-untyped-def]
+        deadline = time.monotonic() + 120
+        while len(watch.of("cmd/steering")) < 200 and time.monotonic() < deadline:  # 2 s of commands
+            time.sleep(0.05)
+        sim = next(p for p, cmd in harness.child_pids(proc.pid).items() if "sim.service" in cmd)
+        stopped_at_ns[0] = time.monotonic_ns()
+        os.kill(sim, signal.SIGSTOP)
+        time.sleep(0.6)
+        os.kill(sim, signal.SIGCONT)
+
+    rc, out, watch = run_stack(["--scenario", str(sc), "--realtime"], during=pause_sim)
+    assert rc == 0, out[-3000:]
+    assert stopped_at_ns[0] > 0
+    with watch._lock:
+        after = [(t, x) for t, x in watch.samples["cmd/steering"] if t > stopped_at_ns[0] + 700_000_000]
+        states = [(t, x) for t, x in watch.samples["state"] if t > stopped_at_ns[0] + 700_000_000]
+    assert len(after) > 100, f"{len(after)} steering commands after the stop"  # > 1 s of commands
+    ages_ms = [(t - x.stamp_ns) * 1e-6 for t, x in states]
+    assert max(ages_ms) < 50.0, f"state stamps {max(ages_ms):.0f} ms behind their arrival after the stop"
+    assert "overrun" in out

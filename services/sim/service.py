@@ -60,6 +60,9 @@ SENSOR_OF = {
 }
 
 EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT = 0, 1, 2, 3
+# Real time: further behind the schedule than this, the simulator realigns (half control's 100 ms staleness
+# limit, so a caught-up burst never hands control a state it must refuse).
+REALIGN_S = 0.05
 
 
 class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -230,9 +233,14 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
             delay = next_wall - loop.time()
             if delay > 0:
                 await asyncio.sleep(delay)
-            elif delay < -0.1:  # more than 10 ticks behind: count it, realign, don't burst
+            elif delay < -REALIGN_S:  # more than a few ticks behind (the process was starved or stopped)
+                # count it and realign, don't burst: the simulated world pauses for the lag, and the stamps
+                # move with it (t0_ns), so they stay on the monotonic clock. Realigning the schedule alone
+                # left every later stamp that far in the past: control saw its state permanently older than
+                # its 100 ms limit and never commanded again.
                 ctx.count("overrun", f"{-delay * 1e3:.0f} ms behind")
                 next_wall = loop.time()
+                t0_ns += round(-delay * 1e9)
             cmd = command(tick, ctx.clock.now_ns())
         try:
             pending = sim.step(cmd)
