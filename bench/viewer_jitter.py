@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -45,17 +46,74 @@ def jitter(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
             "jitter_max_ms": float(j.max() * 1e3)}  # fmt: skip
 
 
-WINDOW_OFFSET_NS = [0]  # set by the run with viewers, used by the run without
+def _descendants(pid: int) -> list[int]:
+    kids: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            kids.setdefault(ppid, []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(kids.get(p, []))
+    return out
 
 
-def run(scenario: Path, *, viewers: bool, record: Path | None) -> tuple[dict[str, Any], str]:
+def _cpu_s(pid: int) -> tuple[str, float] | None:
+    """A process's name (the service module or the program) and its CPU time so far [s]."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    f = stat.rsplit(")", 1)[1].split()
+    cpu = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    words = [a.decode(errors="replace") for a in argv if a]
+    mod = next((w for w in words if w.startswith("uarr.")), "")
+    if mod:
+        name = mod.removeprefix("uarr.").removesuffix(".service")
+    elif any("chromium" in w for w in words):
+        name = "chromium (all processes)"
+    else:
+        name = Path(words[0]).name if words else "?"
+    return name, cpu
+
+
+class CpuMeter:
+    """CPU seconds per process under a root pid (and the browsers), sampled while the run lasts."""
+
+    def __init__(self, root: int) -> None:
+        self.root = root
+        self.last: dict[int, tuple[str, float]] = {}
+
+    def sample(self) -> None:
+        pids = set(_descendants(self.root))
+        pgrep = subprocess.run(["pgrep", "-f", "/usr/lib/chromium/chromium"], capture_output=True, text=True)
+        pids |= {int(p) for p in pgrep.stdout.split()}
+        for pid in pids:
+            got = _cpu_s(pid)
+            if got is not None:
+                self.last[pid] = got
+
+    def by_name(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, cpu in self.last.values():
+            out[name] = round(out.get(name, 0.0) + cpu, 2)
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def run(scenario: Path, *, viewers: bool, record: Path, browsers: int) -> tuple[dict[str, Any], str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    args = ["--scenario", str(scenario), "--realtime"]
+    args = ["--scenario", str(scenario), "--realtime", "--wait-for", "bench"]  # the roller starts on our token
     web_port = free_port()
     if viewers:
         args += ["--web-port", str(web_port), "--rerun-port", str(free_port()), "--rerun-grpc-port", str(free_port())]
-    if record is not None:
-        args += ["--record", str(record)]
+    # both runs record the session (the recorder is part of the stack); the rerun bridge's .rrd is the viewers'
+    args += ["--record", str(record), "--record-parts", "mcap,rrd" if viewers else "mcap"]
     t_start_ns = time.monotonic_ns()
     proc = start_stack(args, endpoint=endpoint, viewers=viewers)
     watch = Watch(endpoint)
@@ -65,68 +123,78 @@ def run(scenario: Path, *, viewers: bool, record: Path | None) -> tuple[dict[str
     pages_ok = [0]
     t_attach_ns = [0]
 
-    def browsers() -> None:  # two pages on the web app for the whole run (playwright stays on this thread)
+    def open_browsers() -> None:  # two pages on the web app for the whole run (playwright stays on this thread)
         from playwright.sync_api import sync_playwright
 
         # The browsers stand for remote clients (site office, laptops): on this 2-core machine they share the
-        # CPU with the stack, where a client on another host would not compete at all. They run under
-        # SCHED_IDLE (chrt -i: CPU only when nothing else wants it): nice alone is not enough, chromium raises
-        # its GPU and compositor threads' priority (setpriority) and starved the stack at nice 10-19.
-        wrapper = Path(tempfile.mkdtemp(prefix="uarr-nice-")) / "chromium"
-        wrapper.write_text(f'#!/bin/sh\nexec chrt -i 0 "{CHROMIUM}" "$@"\n')
-        wrapper.chmod(0o755)
+        # CPU with the stack, where a client on another host would not compete at all. They load the page at
+        # normal priority (under SCHED_IDLE from the start they never got the page loaded while the stack
+        # ran), then every chromium process and thread goes to SCHED_IDLE (CPU only when nothing else wants
+        # it; nice alone is not enough: chromium raises its GPU and compositor threads' priority). Their
+        # websockets stay open, so the viser server keeps serving them.
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=str(wrapper), args=ARGS)
-            for _ in range(2):
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            for _ in range(browsers):
                 page = browser.new_page(viewport={"width": 640, "height": 400})
                 for _attempt in range(40):  # the app starts with the stack
                     try:
-                        page.goto(f"http://127.0.0.1:{web_port}/", timeout=5000)
-                        page.wait_for_selector("text=Connected", timeout=20_000)
+                        page.goto(f"http://127.0.0.1:{web_port}/", timeout=10_000)
+                        page.wait_for_selector("text=Connected", timeout=30_000)
                         pages_ok[0] += 1
                         break
                     except Exception:
                         if done.is_set():
                             break
                         time.sleep(0.5)
+            idle = subprocess.run(["pgrep", "-f", "/usr/lib/chromium/chromium"], capture_output=True, text=True)
+            for pid in idle.stdout.split():
+                subprocess.run(["chrt", "-a", "-i", "-p", "0", pid], capture_output=True)
             t_attach_ns[0] = time.monotonic_ns()
+            watch.declare_alive("bench")  # the browsers are on the page: the roller may start
             attached.set()
             done.wait()
             browser.close()
 
-    th = threading.Thread(target=browsers, daemon=True) if viewers else None
+    th = threading.Thread(target=open_browsers, daemon=True) if viewers else None
     if th is not None:
         th.start()
+    else:
+        watch.declare_alive("bench")
+    cpu = CpuMeter(proc.pid)
+    cpu_t = [0]
     while proc.poll() is None:
         time.sleep(0.05)
+        if time.monotonic_ns() - cpu_t[0] > 1e9:
+            cpu.sample()
+            cpu_t[0] = time.monotonic_ns()
     rc, out = stop_stack(proc)
     done.set()
     if th is not None:
         th.join(timeout=30)
     watch.close()
-    # the window: from when the browsers were attached (without viewers: the same offset from the start)
-    t_from_ns = t_attach_ns[0] if viewers else t_start_ns + WINDOW_OFFSET_NS[0]
-    if viewers:
-        WINDOW_OFFSET_NS[0] = t_attach_ns[0] - t_start_ns
+    # the whole run: the roller starts only once the bench holds alive/bench (uarr up --wait-for), i.e. with
+    # viewers once both browsers are on the page
+    t_from_ns = t_start_ns
     with watch._lock:
         cmd = [msg.stamp_ns for _, msg in watch.samples["cmd/steering"] if isinstance(msg, m.SteeringCommand)]
         st = [msg.stamp_ns for _, msg in watch.samples["control/status"] if isinstance(msg, m.ControlStatus)]
     cmd = [t for t in cmd if t >= t_from_ns]
     st = [t for t in st if t >= t_from_ns]
-    window_s = (t_from_ns - t_start_ns) * 1e-9
-    return {"rc": rc, "browsers": pages_ok[0], "window_from_s": window_s, "cmd": jitter(cmd, 0.01),
-            "status": jitter(st, 0.1)}, out  # fmt: skip
+    attach_s = (t_attach_ns[0] - t_start_ns) * 1e-9 if viewers else 0.0
+    return {"rc": rc, "browsers": pages_ok[0], "attach_s": attach_s, "cmd": jitter(cmd, 0.01),
+            "status": jitter(st, 0.1), "cpu_s": cpu.by_name()}, out  # fmt: skip
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0] if __doc__ else "")
-    ap.add_argument("--length-m", type=float, default=30.0, help="metres of step_dry per run (1 m/s)")
+    ap.add_argument("--length-m", type=float, default=60.0, help="metres of step_dry per run (1 m/s)")
+    ap.add_argument("--browsers", type=int, default=2, help="browser pages on the web app (0: the viewers alone)")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="uarr-viewer-bench-"))
     sc = short_scenario(tmp, a.length_m)
     rec = tmp / "session"
-    with_v, out1 = run(sc, viewers=True, record=rec)
-    base, out0 = run(sc, viewers=False, record=None)
+    with_v, out1 = run(sc, viewers=True, record=rec, browsers=a.browsers)
+    base, out0 = run(sc, viewers=False, record=tmp / "session-base", browsers=0)
     for r, out in ((base, out0), (with_v, out1)):
         if r["rc"] != 0:
             print(out[-3000:], file=sys.stderr)
@@ -142,7 +210,8 @@ def main() -> int:
         print(f"{name}: cmd/steering n={c['n']} period median {c['period_median_ms']:.2f} ms, "
               f"jitter p50 {c['jitter_p50_ms']:.3f} ms p99 {c['jitter_p99_ms']:.3f} ms "
               f"max {c['jitter_max_ms']:.2f} ms; control/status p99 jitter {s['jitter_p99_ms']:.2f} ms "
-              f"(browsers attached: {r['browsers']})")  # fmt: skip
+              f"(browsers attached: {r['browsers']}, after {r['attach_s']:.1f} s)")  # fmt: skip
+        print(f"  CPU s by process: {r['cpu_s']}")
     print(f"p99 jitter ratio with/without: {ratio:.3f} (goal <= 1.10)")
     print(
         f"session.rrd: {size / 1e6:.2f} MB, rerun rrd verify: {'ok' if verify and verify.returncode == 0 else 'FAILED'}"
@@ -151,7 +220,8 @@ def main() -> int:
         "cmd_jitter_p99_ms_without": p0, "cmd_jitter_p99_ms_with": p1, "ratio": ratio, "goal_met": ratio <= 1.10,
         "status_jitter_p99_ms_without": base["status"]["jitter_p99_ms"],
         "status_jitter_p99_ms_with": with_v["status"]["jitter_p99_ms"],
-        "browsers": with_v["browsers"], "rrd_bytes": size, "rrd_verify_ok": bool(verify and verify.returncode == 0),
+        "browsers": with_v["browsers"], "cpu_s_without": base["cpu_s"], "cpu_s_with": with_v["cpu_s"],
+        "rrd_bytes": size, "rrd_verify_ok": bool(verify and verify.returncode == 0),
     }  # fmt: skip
     print(json.dumps(fig))
     return 0

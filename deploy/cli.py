@@ -159,6 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--record",
         help="session folder: every message into DIR/session-NNNN.mcap, DIR/session.rrd (rerun), DIR/can.blf (CAN)",
     )
+    s.add_argument(
+        "--wait-for",
+        default="",
+        help="comma-separated names: the simulated roller starts only once outside clients hold the liveliness "
+        "token alive/NAME as well (a monitoring client that must see the whole run; a benchmark)",
+    )
     s.add_argument("--no-viewers", action="store_true", help="start neither viewer (default: both in the sim profile)")
     s.add_argument("--no-rerun", action="store_true", help="no live rerun viewer")
     s.add_argument("--no-web", action="store_true", help="no viser web app")
@@ -250,6 +256,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         record_parts=tuple(k for k in args.record_parts.split(",") if k),
         viewers=_viewers(args),
         viewer_ports=(args.web_port, args.rerun_port, args.rerun_grpc_port),
+        wait_for=tuple(w for w in args.wait_for.split(",") if w),
     )
     try:
         plan(opt)  # refuse impossible combinations (e.g. --lockstep with the CAN bridge) before starting anything

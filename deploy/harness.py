@@ -16,6 +16,7 @@ from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -45,6 +46,7 @@ class Watch:
         self.keys = Keys(self.vehicle)
         self._lock = threading.Lock()
         self.session: zenoh.Session | None = None
+        self._tokens: list[Any] = []
 
     def open(self, *, timeout_s: float = 20.0) -> None:
         cfg = zenoh_config(BusConfig(mode="client", connect=(self.endpoint,), vehicle=self.vehicle))
@@ -72,6 +74,11 @@ class Watch:
 
         self._sub = self.session.declare_subscriber(self.keys.all, on_sample)
 
+    def declare_alive(self, name: str) -> None:
+        """Hold the liveliness token ``alive/NAME`` (``uarr up --wait-for NAME`` starts the roller then)."""
+        assert self.session is not None, "open() first"
+        self._tokens.append(self.session.liveliness().declare_token(self.keys.alive(name)))
+
     def of(self, key: str) -> list[AnyMessage]:
         with self._lock:
             return [m for _, m in self.samples.get(key, [])]
@@ -97,6 +104,9 @@ class Watch:
 
     def close(self) -> None:
         if self.session is not None:
+            for token in self._tokens:
+                token.undeclare()
+            self._tokens.clear()
             self._sub.undeclare()
             self.session.close()
             self.session = None

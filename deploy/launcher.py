@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ctypes
+import functools
 import logging
 import os
 import signal
@@ -68,6 +69,7 @@ class UpOptions:
     viewers: tuple[str, ...] | None = None  # "rerun", "web"; None: the profile's default (sim: both, else none)
     viewer_ports: tuple[int, int, int] = (8080, 9090, 9876)  # viser HTTP, rerun web viewer HTTP, rerun gRPC
     extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
+    wait_for: tuple[str, ...] = ()  # the roller starts once these outside clients hold alive/<name> too
 
 
 @dataclass
@@ -79,6 +81,13 @@ class Child:
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
     essential: bool = True  # a viewer is not: when it dies the run goes on (logged once)
+    nice: int = 0  # added niceness (the viewers run below the stack: VIEWER_NICE)
+
+
+# The viewers and the stack share the domain controller's cores: the viewers run at a lower CPU priority, so
+# that under contention the scheduler gives the control path the CPU and the viewers' own queues drop samples
+# (viewer/feed.py) instead (bench/viewer_jitter.py measures the control period with and without them).
+VIEWER_NICE = 10
 
 
 def _die_with_parent() -> None:  # runs in the child before exec (Linux): SIGKILL when the launcher dies
@@ -87,6 +96,12 @@ def _die_with_parent() -> None:  # runs in the child before exec (Linux): SIGKIL
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except OSError:
         pass
+
+
+def _prepare_child(nice: int) -> None:  # in the child before exec
+    _die_with_parent()
+    if nice:
+        os.nice(nice)
 
 
 def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str]:
@@ -98,6 +113,7 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
     if name == "sim":
         sets.append(f'scenario="{sc or "step_dry"}"')
         parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder")]
+        parts += [w for w in opt.wait_for if w not in parts]
         sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
         if opt.lockstep:
             sets.append('barrier=["control"]')
@@ -173,10 +189,10 @@ def viewer_children(opt: UpOptions) -> list[Child]:
             argv += ["--rrd", str(Path(opt.record) / "session.rrd")]
         if "rerun" in viewers:
             argv += ["--serve", "--port", str(rerun_port), "--grpc-port", str(grpc_port)]
-        out.append(Child("view-rerun", argv, "never", 0, essential=False))
+        out.append(Child("view-rerun", argv, "never", 0, essential=False, nice=VIEWER_NICE))
     if "web" in viewers:
         argv = [sys.executable, "-m", "uarr.viewer.web.app", *common, "--port", str(web_port)]
-        out.append(Child("view-web", argv, "never", 0, essential=False))
+        out.append(Child("view-web", argv, "never", 0, essential=False, nice=VIEWER_NICE))
     return out
 
 
@@ -195,7 +211,7 @@ async def up(opt: UpOptions) -> int:
     log.info("zenoh endpoint %s (peer; outside clients join in client mode), vehicle %s", opt.endpoint, opt.vehicle)
 
     def start(c: Child) -> None:
-        c.proc = subprocess.Popen(c.argv, preexec_fn=_die_with_parent)
+        c.proc = subprocess.Popen(c.argv, preexec_fn=functools.partial(_prepare_child, c.nice))
         log.info("started %s (pid %d)", c.name, c.proc.pid)
 
     for c in children:

@@ -38,13 +38,18 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True):
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)  # peers accept their peers' direct links on loopback
     vehicle: str = "roller1"
+    # a zenoh JSON5 file the session starts from: TLS certificates, user/password for a site router
+    # (deploy/zenoh/viewer-client.json5); mode, endpoints and multicast scouting are then set on top of it
+    config_file: str = ""
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
-    """A zenoh config: the given mode and endpoints, multicast scouting off (zenoh enables it by default)."""
+    """A zenoh config: the given mode and endpoints, multicast scouting off (zenoh enables it by default),
+    on top of ``cfg.config_file`` if there is one (a missing or malformed file raises ``zenoh.ZError``
+    naming it)."""
     if cfg.mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode {cfg.mode!r}: expected peer, client or router")
-    c = zenoh.Config()
+    c = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
     c.insert_json5("mode", json.dumps(cfg.mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))

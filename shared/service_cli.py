@@ -28,6 +28,11 @@ def service_parser(name: str) -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", default=None, help="zenoh endpoint to listen on (peer mode)")
     p.add_argument("--mode", choices=("peer", "client"), default="peer")
     p.add_argument("--vehicle", default="roller1", help="vehicle id: the key prefix uarr/<vehicle>/")
+    p.add_argument(
+        "--zenoh-config",
+        default="",
+        help="zenoh JSON5 file the session starts from (user/password, TLS: deploy/zenoh/service-client.json5)",
+    )
     return p
 
 
@@ -38,6 +43,7 @@ def parse_service_args(name: str, argv: Sequence[str] | None) -> argparse.Namesp
         connect=tuple(args.connect or (DEFAULT_ENDPOINT,)),
         listen=tuple(args.listen or ("tcp/127.0.0.1:0",)),
         vehicle=args.vehicle,
+        config_file=args.zenoh_config,
     )
     return args
 

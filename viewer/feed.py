@@ -1,7 +1,10 @@
-"""The viewers' side of zenoh: a client-mode subscription on ``uarr/<vehicle>/**`` that never blocks.
+"""The viewers' side of zenoh: a client-mode subscription on the keys the viewers draw, that never blocks.
 
-The zenoh callback only stamps the sample, drops it if its key was forwarded less than the key's minimum
-period ago (downsampling: viewers need 10-20 Hz, not the control loop's 100 Hz), and appends it to a
+Downsampling (viewers need 10-20 Hz, not the control loop's 100 Hz) happens twice: in zenoh itself, as an
+ingress downsampling rule per key on the viewer's session (:data:`VIEWER_PERIODS_S`), so the samples a
+viewer does not need never wake its Python (GIL) at all; and in the callback, which drops a sample whose key
+was forwarded less than the key's minimum period ago. Raw sensors, the lockstep clock and CAN frames are
+not subscribed. The callback only stamps the sample and appends it to a
 bounded deque; when the deque is full the *oldest* sample goes (counted in :attr:`Feed.dropped`). A worker
 thread decodes and hands each message to the viewer's ``handler(key, msg)``. So a slow viewer (rendering,
 a slow browser, a disk) loses samples of its own and never holds up zenoh's threads, the link to the
@@ -10,6 +13,7 @@ vehicle, or control. Viewers only subscribe: this module declares no publisher a
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -39,7 +43,26 @@ VIEWER_PERIODS_S: Mapping[str, float] = {
     "mission/state": 0.0,
     "health/*": 0.0,
 }
-SKIPPED_PREFIXES = ("clock", "sensors/", "sensing/", "can/")  # lockstep and raw traffic: not for viewers
+# what the viewers draw (relative keys): nothing else reaches them (raw sensors, clock, CAN frames are not
+# subscribed: lockstep and raw traffic, not for viewers)
+VIEWER_KEYS: tuple[str, ...] = (
+    "state", "sim/truth", "mu", "control/torque", "control/plan", "control/status", "cmd/steering",
+    "cmd/speed", "mission/state", "health/*", "canbridge/feedback/*",
+)  # fmt: skip
+
+
+def downsampling_config(vehicle_keys: Keys, periods_s: Mapping[str, float]) -> list[dict[str, object]]:
+    """zenoh's ingress downsampling rules for a viewer session: one per concrete key with a period > 0 (a
+    wildcard rule would share one rate among the keys it matches)."""
+    rules = [
+        {"key_expr": vehicle_keys.key(rel), "freq": 1.0 / period}
+        for rel, period in periods_s.items()
+        if period > 0.0 and "*" not in rel
+    ]
+    if not rules:
+        return []
+    return [{"id": "viewer", "flows": ["ingress"], "messages": ["put"], "rules": rules}]
+
 
 Handler = Callable[[str, AnyMessage], None]
 
@@ -55,6 +78,7 @@ class Feed:
     endpoint: str
     handler: Handler
     vehicle: str = "roller1"
+    zenoh_config_file: str = ""  # TLS / credentials for a site router (BusConfig.config_file)
     queue_size: int = 2048
     default_period_s: float = 0.1
     periods_s: Mapping[str, float] = field(default_factory=lambda: dict(VIEWER_PERIODS_S))
@@ -63,6 +87,7 @@ class Feed:
     undecodable: int = 0
     handled: int = 0
     handler_errors: int = 0
+    received: int = 0  # samples that reached the callback (after zenoh's own downsampling)
 
     def __post_init__(self) -> None:
         self.keys = Keys(self.vehicle)
@@ -71,14 +96,13 @@ class Feed:
         self._last_s: dict[str, float] = {}
         self._stop = threading.Event()
         self._session: zenoh.Session | None = None
-        self._sub: zenoh.Subscriber[None] | None = None
+        self._subs: list[zenoh.Subscriber[None]] = []
         self._worker: threading.Thread | None = None
 
     # -- zenoh thread: O(1), never blocks on the viewer
     def _on_sample(self, sample: zenoh.Sample) -> None:
         rel = self.keys.relative(str(sample.key_expr))
-        if rel.startswith(SKIPPED_PREFIXES):
-            return
+        self.received += 1
         now_s = time.monotonic()
         period_s = self.periods_s.get(_pattern(rel), self.default_period_s)
         if period_s > 0.0:
@@ -117,7 +141,12 @@ class Feed:
                     log.exception("viewer handler failed on %s (further failures are counted)", rel)
 
     def start(self, *, timeout_s: float = 20.0) -> None:
-        cfg = zenoh_config(BusConfig(mode="client", connect=(self.endpoint,), vehicle=self.vehicle))
+        cfg = zenoh_config(
+            BusConfig(mode="client", connect=(self.endpoint,), vehicle=self.vehicle, config_file=self.zenoh_config_file)
+        )
+        rules = downsampling_config(self.keys, self.periods_s)
+        if rules:
+            cfg.insert_json5("downsampling", json.dumps(rules))
         deadline = time.monotonic() + timeout_s
         while True:
             try:
@@ -129,12 +158,12 @@ class Feed:
                 time.sleep(0.2)
         self._worker = threading.Thread(target=self._run, name="viewer-feed", daemon=True)
         self._worker.start()
-        self._sub = self._session.declare_subscriber(self.keys.all, self._on_sample)
+        self._subs = [self._session.declare_subscriber(self.keys.key(rel), self._on_sample) for rel in VIEWER_KEYS]
 
     def stop(self) -> None:
-        if self._sub is not None:
-            self._sub.undeclare()  # type: ignore[no-untyped-call]
-            self._sub = None
+        for sub in self._subs:
+            sub.undeclare()  # type: ignore[no-untyped-call]
+        self._subs = []
         self._stop.set()
         with self._cv:
             self._cv.notify()

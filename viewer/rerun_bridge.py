@@ -184,6 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uarr view rerun", description=__doc__.split("\n")[0] if __doc__ else "")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
     p.add_argument("--vehicle", default="roller1")
+    p.add_argument(
+        "--zenoh-config",
+        default="",
+        help="zenoh JSON5 file with the TLS certificates and user/password for a site router "
+        "(deploy/zenoh/viewer-client.json5); --endpoint is then e.g. tls/router.site:7448",
+    )
     p.add_argument("--rrd", help="write the recording to this .rrd file")
     p.add_argument("--serve", action="store_true", help="host a rerun web viewer on 127.0.0.1 (--port)")
     p.add_argument("--connect", help="stream to a running rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy)")
@@ -225,12 +231,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     rec.set_sinks(*sinks, default_blueprint=blueprint())
     rec.send_blueprint(blueprint())
     bridge = RerunBridge(rec, dims=BodyDims.from_body(default_params().body), reference_xy_m=reference_of(a.scenario))
-    feed = Feed(a.endpoint, bridge.handle, vehicle=a.vehicle)
+    feed = Feed(a.endpoint, bridge.handle, vehicle=a.vehicle, zenoh_config_file=a.zenoh_config)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     feed.start()
-    log.info("subscribed to %s on %s (client mode)", feed.keys.all, a.endpoint)
+    log.info("subscribed to the viewers' keys of %s on %s (client mode)", feed.keys.all, a.endpoint)
     stop.wait(a.duration_s if a.duration_s > 0 else None)
     feed.stop()
     rec.flush(timeout_sec=10.0)

@@ -133,4 +133,5 @@ def test_feed_downsamples_per_key(period_s: float) -> None:
         session.close()
     n = got.count("state")
     assert 0.5 * elapsed_s / period_s <= n <= 1.5 * elapsed_s / period_s + 1
-    assert feed.skipped >= len(states) - n - 1
+    # zenoh's ingress rule drops the rest before the Python callback: it ran for about n samples, not 100 Hz
+    assert feed.received <= 1.5 * elapsed_s / period_s + 2 < len(states) / 2, (feed.received, len(states))

@@ -270,6 +270,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uarr view web", description="the site, the roller and compaction in a browser")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
     p.add_argument("--vehicle", default="roller1")
+    p.add_argument(
+        "--zenoh-config",
+        default="",
+        help="zenoh JSON5 file with the TLS certificates and user/password for a site router "
+        "(deploy/zenoh/viewer-client.json5); --endpoint is then e.g. tls/router.site:7448",
+    )
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--scenario", help="draw this scenario's reference path and size the site grid around it")
@@ -297,13 +303,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     site = Site(dims=BodyDims.from_body(default_params().body), grid=grid)
     app = WebApp(site, host=a.host, port=a.port, target_passes=a.target_passes, reference_xy_m=ref,
                  render_hz=a.render_hz)  # fmt: skip
-    feed = Feed(a.endpoint, site.handle, vehicle=a.vehicle)
+    feed = Feed(a.endpoint, site.handle, vehicle=a.vehicle, zenoh_config_file=a.zenoh_config)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     app.start()
     feed.start()
-    log.info("viser on http://%s:%d, subscribed to %s on %s (client mode)", a.host, a.port, feed.keys.all, a.endpoint)
+    log.info(
+        "viser on http://%s:%d, subscribed to the viewers' keys of %s on %s (client mode)",
+        a.host,
+        a.port,
+        feed.keys.all,
+        a.endpoint,
+    )
     stop.wait(a.duration_s if a.duration_s > 0 else None)
     feed.stop()
     app.stop()
