@@ -187,41 +187,52 @@ def run(scenario: Path, *, viewers: bool, record: Path, browsers: int) -> tuple[
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0] if __doc__ else "")
-    ap.add_argument("--length-m", type=float, default=60.0, help="metres of step_dry per run (1 m/s)")
+    ap.add_argument("--length-m", type=float, default=40.0, help="metres of step_dry per run (1 m/s)")
     ap.add_argument("--browsers", type=int, default=2, help="browser pages on the web app (0: the viewers alone)")
+    ap.add_argument("--pairs", type=int, default=3, help="runs without / with viewers, alternating")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="uarr-viewer-bench-"))
     sc = short_scenario(tmp, a.length_m)
-    rec = tmp / "session"
-    with_v, out1 = run(sc, viewers=True, record=rec, browsers=a.browsers)
-    base, out0 = run(sc, viewers=False, record=tmp / "session-base", browsers=0)
-    for r, out in ((base, out0), (with_v, out1)):
-        if r["rc"] != 0:
-            print(out[-3000:], file=sys.stderr)
-            return 1
-    rrd = rec / "session.rrd"
-    size = rrd.stat().st_size if rrd.exists() else 0
+    runs: dict[str, list[dict[str, Any]]] = {"without": [], "with": []}
+    rrds: list[Path] = []
+    for i in range(a.pairs):
+        order = ("without", "with") if i % 2 == 0 else ("with", "without")  # alternate: drifts in load cancel
+        for cond in order:
+            rec = tmp / f"session-{cond}-{i}"
+            r, out = run(sc, viewers=cond == "with", record=rec, browsers=a.browsers if cond == "with" else 0)
+            if r["rc"] != 0:
+                print(out[-3000:], file=sys.stderr)
+                return 1
+            runs[cond].append(r)
+            if cond == "with":
+                rrds.append(rec / "session.rrd")
+            c, st = r["cmd"], r["status"]
+            print(f"pair {i} {cond} viewers: cmd/steering n={c['n']} period median {c['period_median_ms']:.2f} ms, "
+                  f"jitter p50 {c['jitter_p50_ms']:.3f} ms p99 {c['jitter_p99_ms']:.3f} ms "
+                  f"max {c['jitter_max_ms']:.2f} ms; control/status p99 jitter {st['jitter_p99_ms']:.2f} ms "
+                  f"(browsers attached: {r['browsers']}, after {r['attach_s']:.1f} s)", flush=True)  # fmt: skip
+            print(f"  CPU s by process: {r['cpu_s']}", flush=True)
     rerun = str(Path(sys.executable).with_name("rerun"))
-    verify = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True) if size else None
-    p0, p1 = base["cmd"]["jitter_p99_ms"], with_v["cmd"]["jitter_p99_ms"]
-    ratio = p1 / p0 if p0 > 0 else float("inf")
-    for name, r in (("without viewers", base), ("with both viewers + 2 browsers", with_v)):
-        c, s = r["cmd"], r["status"]
-        print(f"{name}: cmd/steering n={c['n']} period median {c['period_median_ms']:.2f} ms, "
-              f"jitter p50 {c['jitter_p50_ms']:.3f} ms p99 {c['jitter_p99_ms']:.3f} ms "
-              f"max {c['jitter_max_ms']:.2f} ms; control/status p99 jitter {s['jitter_p99_ms']:.2f} ms "
-              f"(browsers attached: {r['browsers']}, after {r['attach_s']:.1f} s)")  # fmt: skip
-        print(f"  CPU s by process: {r['cpu_s']}")
-    print(f"p99 jitter ratio with/without: {ratio:.3f} (goal <= 1.10)")
-    print(
-        f"session.rrd: {size / 1e6:.2f} MB, rerun rrd verify: {'ok' if verify and verify.returncode == 0 else 'FAILED'}"
-    )
+    verified = [
+        p.exists() and subprocess.run([rerun, "rrd", "verify", str(p)], capture_output=True).returncode == 0
+        for p in rrds
+    ]
+    p99 = {k: [r["cmd"]["jitter_p99_ms"] for r in v] for k, v in runs.items()}
+    st99 = {k: [r["status"]["jitter_p99_ms"] for r in v] for k, v in runs.items()}
+    med = {k: float(np.median(v)) for k, v in p99.items()}
+    ratio = med["with"] / med["without"] if med["without"] > 0 else float("inf")
+    # the machine's own noise: the spread of the same configuration between runs
+    noise = max(p99["without"]) / min(p99["without"]) if min(p99["without"]) > 0 else float("inf")
+    print(f"cmd/steering p99 jitter [ms]: without {p99['without']}, with {p99['with']}")
+    print(f"median p99 without {med['without']:.2f} ms, with {med['with']:.2f} ms: ratio {ratio:.2f} (goal <= 1.10); "
+          f"max/min p99 between the runs without viewers (the machine's noise): {noise:.2f}")  # fmt: skip
+    print(f"session.rrd: {len(rrds)} recorded, rerun rrd verify ok: {sum(verified)}/{len(verified)}")
     fig = {
-        "cmd_jitter_p99_ms_without": p0, "cmd_jitter_p99_ms_with": p1, "ratio": ratio, "goal_met": ratio <= 1.10,
-        "status_jitter_p99_ms_without": base["status"]["jitter_p99_ms"],
-        "status_jitter_p99_ms_with": with_v["status"]["jitter_p99_ms"],
-        "browsers": with_v["browsers"], "cpu_s_without": base["cpu_s"], "cpu_s_with": with_v["cpu_s"],
-        "rrd_bytes": size, "rrd_verify_ok": bool(verify and verify.returncode == 0),
+        "cmd_jitter_p99_ms_without": med["without"], "cmd_jitter_p99_ms_with": med["with"], "ratio": ratio,
+        "goal_met": ratio <= 1.10, "noise_ratio_without": noise, "p99_ms_runs_without": p99["without"],
+        "p99_ms_runs_with": p99["with"], "status_p99_ms_runs_without": st99["without"],
+        "status_p99_ms_runs_with": st99["with"], "browsers": [r["browsers"] for r in runs["with"]],
+        "rrd_verify_ok": all(verified) and bool(verified),
     }  # fmt: skip
     print(json.dumps(fig))
     return 0

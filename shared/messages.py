@@ -301,6 +301,15 @@ class MissionReply(Message, frozen=True, tag="MissionReply/1"):
     message: Text = ""
 
 
+class MissionPath(Message, frozen=True, tag="MissionPath/1"):
+    """The path the vehicle follows (loaded by a mission call, or the scenario's), for the viewers: its
+    vertices every ~0.25 m (the control service follows the dense path it was given). No path: no points."""
+
+    name: Text = ""
+    length_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0e6)] = 0.0
+    points: Annotated[tuple[PathPoint, ...], msgspec.Meta(max_length=100_000)] = ()
+
+
 class MissionState(Message, frozen=True, tag="MissionState/1"):
     """The mission's state (on every change and at 1 Hz)."""
 
@@ -360,6 +369,7 @@ ALL_TYPES: tuple[type[Message], ...] = (
     MissionRequest,
     MissionReply,
     MissionState,
+    MissionPath,
     CanFrame,
     MotorFeedback,
 )
@@ -384,6 +394,7 @@ AnyMessage = (
     | MissionRequest
     | MissionReply
     | MissionState
+    | MissionPath
     | CanFrame
     | MotorFeedback
 )

@@ -62,6 +62,11 @@ def example(t: type[m.Message]) -> m.Message:
         m.MissionRequest: {"path": (m.PathPoint(x_m=0.0, y_m=0.0), m.PathPoint(x_m=1.0, y_m=0.0, direction=-1))},
         m.MissionReply: {"ok": True, "action": "arm", "mode": "armed"},
         m.MissionState: {"mode": "idle"},
+        m.MissionPath: {
+            "name": "lane 1",
+            "length_m": 1.0,
+            "points": (m.PathPoint(x_m=0.0, y_m=0.0), m.PathPoint(x_m=1.0, y_m=0.0)),
+        },
         m.CanFrame: {"arbitration_id": 0x101, "data": b"\x01\x02"},
         m.MotorFeedback: {"motor": "steering", "enabled": True, "current_a": 2.5, "steer_wheel_rad": 1.0},
     }

@@ -79,6 +79,14 @@ TOPICS: tuple[Topic, ...] = (
     Topic("cmd/speed", m.SpeedCommand, "100 Hz", "control", "sim / canbridge", "real-time priority, express"),
     Topic("mission/state", m.MissionState, "1 Hz + on change", "control", "viewers, launcher"),
     Topic(
+        "mission/path",
+        m.MissionPath,
+        "1 Hz + on load",
+        "control",
+        "viewers, recorder",
+        "the path being followed (mission load_path or the scenario's), vertices every 0.25 m",
+    ),
+    Topic(
         "mission/<action>",
         m.MissionRequest,
         "on call",
@@ -200,6 +208,10 @@ class Keys:
     @property
     def mission_state(self) -> str:
         return self.key("mission/state")
+
+    @property
+    def mission_path(self) -> str:
+        return self.key("mission/path")
 
     def mission(self, action: str) -> str:
         if action not in MISSION_ACTIONS:

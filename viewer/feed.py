@@ -41,13 +41,14 @@ VIEWER_PERIODS_S: Mapping[str, float] = {
     "control/plan": 0.0,  # 10 Hz already
     "control/status": 0.0,
     "mission/state": 0.0,
+    "mission/path": 0.0,
     "health/*": 0.0,
 }
 # what the viewers draw (relative keys): nothing else reaches them (raw sensors, clock, CAN frames are not
 # subscribed: lockstep and raw traffic, not for viewers)
 VIEWER_KEYS: tuple[str, ...] = (
     "state", "sim/truth", "mu", "control/torque", "control/plan", "control/status", "cmd/steering",
-    "cmd/speed", "mission/state", "health/*", "canbridge/feedback/*",
+    "cmd/speed", "mission/state", "mission/path", "health/*", "canbridge/feedback/*",
 )  # fmt: skip
 
 

@@ -6,7 +6,8 @@ each message to :class:`RerunBridge`, which logs it on the ``stamp`` timeline fr
 
 - ``/world/drum``, ``/world/rear``: the two bodies as boxes at their poses, hinged at ``/world/joint``;
   ``/world/footprint``: the drum's contact line; ``/world/trail``: the drum path (last ``trail_points``);
-  ``/world/reference``: the reference path (from ``--scenario``); ``/world/plan``: the NMPC's prediction;
+  ``/world/reference``: the reference path (``mission/path``, or ``--scenario`` before one arrives);
+  ``/world/plan``: the NMPC's prediction;
 - ``/plots/...``: lateral error, δ measured and planned, steering-wheel command and measurement,
   M_j* vs M_j, μ per contact (estimate and the simulator's truth), speed measured and commanded.
 
@@ -37,8 +38,10 @@ from uarr.shared.messages import (
     AnyMessage,
     ControlStatus,
     Health,
+    MissionPath,
     MissionState,
     MuEstimate,
+    PathPoint,
     Plan,
     SpeedCommand,
     State,
@@ -80,6 +83,7 @@ class RerunBridge:
         self.trail_period_s = trail_period_s
         self._trail_logged_s = -1e9
         self.logged = 0
+        self._reference_points: tuple[PathPoint, ...] = ()  # the last mission/path drawn
         if reference_xy_m is not None:
             self.log_reference(reference_xy_m)
 
@@ -122,6 +126,10 @@ class RerunBridge:
                 self._scalar("/plots/steer_wheel_rad/command", msg.steer_wheel_rad)
             case SpeedCommand():
                 self._scalar("/plots/speed_mps/command", msg.speed_mps)
+            case MissionPath():
+                if len(msg.points) > 1 and msg.points != self._reference_points:
+                    self._reference_points = msg.points
+                    self.log_reference(np.array([[q.x_m, q.y_m] for q in msg.points]))
             case MissionState():
                 self.rec.log(
                     "/status/mission", rr.TextLog(f"mode {msg.mode} path {msg.path_name!r} {msg.latched_stop}")

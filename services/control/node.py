@@ -305,6 +305,25 @@ class ControlNode:
             )
         return msgs
 
+    def mission_path(self, now_ns: int, *, step_m: float = 0.25) -> m.MissionPath:
+        """The followed path for the viewers: a vertex every ``step_m`` of arc length, the cusps and the
+        end kept (no path: no points)."""
+        p = self.path
+        if p is None:
+            return m.MissionPath(stamp_ns=now_ns, source=self.source, seq=self._next("path"))
+        bins = np.floor(p.s_m / step_m)
+        keep = np.flatnonzero(np.diff(bins, prepend=-1.0) > 0)  # first point in every step_m bin
+        cusps = np.flatnonzero(np.diff(p.direction)) + 1
+        idx = np.unique(np.concatenate([keep, cusps, [len(p.s_m) - 1]]))
+        pts = tuple(
+            m.PathPoint(x_m=float(p.x_m[i]), y_m=float(p.y_m[i]), direction=1 if p.direction[i] >= 0 else -1)
+            for i in idx
+        )
+        return m.MissionPath(
+            stamp_ns=now_ns, source=self.source, seq=self._next("path"), name=self.path_name,
+            length_m=float(p.length_m), points=pts,
+        )  # fmt: skip
+
     def mission_state(self, now_ns: int) -> m.MissionState:
         return m.MissionState(
             stamp_ns=now_ns, source=self.source, seq=self._next("mission"), mode=self.mode,  # type: ignore[arg-type]

@@ -64,6 +64,7 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         m.Plan: bus.publisher(keys.plan, m.Plan),
         m.ControlStatus: bus.publisher(keys.control_status, m.ControlStatus),
         m.MissionState: bus.publisher(keys.mission_state, m.MissionState),
+        m.MissionPath: bus.publisher(keys.mission_path, m.MissionPath),
     }
 
     def publish(msgs: Sequence[m.Message]) -> None:
@@ -72,10 +73,15 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
 
     last_mode = [""]
 
+    last_path: list[object] = [object()]
+
     def publish_mission_state(now_ns: int, *, force: bool = False) -> None:
         if force or node.mode != last_mode[0]:
             last_mode[0] = node.mode
             publish([node.mission_state(now_ns)])
+        if force or node.path is not last_path[0]:  # the path at 1 Hz (late joiners) and when a new one is loaded
+            last_path[0] = node.path
+            publish([node.mission_path(now_ns)])
 
     last_run = [0.0]
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from uarr.services.control.node import ControlNode, NodeConfig
@@ -104,3 +106,24 @@ def test_hold_steering_outside_running(scenario) -> None:  # type: ignore[no-unt
     out = commands(node.tick(2 * MS))
     steer = [c.steer_wheel_rad for c in out if isinstance(c, m.SteeringCommand)]
     assert steer == [3.0], "idle: the steering is held where it is, not re-centred"
+
+
+def test_mission_path_for_the_viewers_follows_the_loaded_path(scenario) -> None:  # type: ignore[no-untyped-def]
+    """mission/path: empty without a path; after load_path, vertices every <= 0.25 m along it, the reverse
+    lane's cusp and the end kept, and it round-trips through the codec."""
+    from uarr.shared.codec import Decoder, encode
+
+    node = ControlNode(scenario, default_params(), config=NodeConfig(controller="pid"))
+    assert node.mission_path(0).points == ()
+    pts = (m.PathPoint(x_m=0.0, y_m=0.0), m.PathPoint(x_m=10.0, y_m=0.0, direction=-1), m.PathPoint(x_m=3.0, y_m=0.0))
+    assert node.mission("load_path", m.MissionRequest(stamp_ns=0, source="op", path=pts, path_name="shuttle"),
+                        now_ns=0).ok  # fmt: skip
+    msg = node.mission_path(7)
+    assert msg.name == "shuttle" and msg.length_m == pytest.approx(17.0, abs=0.1)
+    xy = [(q.x_m, q.y_m) for q in msg.points]
+    assert xy[0] == (0.0, 0.0) and xy[-1] == pytest.approx((3.0, 0.0), abs=1e-6)
+    assert any(abs(x - 10.0) < 1e-6 for x, _ in xy), "the cusp at x = 10 m is kept"
+    gaps = [abs(b[0] - a[0]) for a, b in itertools.pairwise(xy)]
+    assert max(gaps) <= 0.25 + 1e-6 and len(xy) < 17.0 / 0.05, "decimated, no gap above 0.25 m"
+    assert {q.direction for q in msg.points} == {1, -1}
+    assert Decoder(m.MissionPath).decode(encode(msg)) == msg

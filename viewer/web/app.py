@@ -28,7 +28,16 @@ import numpy as np
 import viser
 
 from uarr.shared.bus import DEFAULT_ENDPOINT
-from uarr.shared.messages import AnyMessage, ControlStatus, Health, MissionState, MuEstimate, Plan, State
+from uarr.shared.messages import (
+    AnyMessage,
+    ControlStatus,
+    Health,
+    MissionPath,
+    MissionState,
+    MuEstimate,
+    Plan,
+    State,
+)
 from uarr.shared.model.params import default_params
 from uarr.viewer.feed import Feed
 from uarr.viewer.geometry import BodyDims, Poses, poses, yaw_quat_wxyz
@@ -54,6 +63,8 @@ class SiteState:
     status: ControlStatus | None = None
     mission: MissionState | None = None
     mu: MuEstimate | None = None
+    reference: np.ndarray | None = None  # the followed path's vertices (mission/path), (N, 2) [m]
+    reference_version: int = 0
     health: dict[str, tuple[Health, float]] = field(default_factory=dict)
     trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4000))
     mu_points: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=4000))
@@ -93,6 +104,15 @@ class Site:
                     s.status = msg
                 case MissionState():
                     s.mission = msg
+                case MissionPath():
+                    ref = np.array([[q.x_m, q.y_m] for q in msg.points]) if len(msg.points) > 1 else None
+                    same = (ref is None and s.reference is None) or (
+                        ref is not None and s.reference is not None and np.array_equal(ref, s.reference)
+                    )
+                    if same:
+                        return
+                    s.reference = ref
+                    s.reference_version += 1
                 case MuEstimate():
                     s.mu = msg
                 case Health():
@@ -142,8 +162,9 @@ class WebApp:
             "/roller/rear", color=REAR_RGB, dimensions=(d.rear_length_m, d.rear_width_m, d.rear_height_m)
         )
         self.drum.visible = self.rear.visible = False
+        self._ref_seen = 0
         if reference_xy_m is not None and len(reference_xy_m) > 1:
-            sc.add_line_segments("/paths/reference", _segments(reference_xy_m, 0.03), colors=REF_RGB, thickness=0.06)
+            self._draw_reference(reference_xy_m)
         self._cov_img: viser.ImageHandle | None = None
         self._trail: viser.LineSegmentsHandle | None = None
         self._plan: viser.LineSegmentsHandle | None = None
@@ -159,6 +180,13 @@ class WebApp:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._render_loop, name="viser-render", daemon=True)
         self._seen = (-1, -1)
+
+    def _draw_reference(self, xy_m: np.ndarray | None) -> None:
+        sc = self.server.scene
+        if xy_m is None:
+            sc.remove_by_name("/paths/reference")
+        else:
+            sc.add_line_segments("/paths/reference", _segments(xy_m, 0.03), colors=REF_RGB, thickness=0.06)
 
     def start(self) -> None:
         self._thread.start()
@@ -190,7 +218,11 @@ class WebApp:
             mu_pts = np.array(s.mu_points) if s.mu_points else None
             passes = s.coverage.passes.copy() if cov_changed else None
             health = dict(s.health)
+            ref_changed = s.reference_version != self._ref_seen
+            self._ref_seen, reference = s.reference_version, s.reference
         sc = self.server.scene
+        if ref_changed:  # a path loaded by a mission call (or the scenario's, as control publishes it)
+            self._draw_reference(reference)
         d = site.dims
         if pose is not None:
             self.drum.position = (*pose.drum_xy_m, d.drum_radius_m)
