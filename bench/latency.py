@@ -97,6 +97,17 @@ def main() -> int:
     rtf = sim_s / wall
     n_ticks = len(tr)
 
+    # the ceiling: the same scenario and controller in one process (the experiment runner: no messages, no
+    # barrier), timed on the same machine in the same run
+    from uarr.services.experiment.runner import run_closed_loop
+    from uarr.shared.scenarios import load_scenario
+
+    run_closed_loop(load_scenario(sc), "hcc")  # warm-up: the NMPC's build/load, as the services had theirs
+    t0 = time.perf_counter()
+    log = run_closed_loop(load_scenario(sc), "hcc")
+    inproc_wall = time.perf_counter() - t0
+    inproc_rtf = float(log.t_s[-1] - log.t_s[0]) / inproc_wall
+
     fig = {
         "pipeline_median_ms": pct(la, 50),
         "pipeline_p99_ms": pct(la, 99),
@@ -113,6 +124,8 @@ def main() -> int:
         "lockstep_sim_s": sim_s,
         "lockstep_wall_s": wall,
         "lockstep_cpu_ms_per_tick": cpu_s / n_ticks * 1e3,  # all processes, start-up included
+        "inprocess_rtf": inproc_rtf,  # after a warm-up run
+        "lockstep_vs_inprocess": rtf / inproc_rtf,
         "cores": os.cpu_count(),
         "load_avg_1min": os.getloadavg()[0],
     }
@@ -129,6 +142,8 @@ def main() -> int:
     print(f"lockstep: {sim_s:.1f} s simulated in {wall:.1f} s wall: {rtf:.2f}x real time (goal >= 20x)")
     print(f"  CPU of all processes {f['lockstep_cpu_ms_per_tick']:.2f} ms per 10 ms tick (start-up included);"
           f" {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")  # fmt: skip
+    print(f"  in one process (experiment runner, same scenario and controller): {inproc_rtf:.2f}x real time;"
+          f" lockstep across processes reaches {rtf / inproc_rtf:.2f} of it")  # fmt: skip
     print(json.dumps(fig))
     return 0
 
