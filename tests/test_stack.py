@@ -156,6 +156,8 @@ def test_real_time_stack_recovers_after_the_simulator_was_stopped(tmp_path: Path
         after = [(t, x) for t, x in watch.samples["cmd/steering"] if t > stopped_at_ns[0] + 700_000_000]
         states = [(t, x) for t, x in watch.samples["state"] if t > stopped_at_ns[0] + 700_000_000]
     assert len(after) > 100, f"{len(after)} steering commands after the stop"  # > 1 s of commands
-    ages_ms = [(t - x.stamp_ns) * 1e-6 for t, x in states]
-    assert max(ages_ms) < 50.0, f"state stamps {max(ages_ms):.0f} ms behind their arrival after the stop"
+    ages_ms = np.array([(t - x.stamp_ns) * 1e-6 for t, x in states])
+    # not left behind: without the realignment every later stamp lagged by the whole stop (>= 600 ms); the
+    # median, since one late delivery on a loaded machine is not what this checks
+    assert np.median(ages_ms) < 50.0, f"state stamps {np.median(ages_ms):.0f} ms behind their arrival (median)"
     assert "overrun" in out
