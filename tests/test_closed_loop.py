@@ -12,8 +12,10 @@ the lowest lateral RMSE on the dry runs (step_dry, line_dry), on S1 and S2, with
 asserted. On the wet runs (step_wet, line_wet, mu_step) HCC without an adhesion estimate is NOT
 consistently ahead: with 6 seeds it ties the tuned LQR within the seed scatter (S1 step_wet 7.88 vs 7.96
 cm, S2 mu_step 16.98 vs 17.38, S2 line_wet 14.31 vs 14.21) and one S1 line_wet seed ends at 36.6 cm.
-Issue 3 asks for "lowest in every scenario"; that claim is reported, not asserted, until the adhesion
-estimate (hcc_mu, issue 4) is fed back. Settling on step_dry is decided by late disturbance excursions
+Issue 3 asks for "lowest in every scenario": with the adhesion estimate fed back (hcc_mu, the paper's full
+system: the NMPC fed by the ST-UKF) HCC does have the lowest mean RMSE on every wet run, S1 and S2 -
+asserted (test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs); without it, reported. Settling on
+step_dry is decided by late disturbance excursions
 (the tuned LQR settles 0.3-1 m earlier); the asserted transient figure is where the error first enters
 the 5 cm band, the paper's "reaching the target at x = 11.8 m".
 """
@@ -35,7 +37,8 @@ from uarr.shared.scenarios import load_scenario
 pytestmark = pytest.mark.closed_loop
 CONTROLLERS = ("hcc", "lqr", "pid")
 SEEDS = 3
-DRY = ("step_dry", "line_dry")  # where the ranking is asserted (see the module docstring)
+DRY = ("step_dry", "line_dry")  # where the ranking of HCC without an estimate is asserted (module docstring)
+WET = ("step_wet", "line_wet", "mu_step")  # where HCC with the adhesion estimate (hcc_mu) is ranked
 P = default_params()
 Runs = dict[tuple[str, str], list[RunLog]]
 
@@ -47,6 +50,7 @@ def _step(name: str) -> float:
 @pytest.fixture(scope="module", params=["S1", "S2"])
 def matrix(request: pytest.FixtureRequest) -> tuple[str, Runs]:
     logs = run_matrix(PAPER_SCENARIOS, CONTROLLERS, actuator=request.param, seeds=SEEDS, workers=2)
+    logs += run_matrix(WET, ("hcc_mu",), actuator=request.param, seeds=SEEDS, workers=2)
     runs: Runs = {}
     for log in logs:
         runs.setdefault((log.scenario, log.controller), []).append(log)
@@ -82,6 +86,20 @@ def test_hcc_has_the_lowest_lateral_rmse_on_the_dry_runs(matrix: tuple[str, Runs
         assert m["hcc"] < min(m["lqr"], m["pid"]), f"{actuator} {sc}: {m}"
 
 
+def test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs(matrix: tuple[str, Runs]) -> None:
+    actuator, runs = matrix
+    table, means = [], {}
+    for sc in WET:
+        per_seed = {c: [_metrics(log).lateral_rmse_cm for log in runs[(sc, c)]] for c in ("hcc_mu", *CONTROLLERS)}
+        means[sc] = {c: float(np.mean(v)) for c, v in per_seed.items()}
+        table.append(f"{sc}: " + ", ".join(f"{c} {means[sc][c]:.2f} {[round(v, 2) for v in per_seed[c]]}"
+                                           for c in per_seed))  # fmt: skip
+    print(f"\n{actuator} wet runs, lateral RMSE [cm], mean over {SEEDS} seeds [per seed]:\n  " + "\n  ".join(table))
+    for sc in WET:
+        m = means[sc]
+        assert m["hcc_mu"] < min(m["lqr"], m["pid"]), f"{actuator} {sc}: {m}"
+
+
 def test_step_dry_overshoot_and_reach(matrix: tuple[str, Runs]) -> None:
     actuator, runs = matrix
     m = {c: [_metrics(log) for log in runs[("step_dry", c)]] for c in CONTROLLERS}
@@ -107,5 +125,5 @@ def test_no_constraint_is_violated(matrix: tuple[str, Runs]) -> None:
             delta = log.x[:, IPX["delta_rad"]]
             assert np.all(np.abs(delta) <= math.radians(35.0)), f"{sc}/{c}"
             assert np.all(np.abs(log.mj_nm) <= cap * np.cos(delta) * (1 + 1e-9)), f"{sc}/{c}"
-            if c == "hcc":
+            if c in ("hcc", "hcc_mu"):
                 assert int(np.sum(log.status >= 2)) == 0, f"{sc}/{c}: {int(np.sum(log.status >= 2))} fallbacks"
