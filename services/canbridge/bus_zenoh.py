@@ -8,7 +8,8 @@ group ``can.interface``), so python-can's own tools can watch the bus::
 Every frame is a :class:`uarr.shared.messages.CanFrame` on ``uarr/<vehicle>/can/<channel>`` (reliable,
 real-time priority, express). Each bus instance numbers its frames and drops its own (unless
 ``receive_own_messages``). Zenoh's callback thread only decodes and queues; ``recv`` takes from the queue.
-Multicast scouting stays off (:func:`uarr.shared.bus.zenoh_config`); never python-can's ``udp_multicast``.
+Multicast scouting stays off (:func:`uarr.shared.bus.zenoh_config`), and no multicast CAN interface is ever used:
+its traffic would leave loopback (tests run on python-can's virtual bus or on this loopback transport).
 """
 
 from __future__ import annotations
