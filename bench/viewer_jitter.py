@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
+from uarr.deploy.harness import Watch, child_pids, free_port, start_stack, stop_stack
 from uarr.shared import messages as m
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -47,19 +47,11 @@ def jitter(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
 
 
 def _descendants(pid: int) -> list[int]:
-    kids: dict[int, list[int]] = {}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            kids.setdefault(ppid, []).append(int(d))
     out, todo = [], [pid]
     while todo:
         p = todo.pop()
         out.append(p)
-        todo.extend(kids.get(p, []))
+        todo.extend(child_pids(p))
     return out
 
 

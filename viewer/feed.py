@@ -30,7 +30,9 @@ from uarr.shared.topics import Keys
 
 log = logging.getLogger("uarr.viewer")
 
-# minimum period per relative key [s] (0: every sample); keys not listed use ``default_period_s``
+# What the viewers draw (relative keys; a trailing ``/*`` matches one level) and the minimum period of each
+# [s] (0: every sample). The feed subscribes to exactly these: raw sensors, the lockstep clock and CAN
+# frames never reach a viewer.
 VIEWER_PERIODS_S: Mapping[str, float] = {
     "state": 0.05,
     "sim/truth": 0.05,
@@ -43,13 +45,8 @@ VIEWER_PERIODS_S: Mapping[str, float] = {
     "mission/state": 0.0,
     "mission/path": 0.0,
     "health/*": 0.0,
+    "canbridge/feedback/*": 0.1,
 }
-# what the viewers draw (relative keys): nothing else reaches them (raw sensors, clock, CAN frames are not
-# subscribed: lockstep and raw traffic, not for viewers)
-VIEWER_KEYS: tuple[str, ...] = (
-    "state", "sim/truth", "mu", "control/torque", "control/plan", "control/status", "cmd/steering",
-    "cmd/speed", "mission/state", "mission/path", "health/*", "canbridge/feedback/*",
-)  # fmt: skip
 
 
 def downsampling_config(vehicle_keys: Keys, periods_s: Mapping[str, float]) -> list[dict[str, object]]:
@@ -68,10 +65,6 @@ def downsampling_config(vehicle_keys: Keys, periods_s: Mapping[str, float]) -> l
 Handler = Callable[[str, AnyMessage], None]
 
 
-def _pattern(rel: str) -> str:
-    return rel.split("/")[0] + "/*" if rel.startswith("health/") else rel
-
-
 @dataclass
 class Feed:
     """One viewer's subscription: ``start()``, then ``handler(key, msg)`` runs on the worker thread."""
@@ -81,8 +74,7 @@ class Feed:
     vehicle: str = "roller1"
     zenoh_config_file: str = ""  # TLS / credentials for a site router (BusConfig.config_file)
     queue_size: int = 2048
-    default_period_s: float = 0.1
-    periods_s: Mapping[str, float] = field(default_factory=lambda: dict(VIEWER_PERIODS_S))
+    periods_s: Mapping[str, float] = field(default_factory=lambda: dict(VIEWER_PERIODS_S))  # the keys subscribed
     dropped: int = 0  # samples dropped because the queue was full (oldest first)
     skipped: int = 0  # samples left out by downsampling
     undecodable: int = 0
@@ -105,7 +97,9 @@ class Feed:
         rel = self.keys.relative(str(sample.key_expr))
         self.received += 1
         now_s = time.monotonic()
-        period_s = self.periods_s.get(_pattern(rel), self.default_period_s)
+        period_s = self.periods_s.get(rel)
+        if period_s is None:  # a key under a one-level wildcard entry (health/*, canbridge/feedback/*)
+            period_s = self.periods_s.get(rel.rsplit("/", 1)[0] + "/*", 0.0)
         if period_s > 0.0:
             last = self._last_s.get(rel)
             if last is not None and now_s - last < period_s:
@@ -159,7 +153,7 @@ class Feed:
                 time.sleep(0.2)
         self._worker = threading.Thread(target=self._run, name="viewer-feed", daemon=True)
         self._worker.start()
-        self._subs = [self._session.declare_subscriber(self.keys.key(rel), self._on_sample) for rel in VIEWER_KEYS]
+        self._subs = [self._session.declare_subscriber(self.keys.key(rel), self._on_sample) for rel in self.periods_s]
 
     def stop(self) -> None:
         for sub in self._subs:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uarr.shared.messages import MissionPath
 from uarr.shared.model.params import Body
 
 FloatArray = npt.NDArray[np.float64]
@@ -86,3 +87,10 @@ def drum_ends_m(drum_xy_m: FloatArray, yaw_rad: FloatArray, *, width_m: float) -
 def yaw_quat_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
     """The quaternion (w, x, y, z) of a rotation by ``yaw_rad`` about z."""
     return (math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad))
+
+
+def reference_xy(msg: MissionPath) -> FloatArray | None:
+    """A ``mission/path`` message's vertices as an (N, 2) array [m]; None without a path (< 2 points)."""
+    if len(msg.points) < 2:
+        return None
+    return np.array([[q.x_m, q.y_m] for q in msg.points], dtype=float)

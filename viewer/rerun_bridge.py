@@ -53,7 +53,7 @@ from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
 from uarr.viewer.blueprint import TIMELINE, blueprint
 from uarr.viewer.feed import Feed
-from uarr.viewer.geometry import BodyDims, poses
+from uarr.viewer.geometry import BodyDims, poses, reference_xy
 
 log = logging.getLogger("uarr.viewer.rerun")
 CONTACTS = ("drum", "rear_left", "rear_right")
@@ -127,9 +127,11 @@ class RerunBridge:
             case SpeedCommand():
                 self._scalar("/plots/speed_mps/command", msg.speed_mps)
             case MissionPath():
-                if len(msg.points) > 1 and msg.points != self._reference_points:
+                if msg.points != self._reference_points:  # the 1 Hz repeats: nothing to log
                     self._reference_points = msg.points
-                    self.log_reference(np.array([[q.x_m, q.y_m] for q in msg.points]))
+                    xy = reference_xy(msg)
+                    if xy is not None:
+                        self.log_reference(xy)
             case MissionState():
                 self.rec.log(
                     "/status/mission", rr.TextLog(f"mode {msg.mode} path {msg.path_name!r} {msg.latched_stop}")

@@ -76,6 +76,7 @@ class ControlNode:
         self.controller = config.controller
         self.path = path
         self.path_name = path_name
+        self._path_points: tuple[Path | None, tuple[m.PathPoint, ...]] = (None, ())  # mission_path's cache
         self.mode: m.Mode = "idle"
         self.latched = ""
         self.state: m.State | None = None
@@ -307,21 +308,13 @@ class ControlNode:
 
     def mission_path(self, now_ns: int, *, step_m: float = 0.25) -> m.MissionPath:
         """The followed path for the viewers: a vertex every ``step_m`` of arc length, the cusps and the
-        end kept (no path: no points)."""
+        end kept (no path: no points). Decimated once per path; the 1 Hz repeats only re-stamp it."""
         p = self.path
-        if p is None:
-            return m.MissionPath(stamp_ns=now_ns, source=self.source, seq=self._next("path"))
-        bins = np.floor(p.s_m / step_m)
-        keep = np.flatnonzero(np.diff(bins, prepend=-1.0) > 0)  # first point in every step_m bin
-        cusps = np.flatnonzero(np.diff(p.direction)) + 1
-        idx = np.unique(np.concatenate([keep, cusps, [len(p.s_m) - 1]]))
-        pts = tuple(
-            m.PathPoint(x_m=float(p.x_m[i]), y_m=float(p.y_m[i]), direction=1 if p.direction[i] >= 0 else -1)
-            for i in idx
-        )
+        if self._path_points[0] is not p:
+            self._path_points = (p, _decimated(p, step_m) if p is not None else ())
         return m.MissionPath(
             stamp_ns=now_ns, source=self.source, seq=self._next("path"), name=self.path_name,
-            length_m=float(p.length_m), points=pts,
+            length_m=float(p.length_m) if p is not None else 0.0, points=self._path_points[1],
         )  # fmt: skip
 
     def mission_state(self, now_ns: int) -> m.MissionState:
@@ -335,6 +328,16 @@ class ControlNode:
         n = self._seq.get(name, 0)
         self._seq[name] = n + 1
         return n
+
+
+def _decimated(p: Path, step_m: float) -> tuple[m.PathPoint, ...]:
+    bins = np.floor(p.s_m / step_m)
+    keep = np.flatnonzero(np.diff(bins, prepend=-1.0) > 0)  # the first point in every step_m bin
+    cusps = np.flatnonzero(np.diff(p.direction)) + 1
+    idx = np.unique(np.concatenate([keep, cusps, [len(p.s_m) - 1]]))
+    return tuple(
+        m.PathPoint(x_m=float(p.x_m[i]), y_m=float(p.y_m[i]), direction=1 if p.direction[i] >= 0 else -1) for i in idx
+    )
 
 
 def _measured_torque(vs: VehicleState, params: VehicleParams) -> float:

@@ -35,12 +35,13 @@ from uarr.shared.messages import (
     MissionPath,
     MissionState,
     MuEstimate,
+    PathPoint,
     Plan,
     State,
 )
 from uarr.shared.model.params import default_params
 from uarr.viewer.feed import Feed
-from uarr.viewer.geometry import BodyDims, Poses, poses, yaw_quat_wxyz
+from uarr.viewer.geometry import BodyDims, Poses, poses, reference_xy, yaw_quat_wxyz
 from uarr.viewer.web.coverage import Coverage, GridSpec, colour_map
 
 log = logging.getLogger("uarr.viewer.web")
@@ -64,6 +65,7 @@ class SiteState:
     mission: MissionState | None = None
     mu: MuEstimate | None = None
     reference: np.ndarray | None = None  # the followed path's vertices (mission/path), (N, 2) [m]
+    reference_points: tuple[PathPoint, ...] = ()  # as received (what the repeats are compared with)
     reference_version: int = 0
     health: dict[str, tuple[Health, float]] = field(default_factory=dict)
     trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4000))
@@ -105,13 +107,10 @@ class Site:
                 case MissionState():
                     s.mission = msg
                 case MissionPath():
-                    ref = np.array([[q.x_m, q.y_m] for q in msg.points]) if len(msg.points) > 1 else None
-                    same = (ref is None and s.reference is None) or (
-                        ref is not None and s.reference is not None and np.array_equal(ref, s.reference)
-                    )
-                    if same:
+                    if msg.points == s.reference_points:  # the 1 Hz repeat: nothing to redraw
                         return
-                    s.reference = ref
+                    s.reference_points = msg.points
+                    s.reference = reference_xy(msg)
                     s.reference_version += 1
                 case MuEstimate():
                     s.mu = msg
