@@ -6,6 +6,10 @@ The control period is read from the stamps the control service puts on its comma
 10 Hz: the NMPC period); jitter = |period - nominal|. Goal (issue 7): p99 with viewers within 10 % of the
 run without them. The run with viewers also records ``session.rrd`` (``--record``) and verifies it.
 
+Both runs use ``uarr up --rt-priority 20`` by default, as the vehicle's systemd units run the control path
+(the zenoh hub and sim, sensing, estimator, control under SCHED_FIFO; viewers, recorder and browsers at
+the normal policy); ``--rt-priority 0`` measures everything at the normal policy (viewers at nice 10).
+
 Last line: one JSON object.
 """
 
@@ -89,6 +93,8 @@ class CpuMeter:
         for pid in pids:
             got = _cpu_s(pid)
             if got is not None:
+                if got[0] == "?" and pid in self.last:  # exited, not yet reaped: no cmdline, the name from before
+                    got = (self.last[pid][0], got[1])
                 self.last[pid] = got
 
     def by_name(self) -> dict[str, float]:
@@ -98,9 +104,11 @@ class CpuMeter:
         return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
-def run(scenario: Path, *, viewers: bool, record: Path, browsers: int) -> tuple[dict[str, Any], str]:
+def run(scenario: Path, *, viewers: bool, record: Path, browsers: int, rt_priority: int) -> tuple[dict[str, Any], str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     args = ["--scenario", str(scenario), "--realtime", "--wait-for", "bench"]  # the roller starts on our token
+    if rt_priority:
+        args += ["--rt-priority", str(rt_priority)]
     web_port = free_port()
     if viewers:
         args += ["--web-port", str(web_port), "--rerun-port", str(free_port()), "--rerun-grpc-port", str(free_port())]
@@ -182,6 +190,7 @@ def main() -> int:
     ap.add_argument("--length-m", type=float, default=40.0, help="metres of step_dry per run (1 m/s)")
     ap.add_argument("--browsers", type=int, default=2, help="browser pages on the web app (0: the viewers alone)")
     ap.add_argument("--pairs", type=int, default=3, help="runs without / with viewers, alternating")
+    ap.add_argument("--rt-priority", type=int, default=20, help="uarr up --rt-priority N for both runs (0: off)")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="uarr-viewer-bench-"))
     sc = short_scenario(tmp, a.length_m)
@@ -191,7 +200,8 @@ def main() -> int:
         order = ("without", "with") if i % 2 == 0 else ("with", "without")  # alternate: drifts in load cancel
         for cond in order:
             rec = tmp / f"session-{cond}-{i}"
-            r, out = run(sc, viewers=cond == "with", record=rec, browsers=a.browsers if cond == "with" else 0)
+            r, out = run(sc, viewers=cond == "with", record=rec, browsers=a.browsers if cond == "with" else 0,
+                         rt_priority=a.rt_priority)  # fmt: skip
             if r["rc"] != 0:
                 print(out[-3000:], file=sys.stderr)
                 return 1
@@ -224,7 +234,7 @@ def main() -> int:
         "goal_met": ratio <= 1.10, "noise_ratio_without": noise, "p99_ms_runs_without": p99["without"],
         "p99_ms_runs_with": p99["with"], "status_p99_ms_runs_without": st99["without"],
         "status_p99_ms_runs_with": st99["with"], "browsers": [r["browsers"] for r in runs["with"]],
-        "rrd_verify_ok": all(verified) and bool(verified),
+        "rrd_verify_ok": all(verified) and bool(verified), "rt_priority": a.rt_priority,
     }  # fmt: skip
     print(json.dumps(fig))
     return 0

@@ -165,6 +165,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated names: the simulated roller starts only once outside clients hold the liveliness "
         "token alive/NAME as well (a monitoring client that must see the whole run; a benchmark)",
     )
+    s.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="real time only: run the zenoh hub and the control path (sim, sensing, estimator, control, canbridge) "
+        "under SCHED_FIFO N (1-98; needs CAP_SYS_NICE), the viewers and the recorder below them (default 0: off)",
+    )
     s.add_argument("--no-viewers", action="store_true", help="start neither viewer (default: both in the sim profile)")
     s.add_argument("--no-rerun", action="store_true", help="no live rerun viewer")
     s.add_argument("--no-web", action="store_true", help="no viser web app")
@@ -257,6 +265,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         viewers=_viewers(args),
         viewer_ports=(args.web_port, args.rerun_port, args.rerun_grpc_port),
         wait_for=tuple(w for w in args.wait_for.split(",") if w),
+        rt_priority=args.rt_priority,
     )
     try:
         plan(opt)  # refuse impossible combinations (e.g. --lockstep with the CAN bridge) before starting anything

@@ -70,6 +70,7 @@ class UpOptions:
     viewer_ports: tuple[int, int, int] = (8080, 9090, 9876)  # viser HTTP, rerun web viewer HTTP, rerun gRPC
     extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
     wait_for: tuple[str, ...] = ()  # the roller starts once these outside clients hold alive/<name> too
+    rt_priority: int = 0  # > 0: SCHED_FIFO at this priority for the launcher's zenoh hub and the control path
 
 
 @dataclass
@@ -82,6 +83,7 @@ class Child:
     restarts: int = 0
     essential: bool = True  # a viewer is not: when it dies the run goes on (logged once)
     nice: int = 0  # added niceness (the viewers run below the stack: VIEWER_NICE)
+    realtime: bool = False  # on the control path (topology ``realtime = true``): SCHED_FIFO with --rt-priority
 
 
 # The viewers and the stack share the domain controller's cores: the viewers run at a lower CPU priority, so
@@ -98,10 +100,44 @@ def _die_with_parent() -> None:  # runs in the child before exec (Linux): SIGKIL
         pass
 
 
-def _prepare_child(nice: int) -> None:  # in the child before exec
+def _prepare_child(nice: int, rt_priority: int) -> None:  # in the child before exec
     _die_with_parent()
+    # a child inherits the launcher's policy: SCHED_FIFO children keep it (at rt_priority), the others go back
+    # to the normal policy before their niceness is added
+    if rt_priority <= 0 and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if nice:
         os.nice(nice)
+
+
+# Real time (``--rt-priority N``): the control path runs under SCHED_FIFO, above everything at the normal
+# policy (viewers, recorder, browsers, builds): what the vehicle's systemd units do (deploy/systemd). The
+# zenoh hub in the launcher routes every message between the services, so it runs at the same priority.
+RT_PRIORITY_MAX = 98  # 99 is the kernel's own (watchdog, migration threads)
+
+
+def enter_realtime(priority: int) -> str:
+    """Put this process under SCHED_FIFO at ``priority``; '' on success, else why not (then nothing changed)."""
+    if not 1 <= priority <= RT_PRIORITY_MAX:
+        return f"real-time priority must be in 1..{RT_PRIORITY_MAX}, got {priority}"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return "SCHED_FIFO not permitted (needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least the priority)"
+    except OSError as err:  # e.g. a kernel without real-time scheduling or no RT budget in this cgroup
+        return f"SCHED_FIFO refused: {err}"
+    return ""
+
+
+def scheduling_of(pid: int) -> str:
+    """'SCHED_FIFO 20' / 'SCHED_OTHER nice 10': how a process is scheduled (for the log)."""
+    try:
+        pol = os.sched_getscheduler(pid)
+        if pol in (os.SCHED_FIFO, os.SCHED_RR):
+            return f"{'SCHED_FIFO' if pol == os.SCHED_FIFO else 'SCHED_RR'} {os.sched_getparam(pid).sched_priority}"
+        return f"SCHED_OTHER nice {os.getpriority(os.PRIO_PROCESS, pid)}"
+    except OSError:
+        return "unknown"
 
 
 def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str]:
@@ -156,6 +192,13 @@ def plan(opt: UpOptions) -> list[Child]:
         raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
     if opt.scenario is not None and "sim" not in services:
         raise ValueError(f"--scenario needs the simulator; profile {opt.profile!r} has none")
+    if opt.rt_priority and opt.lockstep:
+        raise ValueError(
+            "--rt-priority is for real time: in lockstep the services run flat out and SCHED_FIFO would starve "
+            "everything else on the machine"
+        )
+    if opt.rt_priority and not 1 <= opt.rt_priority <= RT_PRIORITY_MAX:
+        raise ValueError(f"--rt-priority must be in 1..{RT_PRIORITY_MAX}, got {opt.rt_priority}")
     if opt.lockstep and "canbridge" in services:
         raise ValueError(
             f"--lockstep is not supported with the CAN bridge (profile {opt.profile!r}): the bridge's gate and the "
@@ -169,7 +212,15 @@ def plan(opt: UpOptions) -> list[Child]:
             argv += ["--config", str(opt.topology.parent / spec["config"])]
         for s in [*prof.get("overrides", {}).get(name, ()), *service_sets(name, opt, services)]:
             argv += ["--set", s]
-        children.append(Child(name, argv, spec.get("restart", "never"), int(spec.get("max_restarts", 3))))
+        children.append(
+            Child(
+                name,
+                argv,
+                spec.get("restart", "never"),
+                int(spec.get("max_restarts", 3)),
+                realtime=bool(spec.get("realtime", False)),
+            )
+        )
     return children + viewer_children(opt)
 
 
@@ -202,6 +253,14 @@ async def up(opt: UpOptions) -> int:
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    rt = 0
+    if opt.rt_priority:  # before the zenoh session: its threads inherit the policy
+        why = enter_realtime(opt.rt_priority)
+        if why:
+            log.warning("--rt-priority %d: %s; the stack runs at the normal priority", opt.rt_priority, why)
+        else:
+            rt = opt.rt_priority
+            log.info("real time: the zenoh hub and the control path under SCHED_FIFO %d", rt)
     hub_cfg = BusConfig(mode="peer", connect=(), listen=(opt.endpoint,), vehicle=opt.vehicle)
     session = open_session(hub_cfg)
     bus = Bus(session, service="launcher", loop=loop)
@@ -211,8 +270,8 @@ async def up(opt: UpOptions) -> int:
     log.info("zenoh endpoint %s (peer; outside clients join in client mode), vehicle %s", opt.endpoint, opt.vehicle)
 
     def start(c: Child) -> None:
-        c.proc = subprocess.Popen(c.argv, preexec_fn=functools.partial(_prepare_child, c.nice))
-        log.info("started %s (pid %d)", c.name, c.proc.pid)
+        c.proc = subprocess.Popen(c.argv, preexec_fn=functools.partial(_prepare_child, c.nice, rt if c.realtime else 0))
+        log.info("started %s (pid %d, %s)", c.name, c.proc.pid, scheduling_of(c.proc.pid))
 
     for c in children:
         start(c)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -120,3 +122,53 @@ def test_cli_refuses_lockstep_with_a_can_profile_before_starting_anything(capsys
     assert main(["up", "--profile", "sim-can", "--scenario", "step_dry", "--lockstep"]) == 2
     assert time.monotonic() - t0 < 2.0
     assert "--lockstep is not supported with the CAN bridge" in capsys.readouterr().err
+
+
+def test_plan_marks_the_control_path_real_time_and_refuses_rt_in_lockstep() -> None:
+    realtime = {c.name for c in plan(UpOptions(profile="sim-can", record="/tmp/x", viewers=("web",))) if c.realtime}
+    assert realtime == {*SERVICES, "canbridge"}, "the recorder and the viewers stay at the normal policy"
+    with pytest.raises(ValueError, match="--rt-priority is for real time"):
+        plan(UpOptions(scenario="step_dry", lockstep=True, rt_priority=20))
+    with pytest.raises(ValueError, match=r"--rt-priority must be in 1\.\.98"):
+        plan(UpOptions(scenario="step_dry", rt_priority=99))
+
+
+def _fifo_permitted() -> bool:
+    """Whether this machine lets us use SCHED_FIFO (probed in a child process)."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+def _policy(pid: int) -> tuple[int, int, int]:
+    return os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority, os.getpriority(os.PRIO_PROCESS, pid)
+
+
+@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted here (no CAP_SYS_NICE)")
+def test_rt_priority_runs_the_hub_and_the_control_path_under_sched_fifo_and_the_rest_below(tmp_path: Path) -> None:
+    """``uarr up --rt-priority 7``: the launcher (its zenoh hub) and sim, sensing, estimator, control under
+    SCHED_FIFO 7; the recorder at the normal policy; the web viewer at the normal policy and VIEWER_NICE."""
+    from uarr.deploy.harness import child_pids
+    from uarr.deploy.launcher import VIEWER_NICE
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    args = ["--realtime", "--rt-priority", "7", "--record", str(tmp_path), "--record-parts", "mcap"]
+    proc = start_stack([*args, "--no-rerun", "--web-port", str(free_port())], endpoint=endpoint, viewers=True)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        wait_up(watch)
+        kids = child_pids(proc.pid)
+        seen = {}
+        for pid, cmd in kids.items():
+            name = next((w for w in cmd.split() if w.startswith("uarr.")), cmd)
+            seen[name] = _policy(pid)
+        launcher = _policy(proc.pid)
+    finally:
+        watch.close()
+        _rc, out = stop_stack(proc)
+    assert "real time: the zenoh hub and the control path under SCHED_FIFO 7" in out, out[-2000:]
+    assert launcher[:2] == (os.SCHED_FIFO, 7)
+    for s in SERVICES:
+        assert seen[f"uarr.services.{s}.service"][:2] == (os.SCHED_FIFO, 7), (s, seen)
+    assert seen["uarr.services.recorder.service"][:2] == (os.SCHED_OTHER, 0), seen
+    assert seen["uarr.viewer.web.app"] == (os.SCHED_OTHER, 0, VIEWER_NICE), seen

@@ -47,6 +47,8 @@ Solver = Literal["rti", "sqp", "ipopt"]
 SOLVERS: tuple[Solver, ...] = ("rti", "sqp", "ipopt")
 NX = N_X + 1  # body + delivered torque
 IM = N_X  # index of the actuator state: delivered torque (S1) or commanded articulation rate (S2)
+# the terminal node's error coordinates: e_y, e_psi (in the places of Y, psi), vy1, w1, delta, delta', M
+_TERMINAL_KEEP = np.array([1, 2, 5, 6, 3, 7, N_X])
 NP = 6  # model parameters: mu (3), drive speed, lateral disturbance forces (2)
 
 
@@ -59,7 +61,10 @@ class NmpcConfig:
     # 0.05 s x 40, 15 % at 0.05 s x 60, 1.5 % at 0.1 s x 40).
     period_s: float = 0.1
     horizon: int = 40
-    substeps: int = 4  # RK4 steps per interval (25 ms: tyre modes at -30..-50 1/s stay well resolved)
+    # RK4 steps per interval: 2 (50 ms) keeps every mode of the prediction stable from 0.1 to 1.5 m/s (the
+    # tyre modes at -30..-50 1/s sit at h lambda = -1.5..-2.5, inside RK4's -2.78) at half the cost of 4
+    # (25 ms), which was measured to change the closed-loop lateral RMSE by -7..+9 % (3 seeds, S1).
+    substeps: int = 2
     torque_lag_s: float = 0.10  # S1: delivered torque as seen by the upper layer (SOSMC + pressure lag)
     # S2 (flow-metering orbitrol): the input is the articulation rate; it reaches the joint through the
     # rate tracker and motor (first lag) and the line's compliance (second lag).
@@ -170,17 +175,21 @@ class Nmpc:
         b_mat = ca.jacobian(x_next, u)
         self._f_step = ca.Function("F", [x, u, p], [x_next])
         n = c.horizon
-        # One call: rollout of the horizon and the sensitivities along it (single shooting).
-        xs = ca.SX.sym("x0", NX)
-        us = ca.SX.sym("U", 1, n)
-        ps = ca.SX.sym("P", NP)
-        fj = ca.Function("Fj", [x, u, p], [x_next, ca.densify(a_mat), ca.densify(b_mat)])
-        roll = fj.mapaccum("roll", n, [0], [0])
+        # One compiled call per period: the rollout of the horizon and its input sensitivities (single
+        # shooting). The sensitivity S_k = dx_k/dU (NX x n) is carried along the rollout,
+        # S_{k+1} = A_k S_k + B_k e_k^T, so that no per-node matrix product is left to Python.
+        a_mat, b_mat = ca.densify(a_mat), ca.densify(b_mat)
+        s_sym = ca.SX.sym("S", NX, n)
+        e_sym = ca.SX.sym("e", 1, n)  # row k of the identity: u_k enters at node k
+        fs = ca.Function("Fs", [x, s_sym, u, p, e_sym], [x_next, a_mat @ s_sym + b_mat @ e_sym])
+        roll = fs.mapaccum("roll", n, [0, 1], [0, 1])
         xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP)
-        xk, ak, bk = roll(xm, um, ca.repmat(pm, 1, n))
-        rollout = ca.Function("uarr_nmpc_rollout", [xm, um, pm], [xk, ca.densify(ak), ca.densify(bk)])
+        xk, sk = roll(xm, ca.MX.zeros(NX, n), um, ca.repmat(pm, 1, n), ca.MX(ca.reshape(ca.DM.eye(n), 1, n * n)))
+        rollout = ca.Function("uarr_nmpc_rollout_sens", [xm, um, pm], [xk, sk])
         rollout, self.compiled = compiled(rollout, enabled=c.compile)
         self._rollout = Evaluator(rollout)
+        self._sens = np.zeros((n + 1, n, NX))  # sens[k, j, i] = d x_{k,i} / d u_j of the last linearisation
+        xs, us, ps = ca.SX.sym("x0", NX), ca.SX.sym("U", 1, n), ca.SX.sym("P", NP)
         self._sim = Evaluator(
             ca.Function("sim", [xs, us, ps], [self._f_step.mapaccum("sim", n, [0], [0])(xs, us, ca.repmat(ps, 1, n))])
         )
@@ -196,6 +205,24 @@ class Nmpc:
         self._qp_eval = Evaluator(self._qp)
         self._qp_zero = [np.zeros(self._qp.nnz_in(i)) for i in range(7, self._qp.n_in())]
         self._terminal_cache: dict[tuple[float, float, float], np.ndarray] = {}
+        self._terminal_chol: dict[int, np.ndarray] = {}  # id of a cached terminal weight -> its factor
+        # the parts of the condensed QP that do not change between periods
+        ru, rd = 1.0 / self.u_scale, 1.0 / self.u_step
+        self._eye_n = np.eye(n)
+        self._dmat = np.eye(n) - np.eye(n, k=-1)  # du = D u - e_0 u_prev
+        self._h_input = ru**2 * np.eye(n) + rd**2 * (self._dmat.T @ self._dmat)  # input and input-rate terms
+        self._am = np.zeros((nc, nv))  # constraint rows, filled in place (layout in _qp_data)
+        rl = c.delta_rate_max_radps * c.rate_margin
+        self._am[n : 2 * n, n], self._am[2 * n : 3 * n, n] = -rl, rl
+        if self.actuator == "S1":
+            self._am[7 * n :, :n] = self._dmat
+        self._lba, self._uba = np.full(nc, -np.inf), np.full(nc, np.inf)
+        self._lbx, self._ubx = np.zeros(nv), np.full(nv, 1e3)  # slacks in [0, 1e3]
+        self._h = np.zeros((nv, nv))
+        self._h[n, n] = self._h[n + 1, n + 1] = 2.0 * c.slack_l2
+        self._g = np.zeros(nv)
+        self._g[n] = self._g[n + 1] = c.slack_l1
+        self._w_kin_per_v = 1.0 / kinematic_radius_m(c.delta_max_rad, self.params)
         self._ipopt: ca.Function | None = None
         self._u_guess: np.ndarray | None = None
         self._last: NmpcResult | None = None
@@ -203,7 +230,8 @@ class Nmpc:
         self.disturbance_n = np.zeros(2)
         xd, ud, pd = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", NP)
         x1 = self._f_step(xd, ud, pd)
-        self._sens_d = Evaluator(ca.Function("sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))]))
+        sens_d = ca.Function("uarr_nmpc_sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))])
+        self._sens_d = Evaluator(compiled(sens_d, enabled=c.compile)[0])
         self._step_eval = Evaluator(self._f_step)
         ab = [ca.densify(ca.jacobian(x1, xd)), ca.densify(ca.jacobian(x1, ud))]
         self._ab_eval = Evaluator(ca.Function("ab", [xd, ud, pd], ab))
@@ -238,12 +266,13 @@ class Nmpc:
         if last is None or not last.ok or p_last is None or c.disturbance_gain <= 0.0:
             return
         (jd,) = self._sens_d(last.plan_x[0], float(last.plan_u[0]), p_last)
-        b = jd.reshape(2, NX).T[[5, 6]]  # d(vy1, w1)_{k+1} / d(d_f, d_r)
-        nu = x_meas[[5, 6]] - last.plan_x[1, [5, 6]]
-        try:
-            step = np.linalg.solve(b, nu)
-        except np.linalg.LinAlgError:
+        # d(vy1, w1)_{k+1} / d(d_f, d_r): [[b00, b01], [b10, b11]], solved in closed form (2 x 2)
+        b00, b10, b01, b11 = jd[5], jd[6], jd[NX + 5], jd[NX + 6]
+        det = b00 * b11 - b01 * b10
+        if not math.isfinite(det) or abs(det) < 1e-300:
             return
+        n0, n1 = x_meas[5] - last.plan_x[1, 5], x_meas[6] - last.plan_x[1, 6]
+        step = np.array([b11 * n0 - b01 * n1, b00 * n1 - b10 * n0]) / det
         b_ = self.params.body
         lim = c.disturbance_max_g * b_.gravity_mps2 * np.array([b_.mass_front_kg, b_.mass_rear_kg])
         self.disturbance_n = np.clip(self.disturbance_n + c.disturbance_gain * step, -lim, lim)
@@ -253,20 +282,21 @@ class Nmpc:
         (xs,) = self._sim(x0, u, p)
         return np.vstack([x0, xs.reshape(self.config.horizon, NX)])
 
-    def _rollout_arrays(
-        self, x0: np.ndarray, u: np.ndarray, p: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _linearise(self, x0: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The rollout of ``u`` from ``x0`` (N+1, NX); its sensitivities go to ``self._sens``."""
         n = self.config.horizon
-        xk, ak, bk = self._rollout(x0, u, p)
-        xs = np.vstack([x0, xk.reshape(n, NX)])  # column-major (NX, n) -> rows are nodes
-        a = ak.reshape(n, NX, NX).transpose(0, 2, 1)  # (n, NX, NX): a[k] = dx_{k+1}/dx_k
-        b = bk.reshape(n, NX)  # (n, NX): b[k] = dx_{k+1}/du_k
-        return xs, a, b
+        xk, sk = self._rollout(x0, u, p)
+        xs = np.empty((n + 1, NX))
+        xs[0] = x0
+        xs[1:] = xk.reshape(n, NX)  # column-major (NX, n) -> rows are nodes
+        self._sens[1:] = sk.reshape(n, n, NX)  # column-major (NX, n * n), column k n + j -> [k, j, i]
+        return xs
 
     def terminal_weight(self, mu: np.ndarray, v_w: float) -> np.ndarray:
         """Riccati terminal cost (NX x NX, in the error coordinates of the terminal node) at straight driving."""
         # cached on a 0.05 grid of mu: a live adhesion estimate moves every period (a new entry costs ~3 ms)
-        key = (round(float(np.min(mu)) / 0.05) * 0.05, round(float(np.mean(mu)) / 0.05) * 0.05, round(v_w, 1))
+        m = [float(v) for v in mu]
+        key = (round(min(m) / 0.05) * 0.05, round(sum(m) / len(m) / 0.05) * 0.05, round(v_w, 1))
         hit = self._terminal_cache.get(key)
         if hit is not None:
             return hit
@@ -345,110 +375,91 @@ class Nmpc:
         except (RuntimeError, np.linalg.LinAlgError, ValueError) as exc:  # numerical failure: reported as data
             return self._fallback(prob, f"{type(exc).__name__}: {exc}", t0, 0)
 
+    def _terminal_factor(self, mu: np.ndarray, v_w: float) -> np.ndarray:
+        """L^T with L L^T = the terminal weight on the kept error coordinates (cached with the weight)."""
+        pt = self.terminal_weight(mu, v_w)
+        lz = self._terminal_chol.get(id(pt))  # the weight cache keeps every pt alive: ids are stable
+        if lz is None:
+            keep = list(_TERMINAL_KEEP)
+            lz = np.linalg.cholesky(pt[np.ix_(keep, keep)] + 1e-12 * np.eye(len(keep))).T
+            self._terminal_chol[id(pt)] = lz
+        return lz
+
     def _qp_data(self, prob: _Problem, u: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Condensed Gauss-Newton QP at the rollout of ``u``: H, g, A, lba, uba, lbx, ubx, and the rollout."""
+        """Condensed Gauss-Newton QP at the rollout of ``u``: H, g, A, lba, uba, lbx, ubx, and the rollout.
+
+        The returned arrays are the problem's buffers: valid until the next call."""
         c = self.config
         n = c.horizon
-        xs, a, b = self._rollout_arrays(prob.x0, u, prob.p)
-        # sensitivities S[k, j] = dx_k / du_j (k = 0..n), lower block-triangular
-        sens = np.zeros((n + 1, n, NX))
-        for k in range(1, n + 1):
-            sens[k] = sens[k - 1] @ a[k - 1].T
-            sens[k, k - 1] += b[k - 1]
-        self._sens = sens
-        # residuals: path errors at nodes 1..n (weights sqrt), inputs, input rate, terminal
+        xs = self._linearise(prob.x0, u, prob.p)
+        sens = self._sens  # sens[k, j, i] = d x_{k,i} / d u_j (k = 0..n), lower block-triangular
+        # residuals of the path errors at nodes 1..n-1 (weights sqrt) and of the terminal node; the input
+        # and input-rate residuals are linear in u with constant Jacobians (self._h_input)
         sy, spsi = 1.0 / c.lateral_m, 1.0 / c.heading_rad
         yaw_p = prob.ref[:, 2]
         snp, csp = np.sin(yaw_p), np.cos(yaw_p)
-        ex = xs[:, 0] - prob.ref[:, 0]
-        ey = xs[:, 1] - prob.ref[:, 1]
-        e_lat = -ex * snp + ey * csp
+        e_lat = -(xs[:, 0] - prob.ref[:, 0]) * snp + (xs[:, 1] - prob.ref[:, 1]) * csp
         e_head = xs[:, 2] - yaw_p
-        # Jacobians of the errors w.r.t. du, nodes 1..n-1 in the stage cost, node n in the terminal
-        j_lat = -snp[:, None] * sens[:, :, 0] + csp[:, None] * sens[:, :, 1]
+        j_lat = csp[:, None] * sens[:, :, 1] - snp[:, None] * sens[:, :, 0]
         j_head = sens[:, :, 2]
-        rows_r = []
-        rows_j = []
-        rows_r.append(sy * e_lat[1:n])
-        rows_j.append(sy * j_lat[1:n])
-        rows_r.append(spsi * e_head[1:n])
-        rows_j.append(spsi * j_head[1:n])
-        ru = 1.0 / self.u_scale
-        rows_r.append(ru * u)
-        rows_j.append(ru * np.eye(n))
-        rd = 1.0 / self.u_step
-        du_res = np.diff(np.concatenate([[prob.u_prev], u]))
-        dmat = np.eye(n) - np.eye(n, k=-1)
-        rows_r.append(rd * du_res)
-        rows_j.append(rd * dmat)
         # terminal: z = [e_lat, e_head, vy, w1, delta, delta', M] at node n
-        pt = self.terminal_weight(prob.p[0:3], float(prob.p[3]))
-        keep = [1, 2, 5, 6, 3, 7, IM]
-        z = xs[n].copy()
-        z[1], z[2] = e_lat[n], e_head[n]
-        jz = sens[n].T.copy()  # (NX, n)
-        jz[1], jz[2] = j_lat[n], j_head[n]
-        lz = np.linalg.cholesky(pt[np.ix_(keep, keep)] + 1e-12 * np.eye(len(keep))).T
-        rows_r.append(lz @ z[keep])
-        rows_j.append(lz @ jz[keep])
-        r = np.concatenate(rows_r)
-        jac = np.vstack(rows_j)
-        h = np.zeros((self._nv, self._nv))
-        g = np.zeros(self._nv)
-        h[:n, :n] = jac.T @ jac
-        g[:n] = jac.T @ r
-        # slacks (scaled by the rate and yaw-rate limits): exact penalty
-        h[n, n] = h[n + 1, n + 1] = 2.0 * c.slack_l2
-        g[n] = g[n + 1] = c.slack_l1
-        cost = 0.5 * float(r @ r)
-        # constraints at nodes 1..n, linear in du (states: x + S du); rows are (A, lb, ub)
+        lz = self._terminal_factor(prob.p[0:3], float(prob.p[3]))
+        z = xs[n, _TERMINAL_KEEP]
+        z[0], z[1] = e_lat[n], e_head[n]
+        jz = sens[n][:, _TERMINAL_KEEP].T  # (7, n)
+        jz[0], jz[1] = j_lat[n], j_head[n]
+        r = np.concatenate([sy * e_lat[1:n], spsi * e_head[1:n], lz @ z])
+        jac = np.concatenate([sy * j_lat[1:n], spsi * j_head[1:n], lz @ jz])
+        du_res = self._dmat @ u
+        du_res[0] -= prob.u_prev
+        ru2, rd2 = self.u_scale**-2, self.u_step**-2
+        h, g = self._h, self._g
+        h[:n, :n] = jac.T @ jac + self._h_input
+        g[:n] = jac.T @ r + ru2 * u + rd2 * (self._dmat.T @ du_res)
+        cost = 0.5 * float(r @ r + ru2 * (u @ u) + rd2 * (du_res @ du_res))
+        # constraints at nodes 1..n, linear in du (states: x + S du); n rows each, in this order:
+        # delta; delta' up, down (slack n); w1 up, down (slack n + 1); torque capacity up, down; torque slew
         s1 = sens[1:]  # (n, n, NX): s1[k-1, j, i] = d x_{k,i} / d u_j
         x1 = xs[1:]
-        inf = np.full(n, np.inf)
-        rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-
-        def block(a_du: np.ndarray, slack_col: int | None = None, slack_coeff: np.ndarray | None = None) -> np.ndarray:
-            out = np.zeros((n, self._nv))
-            out[:, :n] = a_du
-            if slack_col is not None and slack_coeff is not None:
-                out[:, slack_col] = slack_coeff
-            return out
-
+        am, lba, uba = self._am, self._lba, self._uba
         # |delta| <= delta_max (hard)
-        rows.append((block(s1[:, :, 3]), -c.delta_max_rad - x1[:, 3], c.delta_max_rad - x1[:, 3]))
+        am[0:n, :n] = s1[:, :, 3]
+        lba[0:n] = -c.delta_max_rad - x1[:, 3]
+        uba[0:n] = c.delta_max_rad - x1[:, 3]
         # |delta'| <= lim (1 + s_rate): delta' - lim s <= lim and delta' + lim s >= -lim
-        rl = np.full(n, c.delta_rate_max_radps * c.rate_margin)
-        rows.append((block(s1[:, :, 7], n, -rl), -inf, rl - x1[:, 7]))
-        rows.append((block(s1[:, :, 7], n, rl), -rl - x1[:, 7], inf))
+        rl = c.delta_rate_max_radps * c.rate_margin
+        am[n : 2 * n, :n] = am[2 * n : 3 * n, :n] = s1[:, :, 7]
+        uba[n : 2 * n] = rl - x1[:, 7]
+        lba[2 * n : 3 * n] = -rl - x1[:, 7]
         # |w1| <= margin mu g / vx (1 + s_yaw)
         vx = np.maximum(np.abs(x1[:, 4]), 0.3)
         wl = c.yaw_margin * prob.mu_min * self.params.body.gravity_mps2 / vx
         # rows whose bound is twice the kinematic maximum |v| / R_min(35 deg) cannot bind: left unbounded
-        w_kin = vx / kinematic_radius_m(c.delta_max_rad, self.params)
-        wl = np.where(wl > 2.0 * w_kin, np.inf, wl)
-        wl_slack = np.where(np.isfinite(wl), wl, 0.0)
-        rows.append((block(s1[:, :, 6], n + 1, -wl_slack), -inf, wl - x1[:, 6]))
-        rows.append((block(s1[:, :, 6], n + 1, wl_slack), -wl - x1[:, 6], inf))
-        # |u_k| <= min(170 kNm, cap cos(delta_{k+1})), linearised in delta: u + du + cap sin(d) dd <= cap cos(d)
-        cap = self.params.hydraulics.torque_capacity_nm
-        cosd, sind = np.cos(x1[:, 3]), np.sin(x1[:, 3])
-        capk = np.minimum(c.torque_max_nm, cap * cosd)
-        dcap = np.where(cap * cosd < c.torque_max_nm, cap * sind, 0.0)[:, None] * s1[:, :, 3]
-        # torque slew: |u_k - u_{k-1}| <= slew Ts (u_{-1} = the command applied last period)
-        du_now = np.diff(np.concatenate([[prob.u_prev], u]))
-        step_lim = np.full(n, c.torque_slew_nmps * c.period_s)
+        wl[wl > 2.0 * self._w_kin_per_v * vx] = np.inf
+        fin = np.isfinite(wl)
+        am[3 * n : 4 * n, :n] = am[4 * n : 5 * n, :n] = s1[:, :, 6]
+        am[3 * n : 4 * n, n + 1] = np.where(fin, -wl, 0.0)
+        am[4 * n : 5 * n, n + 1] = np.where(fin, wl, 0.0)
+        uba[3 * n : 4 * n] = wl - x1[:, 6]
+        lba[4 * n : 5 * n] = -wl - x1[:, 6]
         if self.actuator == "S1":
-            rows.append((block(np.eye(n) + dcap), -inf, capk - u))
-            rows.append((block(np.eye(n) - dcap), -capk - u, inf))
-            rows.append((block(dmat), -step_lim - du_now, step_lim - du_now))
-        else:  # S2: the input is a rate, bounded below by lbx/ubx; keep the layout with free rows
-            zero = np.zeros((n, self._nv))
-            rows += [(zero, -inf, inf), (zero, -inf, inf), (zero, -inf, inf)]
-        am = np.vstack([r[0] for r in rows])
-        lba = np.concatenate([r[1] for r in rows])
-        uba = np.concatenate([r[2] for r in rows])
-        lbx = np.concatenate([-self.u_max - u, [0.0, 0.0]])
-        ubx = np.concatenate([self.u_max - u, [1e3, 1e3]])
+            # |u_k| <= min(170 kNm, cap cos(delta_{k+1})), linearised in delta: u + du + cap sin(d) dd <= cap cos(d)
+            cap = self.params.hydraulics.torque_capacity_nm
+            cosd = np.cos(x1[:, 3])
+            capk = np.minimum(c.torque_max_nm, cap * cosd)
+            dcap = np.where(cap * cosd < c.torque_max_nm, cap * np.sin(x1[:, 3]), 0.0)[:, None] * s1[:, :, 3]
+            np.add(self._eye_n, dcap, out=am[5 * n : 6 * n, :n])
+            np.subtract(self._eye_n, dcap, out=am[6 * n : 7 * n, :n])
+            uba[5 * n : 6 * n] = capk - u
+            lba[6 * n : 7 * n] = -capk - u
+            # torque slew: |u_k - u_{k-1}| <= slew Ts (u_{-1} = the command applied last period); rows fixed
+            step_lim = c.torque_slew_nmps * c.period_s
+            lba[7 * n :] = -step_lim - du_res
+            uba[7 * n :] = step_lim - du_res
+        # (S2: the input is a rate, bounded by lbx/ubx; the last three blocks stay free rows of zeros)
+        lbx, ubx = self._lbx, self._ubx
+        lbx[:n] = -self.u_max - u
+        ubx[:n] = self.u_max - u
         return h, g, am, lba, uba, lbx, ubx, xs, np.array([cost])
 
     def _solve_sqp(self, prob: _Problem, u: np.ndarray, t0: float, *, max_iter: int) -> NmpcResult:
@@ -473,7 +484,7 @@ class Nmpc:
                 return self._fallback(prob, f"QP failed: infeasible (hard constraints missed by {worst:.3g})", t0, it)
             du = sol[:n]
             u = u + du
-            xs = xs + np.einsum("kji,j->ki", self._sens, du)  # linear prediction of the new plan (RTI)
+            xs = xs + np.dot(du, self._sens)  # linear prediction of the new plan (RTI)
             if max_iter > 1 and float(np.max(np.abs(du))) < c.sqp_tol * self.u_scale:
                 break
         else:
