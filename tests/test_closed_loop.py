@@ -10,8 +10,8 @@ correlation 2 m) single seeds scatter by a factor 3-8.
 What holds, measured against the baselines tuned with the coordinate search of lqr.py / pid.py: HCC has
 the lowest lateral RMSE on the dry runs (step_dry, line_dry), on S1 and S2, with a clear margin - that is
 asserted. On the wet runs (step_wet, line_wet, mu_step) HCC without an adhesion estimate is NOT
-consistently ahead: with 6 seeds it ties the tuned LQR within the seed scatter (S1 step_wet 7.88 vs 7.96
-cm, S2 mu_step 16.98 vs 17.38, S2 line_wet 14.31 vs 14.21) and one S1 line_wet seed ends at 36.6 cm.
+consistently ahead: with these 3 seeds it trails PID on S1 mu_step (13.38 vs 12.98 cm) and LQR on S2
+mu_step (16.25 vs 15.82 cm), within the seed scatter.
 Issue 3 asks for "lowest in every scenario": with the adhesion estimate fed back (hcc_mu, the paper's full
 system: the NMPC fed by the ST-UKF) HCC does have the lowest mean RMSE on every wet run, S1 and S2 -
 asserted (test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs); without it, reported. Settling on

@@ -17,7 +17,8 @@ outside them never makes the problem infeasible.
 Solvers (``solver``):
 
 * ``rti`` (production): a real-time iteration (Diehl 2005) of Gauss-Newton SQP in single shooting: one
-  linearisation of the rollout per period (a single CasADi call), condensing, one dense QP (DAQP).
+  linearisation of the rollout per period (a single compiled call that also carries the input
+  sensitivities), condensing, one dense QP (DAQP, warm-started from the last period's active set).
 * ``sqp``: the same iterated to convergence (Gauss-Newton SQP).
 * ``ipopt``: the full nonlinear program solved by IPOPT to tight tolerance: the converged reference.
 
@@ -33,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import casadi as ca
+import daqp
 import numpy as np
 import scipy.linalg
 
@@ -49,6 +51,22 @@ NX = N_X + 1  # body + delivered torque
 IM = N_X  # index of the actuator state: delivered torque (S1) or commanded articulation rate (S2)
 # the terminal node's error coordinates: e_y, e_psi (in the places of Y, psi), vy1, w1, delta, delta', M
 _TERMINAL_KEEP = np.array([1, 2, 5, 6, 3, 7, N_X])
+# DAQP exit flags (daqp/constants.h); 1 optimal, 2 soft optimal (no soft constraints here: not accepted)
+DAQP_EXIT = {
+    1: "optimal",
+    2: "soft optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "overdetermined initial active set",
+    -7: "time limit",
+    -8: "unsupported problem",
+}
+DAQP_OK = (1,)
+DAQP_INF = 1e30  # DAQP's infinity
+QP_CHECK_TOL = 1e-5  # the answer's own feasibility check (relative; DAQP's primal tolerance is 1e-6)
 NP = 6  # model parameters: mu (3), drive speed, lateral disturbance forces (2)
 
 
@@ -115,6 +133,7 @@ class NmpcResult:
     solve_time_s: float
     cost: float = float("nan")
     max_violation: float = 0.0  # largest constraint violation of the planned trajectory (un-slacked units)
+    qp_iterations: int = 0  # DAQP's iterations in the last QP of this solve (0: no QP, IPOPT)
 
 
 @dataclass
@@ -196,14 +215,14 @@ class Nmpc:
         nv = n + 2  # du (n) and two slacks (rate, yaw)
         nc = 8 * n  # delta; delta' up/down; w1 up/down; torque capacity up/down (nodes 1..n); torque slew
         self._nv, self._nc = nv, nc
-        self._qp = ca.conic(
-            "nmpc_qp",
-            "daqp",
-            {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)},
-            {"error_on_fail": False},
-        )
-        self._qp_eval = Evaluator(self._qp)
-        self._qp_zero = [np.zeros(self._qp.nnz_in(i)) for i in range(7, self._qp.n_in())]
+        # The condensed QP goes to DAQP (dual active set) through its own interface: warm-started from the last
+        # period's active set (shifted by one node; CasADi's conic interface ignores warm starts), with the
+        # exit flag and iteration count as data, on variables scaled to O(1) (du / u_scale: the torque rows'
+        # N m against the slacks' 1e7 penalty would otherwise span 16 decades and DAQP cycles).
+        self._z_scale = np.ones(nv)
+        self._z_scale[:n] = self.u_scale
+        self._qp_dual: np.ndarray | None = None  # DAQP's multipliers (bounds, then rows) of the last QP
+        self._qp_status = (0, 0)  # exit flag, iterations of the last QP
         self._terminal_cache: dict[tuple[float, float, float], np.ndarray] = {}
         self._terminal_chol: dict[int, np.ndarray] = {}  # id of a cached terminal weight -> its factor
         # the parts of the condensed QP that do not change between periods
@@ -254,6 +273,7 @@ class Nmpc:
         return c.torque_max_nm if self.actuator == "S1" else c.delta_rate_max_radps * c.rate_margin
 
     def reset(self) -> None:
+        self._qp_dual = None
         self._u_guess = None
         self._last = None
         self._last_p = None
@@ -462,6 +482,38 @@ class Nmpc:
         ubx[:n] = self.u_max - u
         return h, g, am, lba, uba, lbx, ubx, xs, np.array([cost])
 
+    def _qp_solve(
+        self,
+        h: np.ndarray,
+        g: np.ndarray,
+        am: np.ndarray,
+        lba: np.ndarray,
+        uba: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        *,
+        shift: bool,
+    ) -> tuple[np.ndarray, int, int]:
+        """DAQP on the condensed QP in the scaled variables z = du / u_scale (slacks unscaled): the step, the
+        exit flag and the iterations. Warm start: the last QP's multipliers, moved one node on (``shift``,
+        the first QP of a period) or as they are (the next SQP iteration)."""
+        n = self.config.horizon
+        d = self._z_scale
+        hz = h * d[:, None] * d[None, :]
+        az = am * d[None, :]
+        bu = np.minimum(np.concatenate([ubx / d, uba]), DAQP_INF)
+        bl = np.maximum(np.concatenate([lbx / d, lba]), -DAQP_INF)
+        dual = self._qp_dual
+        if dual is not None and shift:
+            dual = dual.copy()
+            dual[: n - 1] = dual[1:n]  # the input bounds, node by node
+            rows = dual[self._nv :].reshape(-1, n)  # a view: each block of n rows, node by node
+            rows[:, :-1] = rows[:, 1:].copy()
+        kw: dict[str, Any] = {} if dual is None else {"dual_start": dual}
+        z, _fval, flag, info = daqp.solve(hz, g * d, az, bu, bl, **kw)
+        self._qp_dual = np.asarray(info["lam"], dtype=float).copy()
+        return np.asarray(z, dtype=float) * d, int(flag), int(info["iterations"])
+
     def _solve_sqp(self, prob: _Problem, u: np.ndarray, t0: float, *, max_iter: int) -> NmpcResult:
         c = self.config
         n = c.horizon
@@ -472,15 +524,24 @@ class Nmpc:
         for it in range(1, max_iter + 1):
             h, g, am, lba, uba, lbx, ubx, xs, extra = self._qp_data(prob, u)
             cost = float(extra[0])
-            out = self._qp_eval(h.ravel(order="F"), g, am.ravel(order="F"), lba, uba, lbx, ubx, *self._qp_zero)
-            # The buffer interface has no solver stats: judge the QP by its answer (finite, primal feasible).
-            sol = out[0].copy()
+            sol, flag, qp_iter = self._qp_solve(h, g, am, lba, uba, lbx, ubx, shift=it == 1)
+            self._qp_status = (flag, qp_iter)
+            if flag not in DAQP_OK:
+                self._qp_dual = None
+                why = DAQP_EXIT.get(flag, "unknown exit flag")
+                return self._fallback(prob, f"QP failed: DAQP exit {flag} ({why}) after {qp_iter} iterations", t0, it)
+            # and judged by its answer too (finite, primal feasible): a solver's flag is not the last word
             if not np.all(np.isfinite(sol)):
+                self._qp_dual = None
                 return self._fallback(prob, "QP failed: non-finite step", t0, it)
+            zs = self._z_scale
             ax = am @ sol
-            tol = 1e-6 * (1.0 + np.abs(np.where(np.isfinite(uba), uba, 0.0)))
-            if np.any(ax > uba + tol) or np.any(ax < lba - tol) or np.any(sol > ubx + 1e-6) or np.any(sol < lbx - 1e-6):
-                worst = float(max(np.max(ax - uba), np.max(lba - ax), np.max(sol - ubx), np.max(lbx - sol)))
+            tol = QP_CHECK_TOL * (1.0 + np.abs(np.where(np.isfinite(uba), uba, 0.0)))
+            tol_lo = QP_CHECK_TOL * (1.0 + np.abs(np.where(np.isfinite(lba), lba, 0.0)))
+            bnd = np.maximum(sol - ubx, lbx - sol) / zs  # bounds in the scaled variables DAQP solved for
+            if np.any(ax > uba + tol) or np.any(ax < lba - tol_lo) or np.any(bnd > QP_CHECK_TOL):
+                worst = float(max(np.max(ax - uba), np.max(lba - ax), np.max(bnd)))
+                self._qp_dual = None
                 return self._fallback(prob, f"QP failed: infeasible (hard constraints missed by {worst:.3g})", t0, it)
             du = sol[:n]
             u = u + du
@@ -508,6 +569,7 @@ class Nmpc:
             solve_time_s=time.perf_counter() - t0,
             cost=cost,
             max_violation=viol,
+            qp_iterations=self._qp_status[1] if self.config.solver != "ipopt" else 0,
         )
         self._last = res
         return res

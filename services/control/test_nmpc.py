@@ -91,10 +91,10 @@ def test_failed_qp_falls_back_to_the_shifted_plan_then_to_holding(monkeypatch: p
     first = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0)
     assert first.ok
 
-    def broken(*args: object) -> tuple[np.ndarray, ...]:
-        return (np.full(m._nv, np.nan),)
+    def broken(*args: object, **kw: object) -> tuple[np.ndarray, int, int]:
+        return np.full(m._nv, np.nan), 1, 3  # "optimal", yet not a number: the answer is checked too
 
-    monkeypatch.setattr(m, "_qp_eval", broken)
+    monkeypatch.setattr(m, "_qp_solve", broken)
     x0[IM] = 1234.0
     second = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=first.torque_nm)
     assert not second.ok and second.status == "fallback_shifted"
@@ -150,3 +150,37 @@ def test_disturbance_observer_removes_a_steady_offset() -> None:
         x = np.asarray(m._f_step(x, u_prev, p_true)).ravel()
     assert np.allclose(m.disturbance_n, true_d, rtol=0.05), m.disturbance_n
     assert abs(x[1]) < 0.005, f"steady lateral offset {x[1]:.4f} m"
+
+
+def test_a_qp_exit_flag_other_than_optimal_is_reported_and_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    m = Nmpc(P, NmpcConfig())
+    x0, ref = _problem(m)
+    first = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0)
+    assert first.ok and first.qp_iterations >= 1
+
+    def limited(*args: object, **kw: object) -> tuple[np.ndarray, int, int]:
+        return np.zeros(m._nv), -4, 10_000
+
+    monkeypatch.setattr(m, "_qp_solve", limited)
+    second = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=first.torque_nm)
+    assert not second.ok and second.status == "fallback_shifted"
+    assert "DAQP exit -4 (iteration limit) after 10000 iterations" in second.reason
+
+
+def test_warm_started_qps_give_the_cold_answer() -> None:
+    """The shifted active set only speeds DAQP up: a warm and a cold solve of the same closed loop agree."""
+    warm, cold = Nmpc(P, NmpcConfig()), Nmpc(P, NmpcConfig())
+    x0, ref = _problem(warm)
+    u_w = u_c = 0.0
+    iters_w, iters_c = [], []
+    for k in range(15):
+        rw = warm.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=u_w)
+        cold._qp_dual = None  # forget the active set: every QP starts cold
+        rc = cold.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=u_c)
+        assert rw.ok and rc.ok
+        assert np.max(np.abs(rw.plan_u - rc.plan_u)) <= 1e-3 * warm.u_scale, k
+        iters_w.append(rw.qp_iterations)
+        iters_c.append(rc.qp_iterations)
+        u_w, u_c = rw.torque_nm, rc.torque_nm
+        x0 = warm.predict(x0, rw.plan_u, np.array([*MU, 1.006, 0.0, 0.0]))[1]
+    assert sum(iters_w) < 0.5 * sum(iters_c), (iters_w, iters_c)  # measured: 92 against 523
