@@ -14,10 +14,10 @@ consistently ahead: with these 3 seeds it trails PID on S1 mu_step (13.38 vs 12.
 mu_step (16.25 vs 15.82 cm), within the seed scatter.
 Issue 3 asks for "lowest in every scenario": with the adhesion estimate fed back (hcc_mu, the paper's full
 system: the NMPC fed by the ST-UKF) HCC does have the lowest mean RMSE on every wet run, S1 and S2 -
-asserted (test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs); without it, reported. Settling on
-step_dry is decided by late disturbance excursions
-(the tuned LQR settles 0.3-1 m earlier); the asserted transient figure is where the error first enters
-the 5 cm band, the paper's "reaching the target at x = 11.8 m".
+asserted (test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs); without it, reported. On step_dry
+HCC settles (|e| stays below 5 cm from there on) no later than LQR and PID, with an overshoot of at most
+5 %, on S1 and S2 - asserted; this took the heading weight per actuator (nmpc.py: with one weight the
+S1 overshoot of 3.6 % = 7 cm left the band once and HCC settled 0.3 m after the LQR).
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs(matrix: tuple[str,
         assert m["hcc_mu"] < min(m["lqr"], m["pid"]), f"{actuator} {sc}: {m}"
 
 
-def test_step_dry_overshoot_and_reach(matrix: tuple[str, Runs]) -> None:
+def test_step_dry_hcc_settles_first_with_at_most_5pct_overshoot(matrix: tuple[str, Runs]) -> None:
     actuator, runs = matrix
     m = {c: [_metrics(log) for log in runs[("step_dry", c)]] for c in CONTROLLERS}
     reach = {c: float(np.mean([x.reach_x_m if x.reach_x_m is not None else math.inf for x in m[c]])) for c in m}
@@ -110,9 +110,8 @@ def test_step_dry_overshoot_and_reach(matrix: tuple[str, Runs]) -> None:
         f"\n{actuator} step_dry: "
         + "; ".join(f"{c} reach {reach[c]:.2f} m, settle {settle[c]:.2f} m, overshoot {over[c]} %" for c in m)
     )
-    assert reach["hcc"] <= min(reach["lqr"], reach["pid"])
-    if actuator == "S1":  # the paper's actuator abstraction; S2's figures are reported, not bounded
-        assert max(over["hcc"]) <= 5.0, f"HCC overshoot {over['hcc']} %"
+    assert settle["hcc"] <= min(settle["lqr"], settle["pid"]), f"{actuator}: HCC settles later: {settle}"
+    assert max(over["hcc"]) <= 5.0, f"{actuator}: HCC overshoot {over['hcc']} %"
 
 
 def test_no_constraint_is_violated(matrix: tuple[str, Runs]) -> None:

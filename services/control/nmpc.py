@@ -91,7 +91,11 @@ class NmpcConfig:
     rate_scale_radps: float = math.radians(5.5)  # Bryson scales of the S2 input and its change per period
     rate_step_radps: float = math.radians(0.25)
     lateral_m: float = 0.05  # Bryson scales of the cost
-    heading_rad: float = 0.02
+    # Heading scale per actuator, set on step_dry (3 seeds) so that the error stays in the 5 cm band once it
+    # got there: 0.02 overshot 3.6 % (7 cm) on S1 and 4-10 % on S2 and settled after the LQR; 0.0195 / 0.0175
+    # overshoot <= 2.4 / 2.5 % and settle first (S1 9.83 m, S2 9.48 m), RMSE within 0.1 cm of 0.02.
+    heading_rad: float = 0.0195
+    heading_s2_rad: float = 0.0175
     torque_nm: float = 35.0e3
     torque_step_nm: float = 0.3e3  # per period: a smooth torque (the note's 2 kNm per 50 ms rang the joint)
     terminal_scale: float = 1.0  # multiplies the Riccati terminal cost
@@ -263,6 +267,12 @@ class Nmpc:
         return c.torque_nm if self.actuator == "S1" else c.rate_scale_radps
 
     @property
+    def heading_scale_rad(self) -> float:
+        """Bryson scale of the heading error for this actuator."""
+        c = self.config
+        return c.heading_rad if self.actuator == "S1" else c.heading_s2_rad
+
+    @property
     def u_step(self) -> float:
         c = self.config
         return c.torque_step_nm if self.actuator == "S1" else c.rate_step_radps
@@ -336,7 +346,7 @@ class Nmpc:
         keep = [1, 2, 5, 6, 3, 7, IM]
         az = a[np.ix_(keep, keep)]
         bz = b[keep]
-        qz = np.diag([1.0 / c.lateral_m**2, 1.0 / c.heading_rad**2, 0.0, 0.0, 0.0, 0.0, 0.0])
+        qz = np.diag([1.0 / c.lateral_m**2, 1.0 / self.heading_scale_rad**2, 0.0, 0.0, 0.0, 0.0, 0.0])
         rz = np.array([[1.0 / self.u_scale**2]])
         pz = scipy.linalg.solve_discrete_are(az, bz, qz, rz)
         pz = 0.5 * (pz + pz.T) * c.terminal_scale
@@ -415,7 +425,7 @@ class Nmpc:
         sens = self._sens  # sens[k, j, i] = d x_{k,i} / d u_j (k = 0..n), lower block-triangular
         # residuals of the path errors at nodes 1..n-1 (weights sqrt) and of the terminal node; the input
         # and input-rate residuals are linear in u with constant Jacobians (self._h_input)
-        sy, spsi = 1.0 / c.lateral_m, 1.0 / c.heading_rad
+        sy, spsi = 1.0 / c.lateral_m, 1.0 / self.heading_scale_rad
         yaw_p = prob.ref[:, 2]
         snp, csp = np.sin(yaw_p), np.cos(yaw_p)
         e_lat = -(xs[:, 0] - prob.ref[:, 0]) * snp + (xs[:, 1] - prob.ref[:, 1]) * csp
@@ -638,7 +648,7 @@ class Nmpc:
             e_lat = -(xk[0] - ref[k, 0]) * ca.sin(ref[k, 2]) + (xk[1] - ref[k, 1]) * ca.cos(ref[k, 2])
             e_head = xk[2] - ref[k, 2]
             if k < n:
-                cost += (e_lat / c.lateral_m) ** 2 + (e_head / c.heading_rad) ** 2
+                cost += (e_lat / c.lateral_m) ** 2 + (e_head / self.heading_scale_rad) ** 2
             else:  # same index layout as the terminal weight (positions 1, 2 carry e_lat, e_head)
                 zf = ca.vertcat(0, e_lat, e_head, xk[3], 0, xk[5], xk[6], xk[7], xk[8])
                 cost += ca.bilin(pterm, zf, zf)
