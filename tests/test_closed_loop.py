@@ -7,17 +7,15 @@ lower layer and speed loop at 100 Hz) -> simulator. Rankings are made on the mea
 seed's figure is printed): at the calibrated wet disturbance level (a lateral force of 0.097 m g,
 correlation 2 m) single seeds scatter by a factor 3-8.
 
-What holds, measured against the baselines tuned with the coordinate search of lqr.py / pid.py: HCC has
-the lowest lateral RMSE on the dry runs (step_dry, line_dry), on S1 and S2, with a clear margin - that is
-asserted. On the wet runs (step_wet, line_wet, mu_step) HCC without an adhesion estimate is NOT
-consistently ahead: with these 3 seeds it trails PID on S1 mu_step (13.38 vs 12.98 cm) and LQR on S2
-mu_step (16.25 vs 15.82 cm), within the seed scatter.
-Issue 3 asks for "lowest in every scenario": with the adhesion estimate fed back (hcc_mu, the paper's full
-system: the NMPC fed by the ST-UKF) HCC does have the lowest mean RMSE on every wet run, S1 and S2 -
-asserted (test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs); without it, reported. On step_dry
-HCC settles (|e| stays below 5 cm from there on) no later than LQR and PID, with an overshoot of at most
-5 %, on S1 and S2 - asserted; this took the heading weight per actuator (nmpc.py: with one weight the
-S1 overshoot of 3.6 % = 7 cm left the band once and HCC settled 0.3 m after the LQR).
+What holds, measured against the baselines tuned with the coordinate search of lqr.py / pid.py: HCC as
+the paper builds it - the NMPC fed by the ST-UKF's adhesion estimate (hcc_mu; services/control/adhesion.py
+says how the estimate enters the prediction) - has the lowest mean lateral RMSE of HCC, LQR and PID in
+every scenario, on S1 and S2 - asserted. HCC with the nominal mu (hcc) is asserted lowest on the dry runs
+(step_dry, line_dry); on the wet runs it is not consistently ahead (it predicts with mu = 0.8 on ~0.35
+ground: with these seeds it trails PID on S1 mu_step and LQR on S2 mu_step) - reported. On step_dry HCC
+settles (|e| stays below 5 cm from there on) no later than LQR and PID, with an overshoot of at most 5 %,
+on S1 and S2 - asserted; this took the heading weight per actuator (nmpc.py: with one weight the S1
+overshoot of 3.6 % = 7 cm left the band once and HCC settled 0.3 m after the LQR).
 """
 
 from __future__ import annotations
@@ -38,7 +36,6 @@ pytestmark = pytest.mark.closed_loop
 CONTROLLERS = ("hcc", "lqr", "pid")
 SEEDS = 3
 DRY = ("step_dry", "line_dry")  # where the ranking of HCC without an estimate is asserted (module docstring)
-WET = ("step_wet", "line_wet", "mu_step")  # where HCC with the adhesion estimate (hcc_mu) is ranked
 P = default_params()
 Runs = dict[tuple[str, str], list[RunLog]]
 
@@ -50,7 +47,7 @@ def _step(name: str) -> float:
 @pytest.fixture(scope="module", params=["S1", "S2"])
 def matrix(request: pytest.FixtureRequest) -> tuple[str, Runs]:
     logs = run_matrix(PAPER_SCENARIOS, CONTROLLERS, actuator=request.param, seeds=SEEDS, workers=2)
-    logs += run_matrix(WET, ("hcc_mu",), actuator=request.param, seeds=SEEDS, workers=2)
+    logs += run_matrix(PAPER_SCENARIOS, ("hcc_mu",), actuator=request.param, seeds=SEEDS, workers=2)
     runs: Runs = {}
     for log in logs:
         runs.setdefault((log.scenario, log.controller), []).append(log)
@@ -86,16 +83,19 @@ def test_hcc_has_the_lowest_lateral_rmse_on_the_dry_runs(matrix: tuple[str, Runs
         assert m["hcc"] < min(m["lqr"], m["pid"]), f"{actuator} {sc}: {m}"
 
 
-def test_hcc_with_the_adhesion_estimate_leads_on_the_wet_runs(matrix: tuple[str, Runs]) -> None:
+def test_hcc_with_the_adhesion_estimate_has_the_lowest_lateral_rmse_in_every_scenario(matrix: tuple[str, Runs]) -> None:
     actuator, runs = matrix
     table, means = [], {}
-    for sc in WET:
+    for sc in PAPER_SCENARIOS:
         per_seed = {c: [_metrics(log).lateral_rmse_cm for log in runs[(sc, c)]] for c in ("hcc_mu", *CONTROLLERS)}
         means[sc] = {c: float(np.mean(v)) for c, v in per_seed.items()}
         table.append(f"{sc}: " + ", ".join(f"{c} {means[sc][c]:.2f} {[round(v, 2) for v in per_seed[c]]}"
                                            for c in per_seed))  # fmt: skip
-    print(f"\n{actuator} wet runs, lateral RMSE [cm], mean over {SEEDS} seeds [per seed]:\n  " + "\n  ".join(table))
-    for sc in WET:
+    print(
+        f"\n{actuator} with the estimate, lateral RMSE [cm], mean over {SEEDS} seeds [per seed]:\n  "
+        + "\n  ".join(table)
+    )
+    for sc in PAPER_SCENARIOS:
         m = means[sc]
         assert m["hcc_mu"] < min(m["lqr"], m["pid"]), f"{actuator} {sc}: {m}"
 

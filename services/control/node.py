@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.hcc import Cascade
 from uarr.services.control.types import UpperOutput
 from uarr.services.sim.core import plant_params
@@ -29,7 +30,6 @@ from uarr.shared.paths import Path, polyline
 from uarr.shared.scenarios import Scenario
 from uarr.shared.state import VehicleState
 
-NOMINAL_MU = 0.8
 CONTROLLERS = ("hcc", "hcc_mu", "lqr", "pid")
 
 
@@ -241,7 +241,7 @@ class ControlNode:
             self.degraded["mu"] = "no fresh adhesion estimate: nominal mu"
             return np.full(3, NOMINAL_MU)
         self.degraded.pop("mu", None)
-        return np.array(est.mu)
+        return prediction_mu(est.mu, est.observable)
 
     def _command(
         self, out: Outputs, *, steer_rad: float, speed_mps: float, input_ns: int, tick: int, now_ns: int

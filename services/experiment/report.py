@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from uarr.services.control.adhesion import NOMINAL_MU
 from uarr.services.experiment.paper import (
     EXPECTATIONS,
     PAPER,
@@ -39,7 +40,7 @@ from uarr.services.experiment.paper import (
     ours,
     trends,
 )
-from uarr.services.experiment.runner import NOMINAL_MU, RunLog
+from uarr.services.experiment.runner import RunLog
 from uarr.shared.metrics import MU_BAND
 from uarr.shared.model.dynamics import CONTACTS
 

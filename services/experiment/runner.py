@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.hcc import Cascade, HccUpper
 from uarr.services.control.lqr import LqrController
 from uarr.services.control.nmpc import NmpcConfig
@@ -31,7 +32,6 @@ from uarr.shared.scenarios import Scenario, build_path
 from uarr.shared.state import VehicleState
 
 CONTROLLERS = ("hcc", "lqr", "pid")
-NOMINAL_MU = 0.8  # what a controller without an adhesion estimate assumes (paper: "HCC (no mu)")
 
 STATUS_CODES = {"ok": 0, "max_iter": 1, "fallback_shifted": 2, "fallback_hold": 3, "not_ready": 4}
 
@@ -174,7 +174,8 @@ def run_closed_loop(
             on_tick(sim, sensing, deliveries)
         if signals is not None and observer is not None and sensing.ready:
             for meas in signals.take():
-                mu_now = observer.step(meas, state=sensing.state(meas.stamp_s)).mu.copy()
+                est = observer.step(meas, state=sensing.state(meas.stamp_s))
+                mu_now = prediction_mu(est.mu, est.observable)
         pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
         hint = pe.index
         x[n] = sim.x

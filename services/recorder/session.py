@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.experiment.paper import scenario_info
-from uarr.services.experiment.runner import NOMINAL_MU, STATUS_CODES, RunLog
+from uarr.services.experiment.runner import STATUS_CODES, RunLog
 from uarr.services.recorder.mcapio import Recorded, read_messages, recording_info
 from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
@@ -77,7 +78,8 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
     controller = session.get("controller", "hcc")
     if controller == "hcc_mu" and mus:
         st = np.array([q.stamp_ns for q in mus])
-        mu_used = np.column_stack([_latest(st, np.array([q.mu[i] for q in mus]), t_ns, NOMINAL_MU) for i in range(3)])
+        used = np.array([prediction_mu(q.mu, q.observable) for q in mus])  # what control predicted with
+        mu_used = np.column_stack([_latest(st, used[:, i], t_ns, NOMINAL_MU) for i in range(3)])
     else:
         mu_used = np.full((len(x), 3), NOMINAL_MU)
     length_ok = bool(prog[-1] >= scenario.length_m - 0.05)
