@@ -12,7 +12,7 @@ the paper builds it - the NMPC fed by the ST-UKF's adhesion estimate (hcc_mu; se
 says how the estimate enters the prediction) - has the lowest mean lateral RMSE of HCC, LQR and PID in
 every scenario, on S1 and S2 - asserted. HCC with the nominal mu (hcc) is asserted lowest on the dry runs
 (step_dry, line_dry); on the wet runs it is not consistently ahead (it predicts with mu = 0.8 on ~0.35
-ground: with these seeds it trails PID on S1 mu_step and LQR on S2 mu_step) - reported. On step_dry HCC
+ground: with these seeds it trails LQR on S1 step_wet and S2 mu_step, PID on S1 mu_step) - reported. On step_dry HCC
 settles (|e| stays below 5 cm from there on) no later than LQR and PID, with an overshoot of at most 5 %,
 on S1 and S2 - asserted; this took the heading weight per actuator (nmpc.py: with one weight the S1
 overshoot of 3.6 % = 7 cm left the band once and HCC settled 0.3 m after the LQR).

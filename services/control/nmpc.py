@@ -38,7 +38,7 @@ import daqp
 import numpy as np
 import scipy.linalg
 
-from uarr.shared.model.codegen import compiled
+from uarr.shared.model.codegen import NATIVE, compiled
 from uarr.shared.model.dynamics import N_Q, N_W, N_X, body_terms, kinematic_radius_m, nominal_q
 from uarr.shared.model.evaluator import Evaluator
 from uarr.shared.model.params import VehicleParams
@@ -79,10 +79,11 @@ class NmpcConfig:
     # 0.05 s x 40, 15 % at 0.05 s x 60, 1.5 % at 0.1 s x 40).
     period_s: float = 0.1
     horizon: int = 40
-    # RK4 steps per interval: 2 (50 ms) keeps every mode of the prediction stable from 0.1 to 1.5 m/s (the
-    # tyre modes at -30..-50 1/s sit at h lambda = -1.5..-2.5, inside RK4's -2.78) at half the cost of 4
-    # (25 ms), which was measured to change the closed-loop lateral RMSE by -7..+9 % (3 seeds, S1).
-    substeps: int = 2
+    # RK4 steps per interval: 3 (33 ms). 2 (50 ms) keeps every prediction mode stable from 0.1 to 1.5 m/s
+    # (tyre modes at -30..-50 1/s: h lambda -1.5..-2.5, inside RK4's -2.78) but damps them wrongly (0.65 per
+    # step against the exact 0.08), and through the CAN path's lag 2 of 8 sim-can runs then overshot the
+    # step by 3-4 cm more (tests/test_sim_can.py; 0 of 14 with 3 or 4). 4 (25 ms) costs a third more.
+    substeps: int = 3
     torque_lag_s: float = 0.10  # S1: delivered torque as seen by the upper layer (SOSMC + pressure lag)
     # S2 (flow-metering orbitrol): the input is the articulation rate; it reaches the joint through the
     # rate tracker and motor (first lag) and the line's compliance (second lag).
@@ -93,7 +94,7 @@ class NmpcConfig:
     lateral_m: float = 0.05  # Bryson scales of the cost
     # Heading scale per actuator, set on step_dry (3 seeds) so that the error stays in the 5 cm band once it
     # got there: 0.02 overshot 3.6 % (7 cm) on S1 and 4-10 % on S2 and settled after the LQR; 0.0195 / 0.0175
-    # overshoot <= 2.4 / 2.5 % and settle first (S1 9.83 m, S2 9.48 m), RMSE within 0.1 cm of 0.02.
+    # overshoot <= 2.2 / 2.8 % and settle first (S1 9.90 m, S2 19.70 m; LQR 10.34 / 20.51 m).
     heading_rad: float = 0.0195
     heading_s2_rad: float = 0.0175
     torque_nm: float = 35.0e3
@@ -209,7 +210,7 @@ class Nmpc:
         xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP)
         xk, sk = roll(xm, ca.MX.zeros(NX, n), um, ca.repmat(pm, 1, n), ca.MX(ca.reshape(ca.DM.eye(n), 1, n * n)))
         rollout = ca.Function("uarr_nmpc_rollout_sens", [xm, um, pm], [xk, sk])
-        rollout, self.compiled = compiled(rollout, enabled=c.compile)
+        rollout, self.compiled = compiled(rollout, flags=NATIVE, enabled=c.compile)  # 25 % faster than -O2
         self._rollout = Evaluator(rollout)
         self._sens = np.zeros((n + 1, n, NX))  # sens[k, j, i] = d x_{k,i} / d u_j of the last linearisation
         xs, us, ps = ca.SX.sym("x0", NX), ca.SX.sym("U", 1, n), ca.SX.sym("P", NP)

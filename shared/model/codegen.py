@@ -23,6 +23,21 @@ def cache_dir() -> Path:
     return Path(os.environ.get("UARR_CACHE_DIR", Path.home() / ".cache" / "uarr"))
 
 
+NATIVE = ("-O2", "-march=native")  # for the machine that runs it (the NMPC's rollout; see ``isa_key``)
+
+
+def isa_key() -> str:
+    """What code built with ``-march=native`` depends on: the CPU's instruction-set flags (Linux), so that a
+    cache carried to another CPU builds anew instead of loading code that may not run there."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return hashlib.sha256(line.encode()).hexdigest()[:12]
+    except OSError:
+        pass
+    return "unknown-cpu"
+
+
 def compiler() -> str | None:
     """The C compiler to use (``$CC`` or gcc/cc on PATH), or None."""
     for cand in (os.environ.get("CC"), "gcc", "cc"):
@@ -52,8 +67,9 @@ def compiled(fn: ca.Function, *, flags: tuple[str, ...] = ("-O2",), enabled: boo
         finally:
             os.chdir(cwd)
         code = src.read_bytes()
+        native = (isa_key() if any(f.startswith("-march=native") for f in flags) else "").encode()
         key = hashlib.sha256(
-            code + " ".join(flags).encode() + str(getattr(ca, "__version__", "")).encode()
+            code + " ".join(flags).encode() + str(getattr(ca, "__version__", "")).encode() + native
         ).hexdigest()[:20]
         target = cache_dir() / f"{name}_{key}.so"
         if not target.exists():
