@@ -51,6 +51,10 @@ def session_metadata(cfg: RecorderServiceConfig, vehicle: str) -> dict[str, dict
     return out
 
 
+DRAIN_QUIET_S = 0.05  # on stop: the queue counts as drained after this long without a sample
+DRAIN_MAX_S = 0.8  # ... or after this long at most (the launcher's stop budget is 2 s)
+
+
 async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
     rec = Recorder(
         RecorderConfig(cfg.directory, prefix=cfg.prefix, flush_s=cfg.flush_s, max_bytes=cfg.max_bytes, max_s=cfg.max_s),
@@ -58,7 +62,10 @@ async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
     )
     reported = [""]
 
+    received = [0]
+
     def on_sample(key: str, payload: bytes, recv_ns: int) -> None:
+        received[0] += 1
         rec.write(key, payload, recv_ns=recv_ns, now_s=time.monotonic())
         if rec.stopped and not reported[0]:
             reported[0] = rec.stopped
@@ -78,6 +85,14 @@ async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
                 f"; {rec.stopped}" if rec.stopped else ""
             )
     finally:
+        # Samples zenoh handed to the loop before the stop are still queued behind it (a lockstep run ends
+        # faster than the recorder writes): write them until the queue has been quiet for a moment.
+        deadline = time.monotonic() + DRAIN_MAX_S
+        while time.monotonic() < deadline:
+            before = received[0]
+            await asyncio.sleep(DRAIN_QUIET_S)
+            if received[0] == before:
+                break
         rec.close()
         log.info("recorded %d samples into %s", rec.recorded, ", ".join(str(f) for f in rec.files))
     return 0
