@@ -117,9 +117,8 @@ RT_PRIORITY_MAX = 98  # 99 is the kernel's own (watchdog, migration threads)
 
 
 def enter_realtime(priority: int) -> str:
-    """Put this process under SCHED_FIFO at ``priority``; '' on success, else why not (then nothing changed)."""
-    if not 1 <= priority <= RT_PRIORITY_MAX:
-        return f"real-time priority must be in 1..{RT_PRIORITY_MAX}, got {priority}"
+    """Put this process under SCHED_FIFO at ``priority`` (range checked by ``plan``); '' on success, else why
+    not (then nothing changed)."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:

@@ -227,9 +227,9 @@ class Nmpc:
         self._z_scale = np.ones(nv)
         self._z_scale[:n] = self.u_scale
         self._qp_dual: np.ndarray | None = None  # DAQP's multipliers (bounds, then rows) of the last QP
-        self._qp_status = (0, 0)  # exit flag, iterations of the last QP
-        self._terminal_cache: dict[tuple[float, float, float], np.ndarray] = {}
-        self._terminal_chol: dict[int, np.ndarray] = {}  # id of a cached terminal weight -> its factor
+        self._qp_iterations = 0  # DAQP's iterations in the last QP
+        # terminal weight and its factor L^T (L L^T = the weight on the kept coordinates), per (mu, speed) key
+        self._terminal_cache: dict[tuple[float, float, float], tuple[np.ndarray, np.ndarray]] = {}
         # the parts of the condensed QP that do not change between periods
         ru, rd = 1.0 / self.u_scale, 1.0 / self.u_step
         self._eye_n = np.eye(n)
@@ -325,6 +325,10 @@ class Nmpc:
 
     def terminal_weight(self, mu: np.ndarray, v_w: float) -> np.ndarray:
         """Riccati terminal cost (NX x NX, in the error coordinates of the terminal node) at straight driving."""
+        return self._terminal(mu, v_w)[0]
+
+    def _terminal(self, mu: np.ndarray, v_w: float) -> tuple[np.ndarray, np.ndarray]:
+        """The terminal weight and its factor L^T (L L^T = the weight on the kept error coordinates)."""
         # cached on a 0.05 grid of mu: a live adhesion estimate moves every period (a new entry costs ~3 ms)
         m = [float(v) for v in mu]
         key = (round(min(m) / 0.05) * 0.05, round(sum(m) / len(m) / 0.05) * 0.05, round(v_w, 1))
@@ -344,7 +348,7 @@ class Nmpc:
         a = a_flat.reshape(NX, NX, order="F")
         b = b_flat.reshape(NX, 1)
         # error coordinates z = [e_y, e_psi, vy, w1, delta, delta', M] along a straight path (X dropped)
-        keep = [1, 2, 5, 6, 3, 7, IM]
+        keep = _TERMINAL_KEEP
         az = a[np.ix_(keep, keep)]
         bz = b[keep]
         qz = np.diag([1.0 / c.lateral_m**2, 1.0 / self.heading_scale_rad**2, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -353,8 +357,9 @@ class Nmpc:
         pz = 0.5 * (pz + pz.T) * c.terminal_scale
         full = np.zeros((NX, NX))
         full[np.ix_(keep, keep)] = pz
-        self._terminal_cache[key] = full
-        return full
+        lz = np.linalg.cholesky(pz + 1e-12 * np.eye(len(keep))).T
+        self._terminal_cache[key] = (full, lz)
+        return full, lz
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -406,16 +411,6 @@ class Nmpc:
         except (RuntimeError, np.linalg.LinAlgError, ValueError) as exc:  # numerical failure: reported as data
             return self._fallback(prob, f"{type(exc).__name__}: {exc}", t0, 0)
 
-    def _terminal_factor(self, mu: np.ndarray, v_w: float) -> np.ndarray:
-        """L^T with L L^T = the terminal weight on the kept error coordinates (cached with the weight)."""
-        pt = self.terminal_weight(mu, v_w)
-        lz = self._terminal_chol.get(id(pt))  # the weight cache keeps every pt alive: ids are stable
-        if lz is None:
-            keep = list(_TERMINAL_KEEP)
-            lz = np.linalg.cholesky(pt[np.ix_(keep, keep)] + 1e-12 * np.eye(len(keep))).T
-            self._terminal_chol[id(pt)] = lz
-        return lz
-
     def _qp_data(self, prob: _Problem, u: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condensed Gauss-Newton QP at the rollout of ``u``: H, g, A, lba, uba, lbx, ubx, and the rollout.
 
@@ -434,7 +429,7 @@ class Nmpc:
         j_lat = csp[:, None] * sens[:, :, 1] - snp[:, None] * sens[:, :, 0]
         j_head = sens[:, :, 2]
         # terminal: z = [e_lat, e_head, vy, w1, delta, delta', M] at node n
-        lz = self._terminal_factor(prob.p[0:3], float(prob.p[3]))
+        lz = self._terminal(prob.p[0:3], float(prob.p[3]))[1]
         z = xs[n, _TERMINAL_KEEP]
         z[0], z[1] = e_lat[n], e_head[n]
         jz = sens[n][:, _TERMINAL_KEEP].T  # (7, n)
@@ -536,14 +531,12 @@ class Nmpc:
             h, g, am, lba, uba, lbx, ubx, xs, extra = self._qp_data(prob, u)
             cost = float(extra[0])
             sol, flag, qp_iter = self._qp_solve(h, g, am, lba, uba, lbx, ubx, shift=it == 1)
-            self._qp_status = (flag, qp_iter)
+            self._qp_iterations = qp_iter
             if flag not in DAQP_OK:
-                self._qp_dual = None
                 why = DAQP_EXIT.get(flag, "unknown exit flag")
                 return self._fallback(prob, f"QP failed: DAQP exit {flag} ({why}) after {qp_iter} iterations", t0, it)
             # and judged by its answer too (finite, primal feasible): a solver's flag is not the last word
             if not np.all(np.isfinite(sol)):
-                self._qp_dual = None
                 return self._fallback(prob, "QP failed: non-finite step", t0, it)
             zs = self._z_scale
             ax = am @ sol
@@ -552,7 +545,6 @@ class Nmpc:
             bnd = np.maximum(sol - ubx, lbx - sol) / zs  # bounds in the scaled variables DAQP solved for
             if np.any(ax > uba + tol) or np.any(ax < lba - tol_lo) or np.any(bnd > QP_CHECK_TOL):
                 worst = float(max(np.max(ax - uba), np.max(lba - ax), np.max(bnd)))
-                self._qp_dual = None
                 return self._fallback(prob, f"QP failed: infeasible (hard constraints missed by {worst:.3g})", t0, it)
             du = sol[:n]
             u = u + du
@@ -580,7 +572,7 @@ class Nmpc:
             solve_time_s=time.perf_counter() - t0,
             cost=cost,
             max_violation=viol,
-            qp_iterations=self._qp_status[1] if self.config.solver != "ipopt" else 0,
+            qp_iterations=self._qp_iterations,
         )
         self._last = res
         return res
@@ -598,7 +590,9 @@ class Nmpc:
         return float(max(0.0, d.max(), t.max()))
 
     def _fallback(self, prob: _Problem, reason: str, t0: float, it: int) -> NmpcResult:
-        """Shifted previous plan if there is one, else hold: keep the delivered torque, zero articulation rate."""
+        """Shifted previous plan if there is one, else hold: keep the delivered torque, zero articulation rate.
+        The QP's warm start is forgotten: after a failure the next QP starts cold."""
+        self._qp_dual = None
         c = self.config
         n = c.horizon
         last = self._last
