@@ -224,6 +224,11 @@ class Plan(Message, frozen=True, tag="Plan/1"):
 
 
 Mode = Literal["idle", "armed", "running", "paused", "stopped", "done"]
+# Where the roller is in its travel along the path (services/control/travel.py): driving a leg, slowing for
+# the stop at its end (a cusp or the end of the path), dwelling at a cusp while the drive reverses, done.
+Phase = Literal["", "drive", "stopping", "dwell", "done"]
+Direction = Literal[1, -1]
+Count = Annotated[int, msgspec.Meta(ge=0, le=1_000_000)]
 
 
 class ControlStatus(Message, frozen=True, tag="ControlStatus/1"):
@@ -240,6 +245,12 @@ class ControlStatus(Message, frozen=True, tag="ControlStatus/1"):
     progress_m: float = 0.0
     degraded: tuple[Text, ...] = ()
     tick: Tick = -1
+    # travel along the path (appended: old readers ignore them)
+    direction: Direction = 1  # of the leg being driven: 1 forward, -1 reverse (the rear body leads)
+    leg: Count = 0  # index of that leg (a leg ends at a cusp or at the end of the path)
+    legs: Count = 0  # legs of the path
+    phase: Phase = ""
+    speed_target_mps: Speed = 0.0  # signed: negative in reverse
 
 
 class SteeringCommand(Message, frozen=True, tag="SteeringCmd/1"):
@@ -285,13 +296,23 @@ class PathPoint(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
     direction: Literal[1, -1] = 1
 
 
+class AreaPoint(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
+    """A vertex ``[x_m, y_m]`` of a planned compaction area (site coordinates)."""
+
+    x_m: Pos
+    y_m: Pos
+
+
 class MissionRequest(Message, frozen=True, tag="MissionRequest/1"):
-    """A mission call (queryable payload). ``path`` for load_path, ``reason`` for clear_stop."""
+    """A mission call (queryable payload). ``path`` for load_path, ``reason`` for clear_stop. A path made by
+    ``uarr plan`` also carries its planned ``area`` (polygon) and the ``target_passes`` per cell."""
 
     path: tuple[PathPoint, ...] | None = None
     path_name: Text = ""
     reason: Text = ""
     controller: Text = ""
+    area: Annotated[tuple[AreaPoint, ...], msgspec.Meta(max_length=10_000)] = ()
+    target_passes: Annotated[int, msgspec.Meta(ge=0, le=1000)] = 0
 
 
 class MissionReply(Message, frozen=True, tag="MissionReply/1"):
@@ -308,6 +329,8 @@ class MissionPath(Message, frozen=True, tag="MissionPath/1"):
     name: Text = ""
     length_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0e6)] = 0.0
     points: Annotated[tuple[PathPoint, ...], msgspec.Meta(max_length=100_000)] = ()
+    area: Annotated[tuple[AreaPoint, ...], msgspec.Meta(max_length=10_000)] = ()  # the planned area (a plan's)
+    target_passes: Annotated[int, msgspec.Meta(ge=0, le=1000)] = 0  # passes per cell the plan asks (0: none)
 
 
 class MissionState(Message, frozen=True, tag="MissionState/1"):
@@ -319,6 +342,10 @@ class MissionState(Message, frozen=True, tag="MissionState/1"):
     controller: Text = ""
     latched_stop: Text = ""  # why a stop is latched ("" if none)
     progress_m: float = 0.0
+    direction: Direction = 1  # of the leg being driven
+    leg: Count = 0
+    legs: Count = 0
+    phase: Phase = ""
 
 
 class CanFrame(Message, frozen=True, tag="CanFrame/1"):

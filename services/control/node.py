@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
-from uarr.services.control.hcc import Cascade
+from uarr.services.control.cascade import Cascade
 from uarr.services.control.types import UpperOutput
 from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m

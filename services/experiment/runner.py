@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
-from uarr.services.control.hcc import Cascade, HccUpper
+from uarr.services.control.cascade import Cascade
+from uarr.services.control.hcc import HccUpper
 from uarr.services.control.lqr import LqrController
 from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.control.pid import PidController

@@ -1,0 +1,75 @@
+"""The hierarchical cascade (paper §4.1): an upper layer (NMPC, LQR or PID), a lower layer and the speed loop,
+each at its own rate. Pure: the experiment runner and the control service both drive it with ``Cascade.step``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from uarr.services.control.speed import SpeedController
+from uarr.services.control.types import LowerLayer, SolveStatus, UpperController, UpperOutput
+from uarr.shared.paths import Path, PathErrors
+from uarr.shared.state import VehicleState
+
+
+@dataclass
+class CascadeOutput:
+    steer_wheel_cmd_rad: float
+    speed_cmd_mps: float
+    upper: UpperOutput | None  # set on the ticks where the upper layer ran
+    errors: PathErrors | None
+
+
+@dataclass
+class Cascade:
+    """Upper layer every ``upper.period_s``, lower layer and speed loop every ``tick_s``."""
+
+    upper: UpperController
+    lower: LowerLayer
+    path: Path
+    tick_s: float
+    speed: SpeedController = field(default_factory=SpeedController)
+    # Plan feedback (an addition to the paper's cascade): where the upper layer hands down a plan, the
+    # lower layer's torque target between upper-layer periods is M* + k_r (delta'_plan(t) - delta'),
+    # which absorbs the actuator chain's lag beyond the NMPC's first-order torque model (steering-motor
+    # rate limit, 80 ms pressure lag). 2e5 N m s/rad: 3 kNm, the torque that holds 5.5 deg/s against
+    # the drum's scrub at 1 m/s, per 0.9 deg/s of rate error.
+    rate_feedback_nmspr: float = 2.0e5
+    _next_upper_s: float = 0.0
+    _target: UpperOutput | None = None
+    _hint: int | None = None
+    last_lower_target: UpperOutput | None = None  # what the lower layer was last asked (for logs)
+
+    def reset(self, state: VehicleState) -> None:
+        self.upper.reset()
+        self.lower.reset(state)
+        self.speed.reset()
+        self._next_upper_s = state.t_s
+        self._target = None
+        self._hint = None
+
+    def step(self, state: VehicleState, *, mu: np.ndarray, speed_mps: float) -> CascadeOutput:
+        ran: UpperOutput | None = None
+        errors = self.path.project(state.x_m, state.y_m, state.yaw_rad, hint_index=self._hint)
+        self._hint = errors.index
+        if state.t_s + 1e-9 >= self._next_upper_s:
+            ran = self.upper.step(state, path=self.path, errors=errors, mu=mu, speed_mps=speed_mps)
+            self._target = ran
+            self._next_upper_s += self.upper.period_s
+            if self._next_upper_s < state.t_s:  # fell behind (e.g. a pause): realign, don't burst
+                self._next_upper_s = state.t_s + self.upper.period_s
+        target = self._target or UpperOutput(torque_nm=0.0, status=SolveStatus.NOT_READY)
+        self.last_lower_target = self._shaped(target, state)
+        steer = self.lower.step(state, self.last_lower_target)
+        v_cmd = self.speed.step(speed_mps, state.vx_mps, dt_s=self.tick_s)
+        return CascadeOutput(steer, v_cmd, ran, errors)
+
+    def _shaped(self, target: UpperOutput, state: VehicleState) -> UpperOutput:
+        """The lower layer's target at this tick: the plan's rate now and, with a plan, the rate feedback."""
+        if target.plan is None:
+            return target
+        rate = target.planned_rate(state.t_s)
+        torque = target.torque_nm + self.rate_feedback_nmspr * (rate - state.delta_rate_radps)
+        return replace(target, torque_nm=torque, delta_rate_radps=rate)
