@@ -85,6 +85,18 @@ class RunLog:
     wall_s: float
     meta: dict[str, object] = field(default_factory=dict)
     mu_source: str = "nominal"  # "nominal" (NOMINAL_MU) or "st_ukf" (mu_used is the observer's live estimate)
+    # travel along the path, measured on the truth (shared/legs.py: LegTracker)
+    leg: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # (n,) path leg the drum is on
+    leg_direction: tuple[int, ...] = (1,)  # travel direction of each leg of the path (+1 forward, -1 reverse)
+    leg_length_m: tuple[float, ...] = ()  # arc length of each leg [m]
+    stops_m: tuple[float, ...] = ()  # per cusp: signed distance along the path from it where the roller stopped
+    #  (positive: past it), NaN where it never stopped there
+    end_error_m: float | None = None  # the same at the path's end; None: the run ends at a progress window
+    #  (length_m, the paper's runs), NaN: it never came to rest at the end
+    end_reason: str = "completed"  # "completed" | "time_limit"
+    plan_time_s: float = float("nan")  # the plan's own time: path length / speed + the dwells at the cusps
+    area_xy_m: np.ndarray | None = None  # (K, 2) planned area polygon (plan scenarios), else None
+    target_passes: int = 0  # passes per cell the plan asks (0: no plan)
 
     def column(self, name: str) -> np.ndarray:
         return self.x[:, PLANT_X_NAMES.index(name)]
