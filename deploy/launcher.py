@@ -49,7 +49,13 @@ from uarr.shared.topics import Keys
 log = logging.getLogger("uarr.up")
 
 TOPOLOGY = Path(__file__).with_name("topology.toml")
-SIM_EXIT = {0: "scenario completed", 1: "simulation error", 2: "lockstep stalled", 3: "time limit reached"}
+SIM_EXIT = {
+    0: "scenario completed",
+    1: "simulation error",
+    2: "lockstep stalled",
+    3: "time limit reached",
+    4: "came to rest past the end of the path",
+}
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ The module is pure numpy; the only I/O is :func:`from_csv` and :func:`to_csv`.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import os
 from dataclasses import dataclass, field
@@ -497,6 +498,28 @@ class Path:
             direction[k] = e.direction
             hint = e.index
         return PathErrorsArray(index=index, direction=direction, **out_f)
+
+    # -- legs --------------------------------------------------------------------------------
+
+    def leg_bounds(self) -> tuple[tuple[int, int], ...]:
+        """Point index ranges ``(first, last)`` of the legs: the stretches driven in one direction, split at
+        the cusps (where the direction of the segments changes). A path without cusps is one leg."""
+        seg = self.direction[:-1]
+        cusps = (np.flatnonzero(np.diff(seg)) + 1).tolist()
+        ends = [0, *cusps, self.n_segments]
+        return tuple((int(a), int(b)) for a, b in itertools.pairwise(ends))
+
+    def sub(self, first: int, last: int) -> Path:
+        """The path between points ``first`` and ``last`` (inclusive) as a path of its own (arc length from 0
+        there; tangent yaw and curvature recomputed from the points, as :func:`polyline` does). The whole path
+        is returned as it is."""
+        if first == 0 and last == self.n_segments:
+            return self
+        if not 0 <= first < last <= self.n_segments:
+            raise ValueError(f"sub: need 0 <= first < last <= {self.n_segments}, got {first}, {last}")
+        sl = slice(first, last + 1)
+        d = np.full(last - first + 1, self.direction[first], dtype=np.int8)
+        return _from_dense(np.array(self.x_m[sl]), np.array(self.y_m[sl]), d)
 
     # -- sampling ----------------------------------------------------------------------------
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from uarr.services.control.speed import SpeedController
+from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import LowerLayer, SolveStatus, UpperController, UpperOutput
 from uarr.shared.paths import Path, PathErrors
 from uarr.shared.state import VehicleState
@@ -19,16 +20,18 @@ class CascadeOutput:
     steer_wheel_cmd_rad: float
     speed_cmd_mps: float
     upper: UpperOutput | None  # set on the ticks where the upper layer ran
-    errors: PathErrors | None
+    errors: PathErrors | None  # against the current leg
+    travel: TravelStep | None = None
 
 
 @dataclass
 class Cascade:
-    """Upper layer every ``upper.period_s``, lower layer and speed loop every ``tick_s``."""
+    """Upper layer every ``upper.period_s``, lower layer and speed loop every ``tick_s``, along the legs of
+    the path (:class:`Travel`: direction, stops at the cusps and the end, the errors against the leg)."""
 
     upper: UpperController
     lower: LowerLayer
-    path: Path
+    travel: Travel
     tick_s: float
     speed: SpeedController = field(default_factory=SpeedController)
     # Plan feedback (an addition to the paper's cascade): where the upper layer hands down a plan, the
@@ -39,32 +42,58 @@ class Cascade:
     rate_feedback_nmspr: float = 2.0e5
     _next_upper_s: float = 0.0
     _target: UpperOutput | None = None
-    _hint: int | None = None
+    _holding: bool = False
     last_lower_target: UpperOutput | None = None  # what the lower layer was last asked (for logs)
 
+    @property
+    def path(self) -> Path:
+        return self.travel.path
+
     def reset(self, state: VehicleState) -> None:
+        """A fresh start of the layers (mission start, resume, a fresh state after a stale one); the travel
+        keeps its leg and phase."""
         self.upper.reset()
         self.lower.reset(state)
         self.speed.reset()
+        self.travel.restart()
         self._next_upper_s = state.t_s
         self._target = None
-        self._hint = None
+        self._holding = False
 
     def step(self, state: VehicleState, *, mu: np.ndarray, speed_mps: float) -> CascadeOutput:
+        """One tick; ``speed_mps``: the mission's travel speed (magnitude: the path gives the direction)."""
         ran: UpperOutput | None = None
-        errors = self.path.project(state.x_m, state.y_m, state.yaw_rad, hint_index=self._hint)
-        self._hint = errors.index
-        if state.t_s + 1e-9 >= self._next_upper_s:
-            ran = self.upper.step(state, path=self.path, errors=errors, mu=mu, speed_mps=speed_mps)
-            self._target = ran
-            self._next_upper_s += self.upper.period_s
-            if self._next_upper_s < state.t_s:  # fell behind (e.g. a pause): realign, don't burst
-                self._next_upper_s = state.t_s + self.upper.period_s
+        tr = self.travel.step(state, speed_mps=speed_mps)
+        errors = tr.errors
+        if tr.hold:  # stopped or at a crawl at a stop: hold the articulation until the roller moves again
+            self._holding = True
+            if state.t_s + 1e-9 >= self._next_upper_s:  # reported at the upper layer's period, not solved
+                ran = UpperOutput(
+                    torque_nm=0.0, status=SolveStatus.HOLD, reason=tr.phase, stamp_s=state.t_s, errors=errors
+                )
+                self._target = ran
+                self._next_upper_s = max(self._next_upper_s + self.upper.period_s, state.t_s)
+        else:
+            if self._holding:  # moving off (a new leg): the upper layer starts afresh
+                self.upper.reset()
+                self._next_upper_s = state.t_s
+                self._holding = False
+            if state.t_s + 1e-9 >= self._next_upper_s:
+                leg = self.travel.current.path
+                ran = self.upper.step(state, path=leg, errors=errors, mu=mu, speed_mps=tr.speed_mps)
+                self._target = ran
+                self._next_upper_s += self.upper.period_s
+                if self._next_upper_s < state.t_s:  # fell behind (e.g. a pause): realign, don't burst
+                    self._next_upper_s = state.t_s + self.upper.period_s
         target = self._target or UpperOutput(torque_nm=0.0, status=SolveStatus.NOT_READY)
         self.last_lower_target = self._shaped(target, state)
         steer = self.lower.step(state, self.last_lower_target)
-        v_cmd = self.speed.step(speed_mps, state.vx_mps, dt_s=self.tick_s)
-        return CascadeOutput(steer, v_cmd, ran, errors)
+        if tr.speed_mps == 0.0:  # stopped or stopping at the point: the hydrostatic drive holds at zero
+            self.speed.reset()
+            v_cmd = 0.0
+        else:
+            v_cmd = self.speed.step(tr.speed_mps, state.vx_mps, dt_s=self.tick_s)
+        return CascadeOutput(steer, v_cmd, ran, errors, tr)
 
     def _shaped(self, target: UpperOutput, state: VehicleState) -> UpperOutput:
         """The lower layer's target at this tick: the plan's rate now and, with a plan, the rate feedback."""

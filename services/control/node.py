@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.cascade import Cascade
+from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import UpperOutput
 from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
@@ -83,6 +85,9 @@ class ControlNode:
         self.mu: m.MuEstimate | None = None
         self.degraded: dict[str, str] = {}
         self.progress_m = 0.0
+        self.travel: TravelStep | None = None  # where the roller is along the path's legs (last tick)
+        self.area: tuple[m.AreaPoint, ...] = ()  # the planned area of a plan's path (for the viewers)
+        self.target_passes = 0
         self._cascade: Cascade | None = None
         self._started = False
         self._hold_steer: float | None = None
@@ -138,6 +143,9 @@ class ControlNode:
                 except ValueError as err:
                     return False, f"bad path: {err}"
                 self.path_name = req.path_name or f"{len(req.path)} points"
+                self.area, self.target_passes = req.area, req.target_passes
+                self.travel = None
+                self.progress_m = 0.0
                 self._build()
                 self.mode = "idle"
                 return True, f"path {self.path_name!r} loaded ({self.path.length_m:.1f} m)"
@@ -146,6 +154,9 @@ class ControlNode:
                     return False, "no path loaded"
                 if self.mode not in ("idle", "done"):
                     return False, f"cannot arm while {self.mode}"
+                if self.mode == "done" and self._cascade is not None:  # the path again, from its start
+                    self._cascade.travel = Travel(self.path)
+                    self.travel, self.progress_m = None, 0.0
                 self.mode = "armed"
                 return True, "armed"
             case "start":
@@ -174,7 +185,10 @@ class ControlNode:
         # as the runner: the upper layer on the vehicle's parameters, the lower on the site's (soil overrides)
         up = self._make_upper(self.controller, self.scenario, self.params)
         low = self._make_lower(self.scenario, plant_params(self.scenario, self.params), tick_s=self.tick_s)
-        self._cascade = Cascade(up, low, self.path, self.tick_s)
+        old = self._cascade
+        # a new controller on the same path goes on from the leg it is on; a new path starts at its first leg
+        travel = old.travel if old is not None and old.travel.path is self.path else Travel(self.path)
+        self._cascade = Cascade(up, low, travel, self.tick_s)
         self._started = False
 
     # ------------------------------------------------------------------------------------------ tick
@@ -207,9 +221,11 @@ class ControlNode:
             self._started = True
         res = cascade.step(vs, mu=mu, speed_mps=self.speed_mps)
         self._hold_steer = res.steer_wheel_cmd_rad
-        if res.errors is not None:
-            self.progress_m = res.errors.progress_m
-            if self.path is not None and self.progress_m >= self.path.length_m - 0.05:  # the end of the path
+        tr = res.travel
+        if tr is not None:
+            self.travel = tr
+            self.progress_m = tr.progress_m
+            if tr.phase == "done":  # at rest at the end of the path
                 self.mode = "done"
         self._command(
             out, steer_rad=res.steer_wheel_cmd_rad, speed_mps=res.speed_cmd_mps, input_ns=st.stamp_ns, tick=tick,
@@ -287,6 +303,8 @@ class ControlNode:
                 progress_m=e.progress_m if e else 0.0,
                 degraded=tuple(f"{k}: {v}" for k, v in sorted(self.degraded.items())),
                 tick=tick,
+                speed_target_mps=self.travel.speed_mps if self.travel is not None else 0.0,
+                **self._travel_fields(),
             )
         )
         if up.plan is not None and up.plan_dt_s > 0 and np.all(np.isfinite(up.plan)):
@@ -306,6 +324,14 @@ class ControlNode:
             )
         return msgs
 
+    def _travel_fields(self) -> dict[str, Any]:
+        """The travel along the legs for ControlStatus and MissionState."""
+        tr, cascade = self.travel, self._cascade
+        legs = len(cascade.travel.legs) if cascade is not None else 0
+        if tr is None:
+            return {"legs": legs}
+        return {"direction": tr.direction, "leg": tr.leg, "legs": legs, "phase": tr.phase}
+
     def mission_path(self, now_ns: int, *, step_m: float = 0.25) -> m.MissionPath:
         """The followed path for the viewers: a vertex every ``step_m`` of arc length, the cusps and the
         end kept (no path: no points). Decimated once per path; the 1 Hz repeats only re-stamp it."""
@@ -315,6 +341,7 @@ class ControlNode:
         return m.MissionPath(
             stamp_ns=now_ns, source=self.source, seq=self._next("path"), name=self.path_name,
             length_m=float(p.length_m) if p is not None else 0.0, points=self._path_points[1],
+            area=self.area, target_passes=self.target_passes,
         )  # fmt: skip
 
     def mission_state(self, now_ns: int) -> m.MissionState:
@@ -322,6 +349,7 @@ class ControlNode:
             stamp_ns=now_ns, source=self.source, seq=self._next("mission"), mode=self.mode,  # type: ignore[arg-type]
             path_name=self.path_name, path_length_m=self.path.length_m if self.path is not None else 0.0,
             controller=self.controller, latched_stop=self.latched, progress_m=self.progress_m,
+            **self._travel_fields(),
         )  # fmt: skip
 
     def _next(self, name: str) -> int:

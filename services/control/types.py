@@ -28,6 +28,7 @@ class SolveStatus(StrEnum):
     FALLBACK_SHIFTED = "fallback_shifted"  # the solve failed: the previous plan, shifted by one period
     FALLBACK_HOLD = "fallback_hold"  # no usable plan: hold the articulation (zero rate, holding torque)
     NOT_READY = "not_ready"  # no state yet
+    HOLD = "hold"  # not solved: the roller is stopped or at a crawl at a stop (travel.py), the articulation held
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,12 +20,14 @@ from uarr.services.control.lqr import LqrController
 from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.control.pid import PidController
 from uarr.services.control.sosmc import RateTrackerS2, SosmcS1
-from uarr.services.control.types import LowerLayer, UpperController
+from uarr.services.control.travel import Travel
+from uarr.services.control.types import LowerLayer, SolveStatus, UpperController
 from uarr.services.estimator.signals import Measurement, Signals
 from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
 from uarr.services.sim.sensors import Delivery
+from uarr.shared.legs import RunMonitor
 from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.paths import Path
@@ -93,7 +95,7 @@ class RunLog:
     #  (positive: past it), NaN where it never stopped there
     end_error_m: float | None = None  # the same at the path's end; None: the run ends at a progress window
     #  (length_m, the paper's runs), NaN: it never came to rest at the end
-    end_reason: str = "completed"  # "completed" | "time_limit"
+    end_reason: str = "completed"  # "completed" | "overran" (at rest > 0.3 m past the end) | "time_limit"
     plan_time_s: float = float("nan")  # the plan's own time: path length / speed + the dwells at the cusps
     area_xy_m: np.ndarray | None = None  # (K, 2) planned area polygon (plan scenarios), else None
     target_passes: int = 0  # passes per cell the plan asks (0: no plan)
@@ -137,7 +139,7 @@ def run_closed_loop(
     sim = SimCore(scenario, params=p)
     path: Path = build_path(scenario)
     up = upper or make_upper(controller, scenario, p, nmpc=nmpc)
-    cascade = Cascade(up, make_lower(scenario, sim.params, tick_s=sim.tick_s), path, sim.tick_s)
+    cascade = Cascade(up, make_lower(scenario, sim.params, tick_s=sim.tick_s), Travel(path), sim.tick_s)
     sensing = Sensing()
     n_max = math.ceil(scenario.max_time_s / sim.tick_s) + 1
     x = np.empty((n_max, sim.x.size))
@@ -155,7 +157,9 @@ def run_closed_loop(
     signals = Signals() if estimating else None
     observer = AdhesionObserver(sim.params, tyre=scenario.tyre) if estimating else None
     started = False
-    hint: int | None = None
+    monitor = RunMonitor(path, window_m=scenario.length_m)
+    monitor.begin(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]))
+    leg = np.empty(n_max, dtype=int)
     start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
     completed = False
     n = 0
@@ -168,9 +172,9 @@ def run_closed_loop(
             if not started:
                 cascade.reset(st)
                 started = True
-            out = cascade.step(st, mu=mu_now, speed_mps=scenario.speed_mps)
+            out = cascade.step(st, mu=mu_now, speed_mps=scenario.speed_mps)  # magnitude; the path gives the sign
             steer, v_cmd = out.steer_wheel_cmd_rad, out.speed_cmd_mps
-            if out.upper is not None:
+            if out.upper is not None and out.upper.status != SolveStatus.HOLD:  # a solve (holds are not)
                 up_t.append(sim.t_s)
                 up_solve.append(out.upper.solve_time_s)
                 up_status.append(STATUS_CODES.get(str(out.upper.status), 9))
@@ -189,22 +193,25 @@ def run_closed_loop(
             for meas in signals.take():
                 est = observer.step(meas, state=sensing.state(meas.stamp_s))
                 mu_now = prediction_mu(est.mu, est.observable)
-        pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
-        hint = pe.index
+        ms = monitor.update(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), speed_mps=float(sim.x[IPX["vx_mps"]]))
+        pe = ms.errors
+        leg[n] = ms.leg
         x[n] = sim.x
         mu_true[n] = sim.truth.mu
         mu_used[n] = mu_now
         contact_x[n] = sim.truth.contact_m[:, 0]
         c = cols
-        c["lat"][n], c["head"][n], c["prog"][n] = pe.lateral_m, pe.heading_rad, pe.progress_m - start
+        c["lat"][n], c["head"][n], c["prog"][n] = pe.lateral_m, pe.heading_rad, ms.progress_m - start
         c["steer"][n], c["speed"][n] = steer, v_cmd
         c["mj"][n] = sim.truth.y[IY["mj_nm"]]
         c["mjt"][n], c["rt"][n] = mj_t, r_t
         n += 1
-        if pe.progress_m - start >= scenario.length_m:
-            completed = True
+        if ms.ended:
+            completed = ms.ended in ("completed", "window")
             break
     wall = time.perf_counter() - t0
+    travel = cascade.travel
+    plan_time = path.length_m / max(abs(scenario.speed_mps), 1e-6) + travel.config.dwell_s * (len(travel.legs) - 1)
     return RunLog(
         scenario=scenario.name,
         controller=controller,
@@ -230,6 +237,13 @@ def run_closed_loop(
         wall_s=wall,
         meta={"delta_max_deg": math.degrees(float(np.max(np.abs(x[:n, IPX["delta_rad"]])))) if n else 0.0},
         mu_source="st_ukf" if estimating else "nominal",
+        leg=leg[:n].copy(),
+        leg_direction=monitor.directions,
+        leg_length_m=monitor.lengths_m,
+        stops_m=tuple(monitor.stops_m),
+        end_error_m=None if scenario.length_m is not None else monitor.end_error_m,
+        end_reason={"window": "completed"}.get(monitor.ended, monitor.ended) or "time_limit",
+        plan_time_s=plan_time,
     )
 
 

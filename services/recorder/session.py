@@ -16,12 +16,14 @@ from typing import Any
 import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
+from uarr.services.control.travel import TravelConfig
 from uarr.services.experiment.paper import scenario_info
 from uarr.services.experiment.runner import STATUS_CODES, RunLog
 from uarr.services.recorder.mcapio import Recorded, read_messages, recording_info
 from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
 from uarr.shared.config import decode_toml
+from uarr.shared.legs import RunMonitor
 from uarr.shared.model.dynamics import IPX, contact_positions
 from uarr.shared.model.params import default_params
 from uarr.shared.scenarios import Scenario, build_path
@@ -59,12 +61,14 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
     contact_x = np.array([contact_positions(p, params)[:, 0] for p in prev])
     path_ = build_path(scenario)
     start = path_.project(float(x[0, 0]), float(x[0, 1]), float(x[0, 2])).progress_m
-    hint = None
+    monitor = RunMonitor(path_, window_m=scenario.length_m)  # the runner's legs, stops and end of the run
+    monitor.begin(float(x[0, 0]), float(x[0, 1]), float(x[0, 2]))
     lat, head, prog = (np.empty(len(x)) for _ in range(3))
+    leg = np.empty(len(x), dtype=int)
     for i, row in enumerate(x):
-        pe = path_.project(float(row[0]), float(row[1]), float(row[2]), hint_index=hint)
-        hint = pe.index
-        lat[i], head[i], prog[i] = pe.lateral_m, pe.heading_rad, pe.progress_m - start
+        ms = monitor.update(float(row[0]), float(row[1]), float(row[2]), speed_mps=float(row[IPX["vx_mps"]]))
+        pe = ms.errors
+        lat[i], head[i], prog[i], leg[i] = pe.lateral_m, pe.heading_rad, ms.progress_m - start, ms.leg
 
     def series(key: str, typ: type[m.Message], field: str, default: float) -> np.ndarray:
         msgs = sorted((q for q in by.get(key, []) if isinstance(q, typ)), key=lambda q: q.stamp_ns)
@@ -72,8 +76,8 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
         vals = np.array([getattr(q, field) for q in msgs], dtype=float)
         return _latest(st, vals, t_ns - 1, default)  # commands made before the tick's step
 
-    status = sorted((s for s in by.get("control/status", []) if isinstance(s, m.ControlStatus)),
-                    key=lambda s: s.stamp_ns)  # fmt: skip
+    status = sorted((s for s in by.get("control/status", []) if isinstance(s, m.ControlStatus)
+                     and s.solve_status != "hold"), key=lambda s: s.stamp_ns)  # solves (holds are not)  # fmt: skip
     mus = sorted((q for q in by.get("mu", []) if isinstance(q, m.MuEstimate)), key=lambda q: q.stamp_ns)
     controller = session.get("controller", "hcc")
     if controller == "hcc_mu" and mus:
@@ -82,7 +86,11 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
         mu_used = np.column_stack([_latest(st, used[:, i], t_ns, NOMINAL_MU) for i in range(3)])
     else:
         mu_used = np.full((len(x), 3), NOMINAL_MU)
-    length_ok = bool(prog[-1] >= scenario.length_m - 0.05)
+    if scenario.length_m is not None:
+        length_ok = bool(prog[-1] >= scenario.length_m - 0.05)
+    else:
+        length_ok = monitor.ended == "completed"
+    plan_time = path_.length_m / max(abs(scenario.speed_mps), 1e-6) + TravelConfig().dwell_s * (len(monitor.legs) - 1)
     log = RunLog(
         scenario=scenario.name,
         controller=controller,
@@ -114,6 +122,13 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
             "recording": os.fspath(path),
         },
         mu_source="st_ukf" if controller == "hcc_mu" else "nominal",
+        leg=leg,
+        leg_direction=monitor.directions,
+        leg_length_m=monitor.lengths_m,
+        stops_m=tuple(monitor.stops_m),
+        end_error_m=None if scenario.length_m is not None else monitor.end_error_m,
+        end_reason="completed" if length_ok else (monitor.ended if monitor.ended == "overran" else "time_limit"),
+        plan_time_s=plan_time,
     )
     return log
 

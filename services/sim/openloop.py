@@ -87,7 +87,8 @@ def run_open_loop(scenario: Scenario, *, params: VehicleParams | None = None) ->
         n += 1
         pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
         hint = pe.index
-        if pe.progress_m - start >= scenario.length_m:
+        window = scenario.length_m if scenario.length_m is not None else path.length_m - start - 0.05
+        if pe.progress_m - start >= window:  # scripted inputs: no stop at the end, the run ends there
             break
     wall = time.perf_counter() - t0
     t = np.arange(n) * sim.tick_s

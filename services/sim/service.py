@@ -18,8 +18,10 @@ Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) a
   samples, the truth and ``clock`` (tick k), waits for the barrier services' ``clock/done`` of tick k and
   applies the commands made for tick k. Simulated stamps (ns from 0). Deterministic, faster than real time.
 
-Exits 0 when the scenario is completed (the drum has covered ``length_m`` of the path), 3 at its time
-limit, 2 on a lockstep stall, 1 on a simulation error.
+Exits 0 when the scenario is completed (the drum has covered ``length_m`` of the path, or, without it, the
+roller has come to rest at the end of the path: :class:`uarr.shared.legs.RunMonitor`, as the in-process
+runner), 3 at its time limit, 4 when it came to rest more than 0.3 m past the end, 2 on a lockstep stall, 1
+on a simulation error.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from uarr.services.sim.core import Command, SimCore, SimulationError
 from uarr.shared.bus import DEFAULT_ENDPOINT, Latest
 from uarr.shared.clock import SimTime
 from uarr.shared.codec import reading_to_message, to_ns
+from uarr.shared.legs import RunMonitor
 from uarr.shared.lockstep import Barrier
 from uarr.shared.messages import Clock, Done, Message, SpeedCommand, SteeringCommand, Truth
 from uarr.shared.model.dynamics import IPX, IY
@@ -59,7 +62,7 @@ SENSOR_OF = {
     SteeringReading: "steering",
 }
 
-EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT = 0, 1, 2, 3
+EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT, EXIT_OVERRAN = 0, 1, 2, 3, 4
 # Real time: further behind the schedule than this, the simulator realigns (half control's 100 ms staleness
 # limit, so a caught-up burst never hands control a state it must refuse).
 REALIGN_S = 0.05
@@ -142,8 +145,8 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     tick_ns = to_ns(sim.tick_s)
     t0_ns = 0  # real time: the monotonic clock at the start (set below, once the stack is up)
     held = Command(0.0, scenario.speed_mps)
-    start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
-    hint: int | None = None
+    monitor = RunMonitor(path, window_m=scenario.length_m)  # the same end of a run as the in-process runner's
+    monitor.begin(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]))
     n_max = math.ceil(scenario.max_time_s / sim.tick_s) + 1
 
     def publish(tick: int) -> None:
@@ -260,13 +263,16 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
         if isinstance(ctx.clock, SimTime):
             ctx.clock.advance(tick=tick, stamp_ns=tick * tick_ns)
         publish(tick)
-        pe = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), hint_index=hint)
-        hint = pe.index
-        if cfg.end_on_completion and pe.progress_m - start >= scenario.length_m:
+        ms = monitor.update(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), speed_mps=float(sim.x[IPX["vx_mps"]]))
+        if cfg.end_on_completion and ms.ended:
             wall = time.perf_counter() - wall0
-            ctx.note = f"completed at t={sim.t_s:.2f} s ({sim.t_s / max(wall, 1e-9):.1f}x real time)"
-            log.info("scenario %s %s", scenario.name, ctx.note)
+            at_end = "" if math.isnan(monitor.end_error_m) else f", {monitor.end_error_m:+.3f} m from the end"
+            ctx.note = f"{ms.ended} at t={sim.t_s:.2f} s{at_end} ({sim.t_s / max(wall, 1e-9):.1f}x real time)"
             await asyncio.sleep(0.3)  # let the last samples reach the subscribers
+            if ms.ended == "overran":
+                log.error("scenario %s %s: came to rest past the end of the path", scenario.name, ctx.note)
+                return EXIT_OVERRAN
+            log.info("scenario %s %s", scenario.name, ctx.note)
             return EXIT_COMPLETED
         if tick >= n_max:
             log.error("scenario %s: time limit %.1f s reached before completion", scenario.name, scenario.max_time_s)

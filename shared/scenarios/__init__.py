@@ -8,6 +8,7 @@ model-audit §4 (D1-D5).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import os
@@ -15,9 +16,11 @@ from pathlib import Path as FsPath
 from typing import Annotated, Literal
 
 import msgspec
+import numpy as np
 from msgspec import Meta
 
 from uarr.shared import paths
+from uarr.shared import plan as plans
 from uarr.shared.config import ConfigError, load_toml
 from uarr.shared.model.steering import Actuator
 from uarr.shared.model.tyres import TyreForm
@@ -67,7 +70,30 @@ class ShuttlePath(_S, frozen=True, kw_only=True, forbid_unknown_fields=True, tag
     transition_m: Pos = 12.0
 
 
-PathSpec = LinePath | StepPath | PolylinePath | ShuttlePath
+class PlanPath(plans.PlanSpec, frozen=True, kw_only=True, forbid_unknown_fields=True, tag="plan", tag_field="kind"):
+    """A compaction plan (:mod:`uarr.shared.plan`): the :class:`~uarr.shared.plan.PlanSpec` fields inline, or
+    ``file``, a plan CSV written by ``uarr plan`` (relative to the scenario file), not both."""
+
+    file: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.file is None:
+            super().__post_init__()
+            return
+        given = [f.name for f in msgspec.structs.fields(plans.PlanSpec) if getattr(self, f.name) != f.default]
+        if given:
+            raise ValueError(
+                f"file: give the plan either as a file or inline, not both (also given: {', '.join(given)})"
+            )
+        if not self.file.strip():
+            raise ValueError("file: empty")
+
+    def spec(self) -> plans.PlanSpec:
+        """The inline plan as a plain :class:`~uarr.shared.plan.PlanSpec`."""
+        return plans.PlanSpec(**{f.name: getattr(self, f.name) for f in msgspec.structs.fields(plans.PlanSpec)})
+
+
+PathSpec = LinePath | StepPath | PolylinePath | ShuttlePath | PlanPath
 
 
 class Region(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -169,8 +195,12 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     description: str = ""
     seed: Annotated[int, Meta(ge=0)] = 0
     speed_mps: Annotated[float, Meta(ge=-3.0, le=3.0)] = 0.8333  # 3 km/h
-    length_m: Pos = 40.0  # run ends when the drum has progressed this far along the path
-    time_limit_s: Pos | None = None  # default: 3 x length / |speed| + 10 s
+    # A measurement window: the run ends when the drum has progressed this far along the path (the paper's runs,
+    # on paths longer than the window). None: the run drives the whole path and ends when the roller has come to
+    # rest at its last vertex (a compaction run: shared/legs.py RunMonitor).
+    length_m: Pos | None = None
+    # default: 3 x length / |speed| + 10 s (+ 10 s per turn-back point), length = the window or the whole path
+    time_limit_s: Pos | None = None
     actuator: Actuator = "S1"
     tyre: TyreForm = "mu_scaled"
     dt_s: Annotated[float, Meta(gt=0.0, le=0.002)] = 0.002  # integration step: >= 500 Hz
@@ -191,7 +221,11 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     def max_time_s(self) -> float:
         if self.time_limit_s is not None:
             return self.time_limit_s
-        return 3.0 * self.length_m / max(abs(self.speed_mps), 0.1) + 10.0
+        v = max(abs(self.speed_mps), 0.1)
+        if self.length_m is not None:
+            return 3.0 * self.length_m / v + 10.0
+        path = build_path(self)
+        return 3.0 * path.length_m / v + 10.0 + 10.0 * (len(path.leg_bounds()) - 1)
 
 
 def shipped_scenarios() -> list[str]:
@@ -233,4 +267,57 @@ def build_path(scenario: Scenario) -> paths.Path:
                 lane_direction=spec.lane_direction,
                 transition_m=spec.transition_m,
             )
+        case PlanPath():
+            plan = scenario_plan(scenario)
+            assert plan is not None
+            return plan.path
     raise AssertionError(f"unhandled path spec {spec!r}")  # pragma: no cover
+
+
+@functools.lru_cache(maxsize=32)
+def _make_plan(spec: plans.PlanSpec) -> plans.Plan:
+    return plans.make_plan(spec)
+
+
+def scenario_plan(scenario: Scenario) -> plans.Plan | None:
+    """The compaction plan of a scenario whose path is ``kind = "plan"`` (None for any other path kind).
+
+    The plan gives the path (:func:`build_path` returns ``plan.path``), the planned area's polygon
+    (``area_xy_m``) and the target pass count (``target_passes``). A plan file must be one ``uarr plan``
+    wrote (its ``# plan:`` line) and its vertices must still be that plan's.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and what is wrong (a plain path CSV, vertices that differ from the plan's).
+    OSError
+        If the plan file cannot be read.
+    """
+    spec = scenario.path
+    if not isinstance(spec, PlanPath):
+        return None
+    if spec.file is None:
+        return _make_plan(spec.spec())
+    base = FsPath(scenario.source).parent if scenario.source else FsPath.cwd()
+    file = base / spec.file
+    pf = plans.read_plan_csv(file)
+    if pf.spec is None:
+        raise ValueError(
+            f"{file}: plan: missing (path kind 'plan' needs a CSV written by `uarr plan`, with its '# plan:' line; "
+            "a plain path CSV is kind 'polyline')"
+        )
+    plan = _make_plan(pf.spec)
+    same = (
+        plan.vertices_xy_m.shape == pf.points_xy_m.shape
+        and bool(np.allclose(plan.vertices_xy_m, pf.points_xy_m, rtol=0.0, atol=1e-9))
+        and bool(np.array_equal(plan.directions, pf.directions))
+        and pf.area_xy_m is not None
+        and plan.area_xy_m.shape == pf.area_xy_m.shape
+        and bool(np.allclose(plan.area_xy_m, pf.area_xy_m, rtol=0.0, atol=1e-9))
+    )
+    if not same:
+        raise ValueError(
+            f"{file}: the vertices or the area differ from the plan in its '# plan:' line (edited by hand? "
+            "write it again with `uarr plan`, or load it as kind 'polyline')"
+        )
+    return plan

@@ -1,0 +1,143 @@
+"""Travel along a compaction path: which leg, which way, how fast, and where to stop. Pure.
+
+A path is driven leg by leg (:mod:`uarr.shared.legs`): forward, or in reverse with the rear body leading.
+At the end of a leg — a turn-back point (cusp) or the end of the path — the roller stops *at* the point:
+the speed target follows a braking profile ``v = sqrt(2 a d)`` in the distance ``d`` still to go (``a`` =
+``decel_mps2``, 80 % of the hydrostatic drive's 0.5 m/s^2 so the drive's lag can follow it), creeps the
+last centimetres and is zero within ``stop_tol_m``. Once at rest the roller dwells (``dwell_s``: the
+hydrostatic drive reverses its swash plate; 1.5 s is an assumed figure for a 22 t roller's drive, stated as
+such and configurable), then leaves in the new direction, the target ramping up at the same rate. At the
+end of the path it stays at rest: ``done``.
+
+The path errors a controller sees are those against the current leg alone, so the projection can never
+jump to the coincident leg that drives the same lane the other way; the controller's reference is the leg
+too (its look-ahead stops at the leg's end, where the roller stops).
+
+Below ``hold_below_mps`` (target and measured speed) the upper layer does not run and the articulation is
+held: at a crawl the path errors barely respond to steering, and steering a roller at rest scuffs the mat.
+
+The speed magnitude comes from the mission (``speed_mps``); its sign from the path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from uarr.shared.legs import Leg, split_legs
+from uarr.shared.paths import Path, PathErrors
+from uarr.shared.state import VehicleState
+
+TravelPhase = Literal["drive", "stopping", "dwell", "done"]
+
+
+@dataclass(frozen=True, slots=True)
+class TravelConfig:
+    decel_mps2: float = 0.4  # braking profile and the ramp after a cusp (drive: 0.5 m/s^2, 0.3 s lag)
+    # the braking target leads the wanted profile by this: half the drive's 0.3 s lag (the speed PI's
+    # proportional term makes up the other half; with the whole lag the roller stopped short of the point)
+    lead_s: float = 0.15
+    creep_mps: float = 0.03  # the last centimetres before a stop
+    stop_tol_m: float = 0.01  # the target is zero this close to the stop (the drive's lag carries the rest)
+    rest_mps: float = 0.02  # at rest below this measured speed
+    dwell_s: float = 1.5  # at a cusp, at rest, before leaving in the new direction
+    hold_below_mps: float = 0.1  # below this (target and measured) the upper layer holds the articulation
+
+    def __post_init__(self) -> None:
+        for name in ("decel_mps2", "creep_mps", "rest_mps", "hold_below_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"TravelConfig.{name} must be positive, got {v!r}")
+        for name in ("stop_tol_m", "dwell_s", "lead_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"TravelConfig.{name} must be >= 0, got {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class TravelStep:
+    """The travel at one tick."""
+
+    errors: PathErrors  # against the current leg (progress along the leg)
+    progress_m: float  # along the whole path
+    leg: int
+    direction: int  # of the leg: +1 forward, -1 reverse
+    phase: TravelPhase
+    speed_mps: float  # signed speed target (0 when stopped)
+    to_stop_m: float  # distance still to go to the leg's end (negative past it)
+    hold: bool  # the upper layer should hold the articulation
+
+
+class Travel:
+    """Follows the roller along ``path`` leg by leg; :meth:`step` every control tick."""
+
+    def __init__(self, path: Path, *, config: TravelConfig | None = None) -> None:
+        self.path = path
+        self.config = config or TravelConfig()
+        self.legs: tuple[Leg, ...] = split_legs(path)
+        self.leg = 0
+        self.phase: TravelPhase = "drive"
+        self._hint: int | None = None
+        self._dwell_until_s = 0.0
+        self._ramp_mps: float | None = None  # None: no ramp (the first leg starts at the mission speed)
+        self._last_t_s: float | None = None
+
+    @property
+    def current(self) -> Leg:
+        return self.legs[self.leg]
+
+    def restart(self) -> None:
+        """At the mission's start, after a pause or a lost state: the same leg and phase, a fresh projection."""
+        self._hint = None
+        self._last_t_s = None
+
+    def _profile(self, to_stop_m: float, speed_mps: float) -> float:
+        c = self.config
+        if to_stop_m <= c.stop_tol_m:
+            return 0.0
+        wanted = math.sqrt(2.0 * c.decel_mps2 * (to_stop_m - c.stop_tol_m)) - c.decel_mps2 * c.lead_s
+        return min(speed_mps, max(c.creep_mps, wanted))
+
+    def step(self, state: VehicleState, *, speed_mps: float) -> TravelStep:
+        """One tick at the measured ``state``; ``speed_mps``: the mission's travel speed (its magnitude)."""
+        c = self.config
+        v_nom = abs(float(speed_mps))
+        dt = 0.0 if self._last_t_s is None else max(state.t_s - self._last_t_s, 0.0)
+        self._last_t_s = state.t_s
+        if self.phase == "dwell" and state.t_s >= self._dwell_until_s:
+            self.leg += 1
+            self.phase = "drive"
+            self._hint = None
+            self._ramp_mps = 0.0
+        leg = self.current
+        e = leg.path.project(state.x_m, state.y_m, state.yaw_rad, hint_index=self._hint)
+        self._hint = e.index
+        to_stop = leg.remaining_m(e, state.x_m, state.y_m)
+        v = 0.0
+        if self.phase in ("drive", "stopping"):
+            v = self._profile(to_stop, v_nom)
+            if self._ramp_mps is not None:
+                self._ramp_mps = min(self._ramp_mps + c.decel_mps2 * dt, v_nom)
+                if self._ramp_mps >= v_nom:
+                    self._ramp_mps = None
+                else:
+                    v = min(v, self._ramp_mps)
+            self.phase = "stopping" if v < v_nom else "drive"
+            if v == 0.0 and abs(state.vx_mps) < c.rest_mps:
+                if self.leg + 1 < len(self.legs):
+                    self.phase = "dwell"
+                    self._dwell_until_s = state.t_s + c.dwell_s
+                else:
+                    self.phase = "done"
+        hold = self.phase in ("dwell", "done") or (v < c.hold_below_mps and abs(state.vx_mps) < c.hold_below_mps)
+        return TravelStep(
+            errors=e,
+            progress_m=leg.s_start_m + e.progress_m,
+            leg=self.leg,
+            direction=leg.direction,
+            phase=self.phase,
+            speed_mps=leg.direction * v,
+            to_stop_m=to_stop,
+            hold=hold,
+        )
