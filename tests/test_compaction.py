@@ -20,7 +20,9 @@ pytestmark = pytest.mark.closed_loop
 @pytest.fixture(scope="module")
 def shuttle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     p = tmp_path_factory.mktemp("compaction") / "shuttle_short.toml"
-    p.write_text(SHUTTLE.replace("length_m = 6.0", "length_m = 12.0").replace("transition_m = 3.0", "transition_m = 6.0"))
+    p.write_text(
+        SHUTTLE.replace("length_m = 6.0", "length_m = 12.0").replace("transition_m = 3.0", "transition_m = 6.0")
+    )
     return p
 
 
@@ -43,7 +45,7 @@ def test_every_controller_turns_back_at_the_cusp_and_stops_at_the_end(shuttle: P
 
 
 def test_a_run_that_ends_on_its_time_limit_is_not_completed(shuttle: Path) -> None:
-    text = shuttle.read_text().replace('speed_mps = 1.0\n', 'speed_mps = 1.0\ntime_limit_s = 8.0\n', 1)
+    text = shuttle.read_text().replace("speed_mps = 1.0\n", "speed_mps = 1.0\ntime_limit_s = 8.0\n", 1)
     short = shuttle.with_name("shuttle_timeout.toml")
     short.write_text(text)
     log = run_closed_loop(load_scenario(short), "lqr")

@@ -37,10 +37,10 @@ def test_it_stops_at_the_cusp_dwells_reverses_and_stops_at_the_end() -> None:
     assert phases[-1] == "done"
     dwell = [r for r in rows if r[3].phase == "dwell"]
     assert dwell, "no dwell at the cusp"
-    assert abs(dwell[0][1] - 10.0) < 0.05  # at rest at the cusp (x = 10)
+    assert abs(dwell[0][1] - 10.0) < 0.10  # at rest at the cusp (x = 10; the goal's 0.10 m, without the speed PI)
     assert dwell[-1][0] - dwell[0][0] == pytest.approx(1.5, abs=0.02)
     assert max(abs(r[2]) for r in dwell) < cfg.rest_mps
-    assert abs(rows[-1][1]) < 0.05  # and at the end (x = 0)
+    assert abs(rows[-1][1]) < 0.10  # and at the end (x = 0)
     # the reverse leg is driven with a negative target, the forward one with a positive one
     assert all(r[3].speed_mps >= 0 for r in rows if r[3].leg == 0)
     assert all(r[3].speed_mps <= 0 for r in rows if r[3].leg == 1)
@@ -48,7 +48,7 @@ def test_it_stops_at_the_cusp_dwells_reverses_and_stops_at_the_end() -> None:
     # within the drive's limits: after the cusp the target ramps up at the braking rate, no step
     v = np.array([r[3].speed_mps for r in rows if r[3].leg == 1])
     ramp = v[: int(np.argmin(v)) + 1]
-    assert ramp.size > 200 and np.max(np.abs(np.diff(ramp))) <= cfg.decel_mps2 * 0.01 + 1e-9
+    assert ramp.size > 200 and np.max(np.abs(np.diff(ramp))) <= cfg.accel_mps2 * 0.01 + 1e-9
 
 
 def test_the_errors_stay_on_the_current_leg_at_the_cusp() -> None:

@@ -34,7 +34,8 @@ TravelPhase = Literal["drive", "stopping", "dwell", "done"]
 
 @dataclass(frozen=True, slots=True)
 class TravelConfig:
-    decel_mps2: float = 0.4  # braking profile and the ramp after a cusp (drive: 0.5 m/s^2, 0.3 s lag)
+    decel_mps2: float = 0.45  # braking profile (the drive: 0.5 m/s^2 at most, 0.3 s lag)
+    accel_mps2: float = 0.5  # the ramp after a cusp: the drive's own limit
     # the braking target leads the wanted profile by this: half the drive's 0.3 s lag (the speed PI's
     # proportional term makes up the other half; with the whole lag the roller stopped short of the point)
     lead_s: float = 0.15
@@ -45,7 +46,7 @@ class TravelConfig:
     hold_below_mps: float = 0.1  # below this (target and measured) the upper layer holds the articulation
 
     def __post_init__(self) -> None:
-        for name in ("decel_mps2", "creep_mps", "rest_mps", "hold_below_mps"):
+        for name in ("decel_mps2", "accel_mps2", "creep_mps", "rest_mps", "hold_below_mps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"TravelConfig.{name} must be positive, got {v!r}")
@@ -118,7 +119,7 @@ class Travel:
         if self.phase in ("drive", "stopping"):
             v = self._profile(to_stop, v_nom)
             if self._ramp_mps is not None:
-                self._ramp_mps = min(self._ramp_mps + c.decel_mps2 * dt, v_nom)
+                self._ramp_mps = min(self._ramp_mps + c.accel_mps2 * dt, v_nom)
                 if self._ramp_mps >= v_nom:
                     self._ramp_mps = None
                 else:
