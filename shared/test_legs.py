@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -20,7 +21,7 @@ def test_a_shuttle_splits_into_alternating_legs_that_add_up_to_the_path() -> Non
     legs = split_legs(p)
     assert [leg.direction for leg in legs] == [1, -1, 1, -1]
     assert sum(leg.length_m for leg in legs) == pytest.approx(p.length_m, abs=1e-9)
-    for a, b in zip(legs[:-1], legs[1:], strict=True):
+    for a, b in itertools.pairwise(legs):
         assert b.s_start_m == pytest.approx(a.s_end_m, abs=1e-9)
         assert (b.path.x_m[0], b.path.y_m[0]) == (a.path.x_m[-1], a.path.y_m[-1])  # they meet at the cusp
     # the reverse leg's body faces +x: its reference yaw is the same as the forward leg's at the cusp

@@ -97,7 +97,7 @@ def test_real_time_mission_path_with_a_reverse_leg_is_driven_and_ends_done(tmp_p
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
 
-    rc, out, watch = harness.run_watched(["--realtime", "--no-viewers"], timeout_s=240, during=mission)
+    _rc, out, watch = harness.run_watched(["--realtime", "--no-viewers"], timeout_s=240, during=mission)
     assert seen.get("load") and seen.get("arm") and seen.get("start"), (seen, out[-3000:])
     assert seen.get("done"), f"the mission never went done: {out[-3000:]}"
     truth = [t for t in watch.of("sim/truth") if isinstance(t, m.Truth)]
