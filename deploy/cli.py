@@ -56,11 +56,22 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from uarr.services.experiment.paper import PAPER_SCENARIOS, matrix_jobs, results, run_matrix
     from uarr.services.experiment.report import write_report
 
-    if args.which != "paper":  # pragma: no cover - argparse restricts the choices
+    if args.which not in ("paper", "run"):  # pragma: no cover - argparse restricts the choices
         raise SystemExit(f"unknown experiment {args.which!r}")
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    scenarios = [s.strip() for s in args.scenarios.split(",")] if args.scenarios else list(PAPER_SCENARIOS)
-    n = len(matrix_jobs(scenarios, controllers, seeds=args.seeds, actuator=args.actuator))
+    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if args.which == "paper":
+        scenarios = scenarios or list(PAPER_SCENARIOS)
+    elif not scenarios:
+        print(
+            "uarr: error: experiment run: --scenarios needs at least one shipped name or scenario file", file=sys.stderr
+        )
+        return 2
+    try:
+        n = len(matrix_jobs(scenarios, controllers, seeds=args.seeds, actuator=args.actuator))
+    except ValueError as err:
+        print(f"uarr: error: experiment {args.which}: {err}", file=sys.stderr)
+        return 2
     with tqdm(total=n, desc="closed-loop runs", unit="run") as bar:
         logs = run_matrix(
             scenarios, controllers, seeds=args.seeds, actuator=args.actuator, workers=args.workers, progress=bar.update
@@ -69,6 +80,10 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     out = Path(args.out)
     files = write_report(logs, res, out)
     print(f"wrote {len(files)} files to {out}: results.json, report.md and {len(files) - 2} plots")
+    failed = res["meta"]["not_completed"]
+    for f in failed:
+        print(f"NOT COMPLETED: {f['scenario']} / {f['controller']} / seed {f['seed']}: {f['end_reason']}")
+    print(f"{res['meta']['completed_runs']} of {res['meta']['runs']} runs completed")
     return 0
 
 
@@ -122,11 +137,20 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_scenarios)
 
-    s = sub.add_parser("experiment", help="run the paper's experiments in-process and write results and a report")
-    s.add_argument("which", choices=["paper"])
+    s = sub.add_parser(
+        "experiment",
+        help="run closed loops in-process and write results and a report: `paper` (the paper's five scenarios) "
+        "or `run` (any scenarios, by shipped name or file path)",
+    )
+    s.add_argument("which", choices=["paper", "run"])
     s.add_argument("--out", required=True, help="output folder (results.json, report.md, PNG plots)")
     s.add_argument("--controllers", default="hcc,lqr,pid", help="comma-separated: hcc, lqr, pid, hcc_mu")
-    s.add_argument("--scenarios", default="", help="comma-separated subset (default: the paper's five)")
+    s.add_argument(
+        "--scenarios",
+        default="",
+        help="comma-separated shipped names or scenario files (paper: a subset, default the paper's five; "
+        "run: required)",
+    )
     s.add_argument("--actuator", choices=["S1", "S2"], help="override the scenarios' actuator model")
     s.add_argument("--seeds", type=int, default=3, help="seeds per scenario (seed k = the file's seed + k)")
     s.add_argument("--workers", type=int, default=2, help="parallel processes")
@@ -234,6 +258,10 @@ def build_parser() -> argparse.ArgumentParser:
     from uarr.services.identify.cli import add_commands as add_identify_commands
 
     add_identify_commands(sub)  # record-drive, identify, validate
+
+    from uarr.deploy.plan_cli import add_command as add_plan_command
+
+    add_plan_command(sub)  # plan
     return p
 
 
@@ -294,16 +322,31 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 def _cmd_mission(args: argparse.Namespace) -> int:
     from uarr.deploy.harness import Watch
-    from uarr.shared.messages import MissionRequest, PathPoint
-    from uarr.shared.paths import read_vertices_csv
+    from uarr.shared.messages import AreaPoint, MissionRequest, PathPoint
+    from uarr.shared.paths import polyline
+    from uarr.shared.plan import read_plan_csv
 
     path = None
+    area: tuple[AreaPoint, ...] = ()
+    target_passes = 0
     if args.path:
-        pts, dirs = read_vertices_csv(args.path)
-        path = tuple(PathPoint(x_m=float(x), y_m=float(y), direction=int(d)) for (x, y), d in zip(pts, dirs))
+        try:  # a plan CSV (uarr plan) also carries its area and target passes
+            pf = read_plan_csv(args.path)
+            polyline(pf.points_xy_m, directions=pf.directions)  # refuse a path that is no path here, not remotely
+        except (ValueError, OSError) as err:
+            where = "" if str(err).startswith(str(args.path)) else f"{args.path}: "
+            print(f"uarr: error: mission {args.action}: {where}{err}", file=sys.stderr)
+            return 2
+        pts, dirs = pf.points_xy_m, pf.directions
+        path = tuple(
+            PathPoint(x_m=float(x), y_m=float(y), direction=1 if d > 0 else -1) for (x, y), d in zip(pts, dirs)
+        )
+        if pf.area_xy_m is not None and pf.target_passes is not None:
+            area = tuple(AreaPoint(x_m=float(x), y_m=float(y)) for x, y in pf.area_xy_m)
+            target_passes = pf.target_passes
     req = MissionRequest(
         stamp_ns=0, source=args.source, path=path, path_name=args.name or (Path(args.path).stem if args.path else ""),
-        reason=args.reason or "", controller=args.controller or "",
+        reason=args.reason or "", controller=args.controller or "", area=area, target_passes=target_passes,
     )  # fmt: skip
     w = Watch(args.endpoint, vehicle=args.vehicle)
     w.open(timeout_s=5.0)

@@ -16,9 +16,12 @@ include its 1.6-2.5 m transients) and included (``rmse_all``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from uarr.shared.coverage import Coverage, GridSpec, area_mask, coverage_of_poses, progress
 
 BAND_M = 0.05  # the paper's success band: |e| < 5 cm
 
@@ -260,4 +263,210 @@ def mu_region_metrics(
         rmse_all=rms(err),
         mean=float(np.mean(est[after])) if est[after].size else nan,
         converge_m=float(x[k] - start_m) if k is not None else None,
+    )
+
+
+# --------------------------------------------------------------------------------------------------------
+# travel along the path: legs (issue 14)
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class BandFigures:
+    """Lateral-error figures of a set of samples [cm, %] (NaN where the set is empty)."""
+
+    lateral_rmse_cm: float
+    lateral_max_abs_cm: float
+    within_5cm_pct: float
+    within_10cm_pct: float
+    samples: int
+
+    @staticmethod
+    def of(e_m: np.ndarray) -> BandFigures:
+        e = np.asarray(e_m, dtype=float)
+        if e.size == 0:
+            nan = float("nan")
+            return BandFigures(nan, nan, nan, nan, 0)
+        a = np.abs(e)
+        return BandFigures(
+            lateral_rmse_cm=rmse_cm(e),
+            lateral_max_abs_cm=float(100.0 * a.max()),
+            within_5cm_pct=float(100.0 * np.mean(a < 0.05)),
+            within_10cm_pct=float(100.0 * np.mean(a < 0.10)),
+            samples=int(e.size),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class LegMetrics:
+    """The figures of one forward or reverse leg of a path (``direction`` +1 / -1)."""
+
+    direction: int
+    length_m: float
+    figures: BandFigures
+
+    def as_dict(self) -> dict[str, float | int]:
+        """The results.json item: direction, length_m and the four lateral figures (not the sample count)."""
+        f = self.figures
+        return {
+            "direction": self.direction,
+            "length_m": self.length_m,
+            "lateral_rmse_cm": f.lateral_rmse_cm,
+            "lateral_max_abs_cm": f.lateral_max_abs_cm,
+            "within_5cm_pct": f.within_5cm_pct,
+            "within_10cm_pct": f.within_10cm_pct,
+        }
+
+
+def _leg_index(e_m: np.ndarray, leg: np.ndarray, directions: tuple[int, ...]) -> np.ndarray:
+    """The leg of each sample, checked (an empty ``leg``: every sample on leg 0, a one-leg path)."""
+    if not directions:
+        raise ValueError("directions: need the direction of at least one leg")
+    bad = [d for d in directions if d not in (1, -1)]
+    if bad:
+        raise ValueError(f"directions: each must be +1 or -1, got {bad[0]!r}")
+    if leg.size == 0:
+        return np.zeros(e_m.shape, dtype=int)
+    if leg.shape != e_m.shape:
+        raise ValueError(f"leg: need one leg per sample of e_m, got shapes {leg.shape} and {e_m.shape}")
+    k = leg.astype(int)
+    if k.size and (int(k.min()) < 0 or int(k.max()) >= len(directions)):
+        raise ValueError(
+            f"leg: values must lie in [0, {len(directions)}) (one per leg direction), got {k.min()}..{k.max()}"
+        )
+    return k
+
+
+def leg_metrics(
+    e_m: np.ndarray,
+    leg: np.ndarray,
+    *,
+    directions: tuple[int, ...] | list[int],
+    lengths_m: tuple[float, ...] | list[float] = (),
+    progress_m: np.ndarray | None = None,
+) -> list[LegMetrics]:
+    """Lateral-error figures per leg of a path, over the samples on that leg.
+
+    Parameters
+    ----------
+    e_m : (n,) lateral error [m] of each sample.
+    leg : (n,) int, the leg each sample is on (0 .. len(directions) - 1); empty: all on leg 0 (a log of a
+        one-leg run that does not track legs).
+    directions : travel direction of each leg, +1 forward, -1 reverse.
+    lengths_m : arc length of each leg [m]; empty: the progress the samples on the leg span (``progress_m``,
+        NaN without it).
+    progress_m : (n,) progress along the path [m], only used for lengths when ``lengths_m`` is empty.
+
+    A leg without samples (the run ended before it) has NaN figures.
+    """
+    e = np.asarray(e_m, dtype=float)
+    dirs = tuple(int(d) for d in directions)
+    k = _leg_index(e, np.asarray(leg), dirs)
+    if lengths_m and len(lengths_m) != len(dirs):
+        raise ValueError(f"lengths_m: need one length per leg ({len(dirs)}), got {len(lengths_m)}")
+    x = np.asarray(progress_m, dtype=float) if progress_m is not None else None
+    if x is not None and x.shape != e.shape:
+        raise ValueError(f"progress_m: need one value per sample of e_m, got shapes {x.shape} and {e.shape}")
+    out = []
+    for j, d in enumerate(dirs):
+        sel = k == j
+        if lengths_m:
+            length = float(lengths_m[j])
+        elif x is not None and np.any(sel):
+            length = float(np.ptp(x[sel]))
+        else:
+            length = float("nan")
+        out.append(LegMetrics(direction=d, length_m=length, figures=BandFigures.of(e[sel])))
+    return out
+
+
+def direction_metrics(
+    e_m: np.ndarray, leg: np.ndarray, *, directions: tuple[int, ...] | list[int]
+) -> dict[str, BandFigures]:
+    """Lateral-error figures pooled over all forward legs (``"forward"``) and over all reverse legs
+    (``"reverse"``); NaN figures (0 samples) where the run has no sample in that direction."""
+    e = np.asarray(e_m, dtype=float)
+    dirs = tuple(int(d) for d in directions)
+    k = _leg_index(e, np.asarray(leg), dirs)
+    d_of_sample = np.asarray(dirs, dtype=int)[k] if k.size else np.zeros(0, dtype=int)
+    return {"forward": BandFigures.of(e[d_of_sample > 0]), "reverse": BandFigures.of(e[d_of_sample < 0])}
+
+
+# --------------------------------------------------------------------------------------------------------
+# compaction progress (issue 14): the drum's swept area against the planned area
+# --------------------------------------------------------------------------------------------------------
+
+
+def decimate_poses(
+    x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray, *, min_step_m: float, min_turn_rad: float = 0.01
+) -> np.ndarray:
+    """Indices of the poses to feed a coverage grid: the first, then each pose that has moved ``min_step_m``
+    or turned ``min_turn_rad`` from the last one kept, and the last. Standing and creeping poses add nothing
+    to a swept area but cost one sweep each (a run logs 100 poses/s)."""
+    x, y, yaw = (np.asarray(a, dtype=float) for a in (x_m, y_m, yaw_rad))
+    n = x.size
+    if n == 0:
+        return np.zeros(0, dtype=int)
+    keep = [0]
+    j = 0
+    for i in range(1, n):
+        if math.hypot(x[i] - x[j], y[i] - y[j]) >= min_step_m or abs(yaw[i] - yaw[j]) >= min_turn_rad:
+            keep.append(i)
+            j = i
+    if keep[-1] != n - 1:
+        keep.append(n - 1)
+    return np.asarray(keep, dtype=int)
+
+
+@dataclass(frozen=True, slots=True)
+class CompactionProgress:
+    """Share [%] of the planned area at (at least) and above the target pass count, on a ``cell_m`` grid."""
+
+    at_target_pct: float
+    above_target_pct: float
+    cell_m: float
+    target_passes: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return asdict(self)
+
+
+def compaction_progress(
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    yaw_rad: np.ndarray,
+    *,
+    area_xy_m: np.ndarray,
+    target_passes: int,
+    lf1_m: float,
+    drum_width_m: float,
+    cell_m: float = 0.1,
+    min_step_m: float = 0.05,
+) -> tuple[CompactionProgress, Coverage]:
+    """Compaction progress of a run from the drum body's poses (CG ``x_m``, ``y_m``, heading ``yaw_rad``).
+
+    The drum's contact line (width ``drum_width_m``, centred ``lf1_m`` ahead of the CG) sweeps a pass-count
+    grid of ``cell_m`` cells around the planned area (polygon ``area_xy_m``, (K, 2)): the viewer's computation,
+    :func:`uarr.shared.coverage.coverage_of_poses`, then :func:`~uarr.shared.coverage.progress` over the
+    area's cells (:func:`~uarr.shared.coverage.area_mask`). Poses are fed every ``min_step_m`` of travel
+    (:func:`decimate_poses`; 0 feeds every pose). Returns the figures and the coverage (``passes``, ``spec``:
+    for a map)."""
+    if target_passes < 1:
+        raise ValueError(f"target_passes: must be >= 1, got {target_passes}")
+    area = np.asarray(area_xy_m, dtype=float)
+    if area.ndim != 2 or area.shape[1] != 2:
+        raise ValueError(f"area_xy_m: expected a polygon of shape (K, 2), got {area.shape}")
+    x, y, yaw = (np.asarray(a, dtype=float) for a in (x_m, y_m, yaw_rad))
+    spec = GridSpec.around(area[:, 0], area[:, 1], margin_m=drum_width_m, cell_m=cell_m)
+    k = decimate_poses(x, y, yaw, min_step_m=min_step_m) if min_step_m > 0.0 else np.arange(x.size)
+    cov = coverage_of_poses(x[k], y[k], yaw[k], spec=spec, drum_width_m=drum_width_m, contact_offset_m=lf1_m)
+    p = progress(cov.passes, area_mask(spec, area), target_passes=target_passes, cell_m=cell_m)
+    return (
+        CompactionProgress(
+            at_target_pct=p.at_target_pct,
+            above_target_pct=p.above_target_pct,
+            cell_m=float(cell_m),
+            target_passes=int(target_passes),
+        ),
+        cov,
     )

@@ -1,4 +1,5 @@
-"""The paper's §5 experiments as one matrix of closed-loop runs, and their figures as one results dict.
+"""The paper's §5 experiments (and any other scenario: compaction paths, issue 14) as one matrix of
+closed-loop runs, and their figures as one results dict.
 
 * :func:`run_matrix` runs every (scenario, controller, seed) of the matrix in worker processes and returns
   the :class:`~uarr.services.experiment.runner.RunLog` of each, in a fixed order.
@@ -27,8 +28,16 @@ import numpy as np
 
 from uarr.services.experiment.runner import RunLog, run_closed_loop
 from uarr.shared.config import ConfigError
-from uarr.shared.metrics import lateral_metrics, mu_region_metrics, region_metrics
-from uarr.shared.model.dynamics import CONTACTS
+from uarr.shared.metrics import (
+    compaction_progress,
+    direction_metrics,
+    lateral_metrics,
+    leg_metrics,
+    mu_region_metrics,
+    region_metrics,
+)
+from uarr.shared.model.dynamics import CONTACTS, IPX
+from uarr.shared.model.params import default_params
 from uarr.shared.scenarios import LinePath, Scenario, StepPath, load_scenario
 
 PAPER_SCENARIOS = ("step_dry", "step_wet", "line_dry", "line_wet", "mu_step")
@@ -67,8 +76,11 @@ def scenario_info(scenario: Scenario) -> dict[str, Any]:
     def _fin(v: float) -> float | None:
         return float(v) if math.isfinite(v) else None
 
+    paper_like = isinstance(scenario.path, LinePath | StepPath)
     return {
-        "kind": "mu_change" if regions else ("step" if step else "line"),
+        # "path": any other path (CSV, shuttle, plan): its legs, stops and end of path are the figures
+        "kind": "mu_change" if regions else ("step" if step else ("line" if paper_like else "path")),
+        "path_kind": type(scenario.path).__name__,
         "step_m": step,
         "regions": {k: [a, b] for k, (a, b) in regions.items()},
         "seed": scenario.seed,
@@ -106,8 +118,15 @@ def matrix_jobs(
     if actuator not in (None, "S1", "S2"):
         raise ValueError(f"actuator must be 'S1' or 'S2', got {actuator!r}")
     jobs: list[tuple[Scenario, str, int]] = []
+    names: dict[str, str] = {}
     for s in scenarios:
         sc = load_scenario(s) if isinstance(s, str) else s
+        if sc.name in names:
+            raise ValueError(
+                f"scenarios: two scenarios are named {sc.name!r} ({names[sc.name]!r} and {sc.source or sc.name!r}); "
+                "results are keyed by name"
+            )
+        names[sc.name] = sc.source or sc.name
         if actuator is not None:
             sc = msgspec.structs.replace(sc, actuator=actuator)
         for c in controllers:
@@ -281,12 +300,83 @@ def run_entry(log: RunLog, info: Mapping[str, Any] | None = None) -> Entry:
         "upper_solves": int(np.asarray(log.solve_time_s).size),
         "distance_m": float(x[-1]) if x.size else None,
     }
+    entry.update(travel_entry(log))
     if log.mu_source != "nominal":
         entry["mu"] = mu_entry(log, regions)
     if regions:
         sel = {k: (x >= a) & (x < b) for k, (a, b) in regions.items()}
         entry["correction_spacing_m"] = {k: correction_spacing_m(x[s], e[s]) for k, s in sel.items()}
     return json_ready(entry)
+
+
+def end_reason(log: RunLog) -> str:
+    """Why the run ended: the log's ``end_reason``; a log that says "completed" but did not complete (a runner
+    that does not fill the field) is "not_completed"."""
+    if not log.completed and log.end_reason == "completed":
+        return "not_completed"
+    return str(log.end_reason)
+
+
+def travel_entry(log: RunLog) -> Entry:
+    """The travel figures of one run (issue 14): per leg, pooled per direction, stops at the turn-back
+    points, the end of the path, times and, on a plan, compaction progress.
+
+    ``legs``: one item per forward or reverse leg of the path, over the ticks the drum was on it (all ticks,
+    stops and dwells included; a log without leg tracking is one forward leg; a leg never reached has null
+    figures). ``by_direction``: the same figures pooled over all forward / all reverse ticks.
+    ``stops``: per turn-back point, the signed distance along the path from it where the roller stopped
+    (positive: past it; null: it never stopped there). ``end_error_m``: the same at the path's end (null: the
+    run ends at a progress window, or never came to rest at the end: ``ends_at`` says which).
+    ``compaction``: :func:`uarr.shared.metrics.compaction_progress` of the truth drum poses, or null."""
+    e = np.asarray(log.lateral_m, dtype=float)
+    dirs = tuple(log.leg_direction) or (1,)
+    legs = leg_metrics(e, log.leg, directions=dirs, lengths_m=log.leg_length_m, progress_m=log.progress_m)
+    pooled = direction_metrics(e, log.leg, directions=dirs)
+    by_direction = {
+        k: (
+            {
+                "lateral_rmse_cm": f.lateral_rmse_cm,
+                "lateral_max_abs_cm": f.lateral_max_abs_cm,
+                "within_5cm_pct": f.within_5cm_pct,
+                "within_10cm_pct": f.within_10cm_pct,
+            }
+            if f.samples
+            else None
+        )
+        for k, f in pooled.items()
+    }
+    fwd, rev = pooled["forward"], pooled["reverse"]
+    ratio = rev.lateral_rmse_cm / fwd.lateral_rmse_cm if fwd.samples and rev.samples and fwd.lateral_rmse_cm else None
+    if log.end_error_m is None:
+        ends_at = "progress_window"
+    else:
+        ends_at = "path_end" if math.isfinite(log.end_error_m) else "path_end_not_at_rest"
+    compaction = None
+    if log.area_xy_m is not None and log.target_passes > 0 and log.x.shape[0]:
+        body = default_params().body
+        prog, _ = compaction_progress(
+            log.x[:, IPX["x_m"]],
+            log.x[:, IPX["y_m"]],
+            log.x[:, IPX["yaw_rad"]],
+            area_xy_m=log.area_xy_m,
+            target_passes=log.target_passes,
+            lf1_m=body.lf1_m,
+            drum_width_m=body.drum_width_m,
+        )
+        compaction = prog.as_dict()
+    t = np.asarray(log.t_s, dtype=float)
+    return {
+        "legs": [leg.as_dict() for leg in legs],
+        "by_direction": by_direction,
+        "reverse_to_forward_rmse": ratio,
+        "stops": [float(v) for v in log.stops_m],
+        "end_error_m": None if log.end_error_m is None else float(log.end_error_m),
+        "ends_at": ends_at,
+        "end_reason": end_reason(log),
+        "total_time_s": float(t[-1]) if t.size else 0.0,
+        "plan_time_s": float(log.plan_time_s),
+        "compaction": compaction,
+    }
 
 
 def mu_windows(contact_x_m: np.ndarray, regions: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
@@ -324,34 +414,72 @@ def _mean_over(values: list[Any], key: str = "") -> Any:
         return {k: _mean_over([v.get(k) for v in values], k) for k in values[0]}
     if any(v is None for v in values):
         return None
+    if all(isinstance(v, list) for v in values):
+        if len({len(v) for v in values}) != 1:
+            return None  # e.g. a different number of legs: no item-wise mean
+        return [_mean_over([v[i] for v in values], key) for i in range(len(values[0]))]
     if all(isinstance(v, bool) for v in values):
         return all(values)
     if all(isinstance(v, int | float) for v in values):
         if key in _SUMMED:
             return int(sum(values))
+        if all(isinstance(v, int) for v in values) and len(set(values)) == 1:
+            return values[0]  # a leg's direction, a target pass count
         return float(np.mean(np.asarray(values, dtype=float)))
     return values[0]
 
 
 def seeds_entry(logs: Sequence[RunLog], info: Mapping[str, Any] | None = None) -> Entry:
     """The figures of one (scenario, controller) over its seeds: one run's entry for one seed; the mean
-    over seeds (counts summed, solve times pooled) plus ``per_seed`` for several."""
+    over seeds (counts summed, solve times pooled) plus ``per_seed`` for several.
+
+    Runs that did not complete (time limit) are not averaged with completed ones: the figures are the mean
+    over the completed runs (``figures_from`` "all_runs" or "completed_runs"), or, when no run completed,
+    over all runs ("not_completed_runs": figures of failed runs, which the report marks NOT COMPLETED).
+    ``completed`` is True only if every run completed; ``completed_runs`` / ``runs`` count them,
+    ``end_reasons`` lists each run's, ``not_completed`` names the others (seed, end_reason, distance_m,
+    total_time_s). Counts (fallbacks, upper-layer solves) and solve times are over all runs."""
     if not logs:
         raise ValueError("no logs")
     info = info if info is not None else _info_of(logs[0])
-    if len(logs) == 1:
-        return run_entry(logs[0], info)
     per_seed = []
     for log in logs:
         en = run_entry(log, info)
-        en["seed"] = log.meta.get("seed")
+        if len(logs) > 1:
+            en["seed"] = log.meta.get("seed")
         per_seed.append(en)
-    mean: Entry = _mean_over([{k: v for k, v in en.items() if k != "seed"} for en in per_seed])
-    mean["solve_time_ms"] = _solve_stats_ms(np.concatenate([np.asarray(g.solve_time_s, dtype=float) for g in logs]))
-    mean["seeds"] = len(logs)
-    mean["seeds_completed"] = sum(bool(en["completed"]) for en in per_seed)
-    mean["seeds_settled"] = sum(en["settle_x_m"] is not None for en in per_seed) if info["step_m"] else None
-    mean["per_seed"] = per_seed
+    done = [en for en in per_seed if en["completed"]]
+    basis = done or per_seed
+    if len(logs) == 1:
+        mean: Entry = dict(per_seed[0])
+    else:
+        mean = _mean_over([{k: v for k, v in en.items() if k != "seed"} for en in basis])
+        mean.pop("end_reason", None)
+        for k in _SUMMED:
+            mean[k] = int(sum(int(en[k]) for en in per_seed))
+        solve = np.concatenate([np.asarray(g.solve_time_s, dtype=float) for g in logs])
+        mean["solve_time_ms"] = _solve_stats_ms(solve)
+        mean["seeds"] = len(logs)
+        mean["seeds_completed"] = len(done)
+        mean["seeds_settled"] = sum(en["settle_x_m"] is not None for en in per_seed) if info["step_m"] else None
+        mean["per_seed"] = per_seed
+    mean["completed"] = len(done) == len(per_seed)
+    mean["completed_runs"] = len(done)
+    mean["runs"] = len(per_seed)
+    mean["figures_from"] = (
+        "all_runs" if len(done) == len(per_seed) else ("completed_runs" if done else "not_completed_runs")
+    )
+    mean["end_reasons"] = [en["end_reason"] for en in per_seed]
+    mean["not_completed"] = [
+        {
+            "seed": log.meta.get("seed"),
+            "end_reason": en["end_reason"],
+            "distance_m": en["distance_m"],
+            "total_time_s": en["total_time_s"],
+        }
+        for log, en in zip(logs, per_seed)
+        if not en["completed"]
+    ]
     return json_ready(mean)
 
 
@@ -391,10 +519,26 @@ def results(logs: Sequence[RunLog]) -> dict[str, Any]:
             #     elsewhere), in the contact's own X (mu_windows); converge_m None if it never stays within
             #     +-0.05 of the truth (rmse and mean are then over the whole region)
             # mu-change runs: "correction_spacing_m": {REGION: m | None}
+            # travel (travel_entry; every run, the paper's five have one forward leg and end_error_m null):
+            "legs": [{"direction": 1 | -1, "length_m", "lateral_rmse_cm", "lateral_max_abs_cm",
+                      "within_5cm_pct", "within_10cm_pct"}],   # one per forward / reverse leg of the path
+            "by_direction": {"forward" | "reverse": {the four lateral figures} | None},
+            "reverse_to_forward_rmse",      # reverse-leg RMSE / forward-leg RMSE, None without both
+            "stops": [m | None],            # per turn-back point: distance from it when stopped (+: past it)
+            "end_error_m",                  # the same at the path's end; None at a progress window
+            "ends_at",                      # "progress_window" | "path_end" | "path_end_not_at_rest"
+            "end_reason" (one run), "end_reasons": [per run], "total_time_s", "plan_time_s",
+            "compaction": {"at_target_pct", "above_target_pct", "cell_m", "target_passes"} | None (no plan),
+            "completed" (every run), "completed_runs", "runs",
+            "figures_from": "all_runs" | "completed_runs" | "not_completed_runs",
+            "not_completed": [{"seed", "end_reason", "distance_m", "total_time_s"}],
             # several seeds: the mean over seeds and "seeds", "seeds_completed", "seeds_settled", "per_seed"
          }}},
          "meta": {"actuator", "seeds", "controllers", "scenarios", "scenario_levels": {SCENARIO: ...},
+                  "runs", "completed_runs", "not_completed": [{"scenario", "controller", "seed", ...}],
                   "mu_step_comparison": {"range_reduction_pct", "rmse_reduction_pct", ...}}}
+
+    Runs that did not complete are not averaged with completed ones (:func:`seeds_entry`).
 
     For step runs the distribution figures (RMSE, max, within, over, mean) are the steady state after the
     settle point (the whole run if it never settles); the boxplot starts at the reach point, as the paper's.
@@ -415,7 +559,16 @@ def results(logs: Sequence[RunLog]) -> dict[str, Any]:
             if c not in controllers:
                 controllers.append(c)
     actuators = sorted({log.actuator for log in logs})
+    not_completed = [
+        {"scenario": s, "controller": c, **nc}
+        for s, per_c in scen.items()
+        for c, en in per_c.items()
+        for nc in en["not_completed"]
+    ]
     meta = {
+        "runs": len(logs),
+        "completed_runs": len(logs) - len(not_completed),
+        "not_completed": not_completed,
         "actuator": actuators[0] if len(actuators) == 1 else ("mixed" if actuators else None),
         "seeds": seeds,
         "controllers": controllers,
@@ -879,6 +1032,7 @@ __all__ = [
     "Trend",
     "cross_figures",
     "distribution_sample_cm",
+    "end_reason",
     "group_logs",
     "json_ready",
     "lookup",
@@ -890,5 +1044,6 @@ __all__ = [
     "run_matrix",
     "scenario_info",
     "seeds_entry",
+    "travel_entry",
     "trends",
 ]

@@ -10,7 +10,13 @@
   ``distribution_<scenario>.png`` (1 cm histograms for line runs, steady-state boxplots for step runs,
   boxplots per region for the adhesion change), ``delta_<scenario>.png`` (articulation angle),
   ``torque_<scenario>.png`` (M_j* vs M_j for the HCC variants) and ``mu_<scenario>.png`` (adhesion: truth
-  and what each controller used; adhesion-change runs only).
+  and what each controller used; adhesion-change runs only), ``track_<scenario>.png`` (the drum contact's
+  track; compaction paths) and ``coverage_<scenario>.png`` (pass counts over the planned area; plans).
+
+A banner at the top of report.md lists every run that did not complete and why; every figure of an entry
+with such runs is marked (``x (k/n completed)``: the mean over its completed runs only; ``NOT COMPLETED x``:
+no run completed). Scenarios other than the paper's five (``uarr experiment run``) get their legs, stops,
+end of path, time and compaction tables; the paper-only sections appear when a paper scenario ran.
 
 matplotlib is imported inside the plotting functions and draws on an Agg canvas (no pyplot, no display).
 """
@@ -41,8 +47,10 @@ from uarr.services.experiment.paper import (
     trends,
 )
 from uarr.services.experiment.runner import RunLog
-from uarr.shared.metrics import MU_BAND
+from uarr.shared.coverage import area_mask, contact_xy_m
+from uarr.shared.metrics import MU_BAND, compaction_progress
 from uarr.shared.model.dynamics import CONTACTS
+from uarr.shared.model.params import default_params
 
 NAMES = {"hcc": "HCC", "hcc_mu": "HCC (μ est.)", "lqr": "LQR", "pid": "PID"}
 COLOURS = {"hcc": "tab:blue", "hcc_mu": "tab:green", "lqr": "tab:orange", "pid": "tab:red"}
@@ -299,6 +307,79 @@ def plot_mu(scenario: str, per: Mapping[str, list[RunLog]], res: Mapping[str, An
     return _save(fig, out / f"mu_{scenario}.png")
 
 
+def plot_track(scenario: str, per: Mapping[str, list[RunLog]], out: Path) -> Path:
+    """The drum contact's track in the plane (first seed per controller), equal axes; where each run ended."""
+    body = default_params().body
+    fig, axes = _figure(height_in=5.0)
+    ax = axes[0, 0]
+    for i, (c, logs) in enumerate(per.items()):
+        log = logs[0]
+        if log.x.shape[0] == 0:
+            continue
+        cx, cy = contact_xy_m(log.column("x_m"), log.column("y_m"), log.column("yaw_rad"), contact_offset_m=body.lf1_m)
+        ax.plot(cx, cy, lw=1.0, color=_colour(c, i), label=display(c, scenario))
+        ax.plot([cx[-1]], [cy[-1]], marker="o", mfc="none", ms=8, color=_colour(c, i), ls="none")
+    area = next((g[0].area_xy_m for g in per.values() if g[0].area_xy_m is not None), None)
+    if area is not None:
+        a = np.vstack([area, area[:1]])
+        ax.plot(a[:, 0], a[:, 1], color="0.3", lw=0.8, ls="--", label="planned area")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("X [m]")
+    ax.set_ylabel("Y [m]")
+    ax.set_title(f"{scenario}: drum contact track (○ end of run)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, out / f"track_{scenario}.png")
+
+
+def plot_coverage(scenario: str, per: Mapping[str, list[RunLog]], out: Path) -> Path | None:
+    """Pass counts over the planned area, one panel per controller (first seed), from the same computation
+    as results.json's ``compaction`` (:func:`uarr.shared.metrics.compaction_progress`). None without a plan."""
+    runs = [(c, g[0]) for c, g in per.items() if g and g[0].area_xy_m is not None and g[0].target_passes > 0]
+    if not runs:
+        return None
+    body = default_params().body
+    fig, axes = _figure(len(runs), 1, height_in=1.0 + 2.6 * len(runs))
+    for i, (c, log) in enumerate(runs):
+        ax = axes[i, 0]
+        area = np.asarray(log.area_xy_m, dtype=float)
+        prog, cov = compaction_progress(
+            log.column("x_m"),
+            log.column("y_m"),
+            log.column("yaw_rad"),
+            area_xy_m=area,
+            target_passes=log.target_passes,
+            lf1_m=body.lf1_m,
+            drum_width_m=body.drum_width_m,
+        )
+        spec = cov.spec
+        shown = np.where(area_mask(spec, area), cov.passes, -1).astype(float)
+        shown[shown < 0] = np.nan
+        vmax = max(log.target_passes + 2, int(np.nanmax(shown)) if np.isfinite(shown).any() else 0)
+        im = ax.imshow(
+            shown.T,
+            origin="lower",
+            extent=(spec.x_min_m, spec.x_max_m, spec.y_min_m, spec.y_max_m),
+            cmap="viridis",
+            vmin=0,
+            vmax=vmax,
+            interpolation="nearest",
+        )
+        a = np.vstack([area, area[:1]])
+        ax.plot(a[:, 0], a[:, 1], color="k", lw=0.8)
+        fig.colorbar(im, ax=ax, label="passes")
+        ax.set_aspect("equal")
+        ax.set_ylabel("Y [m]")
+        ax.set_title(
+            f"{display(c, scenario)}: {prog.at_target_pct:.1f} % at ≥ {log.target_passes} passes, "
+            f"{prog.above_target_pct:.1f} % above",
+            fontsize=10,
+            loc="left",
+        )
+    axes[-1, 0].set_xlabel("X [m]")
+    return _save(fig, out / f"coverage_{scenario}.png")
+
+
 def _region_bounds(res: Mapping[str, Any], scenario: str) -> dict[str, tuple[float, float]]:
     return {k: (float(a), float(b)) for k, (a, b) in _regions(res, scenario).items()}
 
@@ -344,6 +425,77 @@ _RUN_ROWS = (
 )
 
 
+# --------------------------------------------------------------------------------------------------------
+# runs that did not complete: a banner at the top, every figure of their entries marked
+# --------------------------------------------------------------------------------------------------------
+
+NOT_COMPLETED = "NOT COMPLETED"
+
+
+def _completion(res: Mapping[str, Any], scenario: str, controller: str) -> tuple[str, int, int]:
+    """(figures_from, completed runs, runs) of an entry (an entry without the fields: all runs completed)."""
+    e = lookup(res, f"scenarios.{scenario}.{controller}")
+    if not isinstance(e, Mapping):
+        return "all_runs", 0, 0
+    n = int(e.get("runs") or 1)
+    k = int(e.get("completed_runs", n if e.get("completed", True) else 0))
+    how = str(e.get("figures_from") or ("all_runs" if k == n else ("completed_runs" if k else "not_completed_runs")))
+    return how, k, n
+
+
+def _mark(res: Mapping[str, Any], scenario: str, controller: str, cell: str) -> str:
+    """A figure of ours, marked when its entry has runs that did not complete: "x (k/n completed)" (the mean
+    over the completed runs only) or "NOT COMPLETED x" (no run completed: the failed runs' own figure)."""
+    how, k, n = _completion(res, scenario, controller)
+    if how == "all_runs":
+        return cell
+    if how == "completed_runs":
+        return f"{cell} ({k}/{n} completed)"
+    return f"{NOT_COMPLETED} {cell}"
+
+
+def _header_flag(res: Mapping[str, Any], scenario: str, controller: str) -> str:
+    how, k, n = _completion(res, scenario, controller)
+    return "" if how == "all_runs" else f" ⚠ {NOT_COMPLETED} ({n - k} of {n} runs)"
+
+
+def completion_banner(res: Mapping[str, Any]) -> list[str]:
+    """The lines at the top of report.md: every run that did not complete and why, or that all did."""
+    meta: Mapping[str, Any] = res.get("meta", {})
+    failed = meta.get("not_completed")
+    if failed is None:  # results without the field: from the entries' completed flags
+        failed = [
+            {"scenario": s, "controller": c, "seed": None, "end_reason": "not_completed"}
+            for s, per in (res.get("scenarios") or {}).items()
+            for c, e in per.items()
+            if isinstance(e, Mapping) and e.get("completed") is False
+        ]
+    runs = meta.get("runs")
+    if not failed:
+        return [f"Every run completed ({runs} of {runs})." if runs else "Every run completed.", ""]
+    out = [
+        f"> **⚠ {NOT_COMPLETED}: {len(failed)}"
+        + (f" of {runs}" if runs else "")
+        + " runs did not complete.** Their figures are not results. In every table an entry with such runs is "
+        f"marked: `x (k/n completed)` is the mean over its completed runs only (the others are not averaged in); "
+        f"`{NOT_COMPLETED} x` is the figure of runs none of which completed.",
+        ">",
+    ]
+    for f in failed:
+        seed = f" / seed {f['seed']}" if f.get("seed") is not None else ""
+        bits = []
+        if isinstance(f.get("total_time_s"), int | float):
+            bits.append(f"after {f['total_time_s']:.1f} s")
+        if isinstance(f.get("distance_m"), int | float):
+            bits.append(f"at {f['distance_m']:.2f} m along the path")
+        how = f" ({', '.join(bits)})" if bits else ""
+        out.append(
+            f"> - **{f['scenario']} / {display(str(f['controller']), str(f['scenario']))}{seed}**: "
+            f"{f.get('end_reason', 'not_completed')}{how}"
+        )
+    return [*out, ""]
+
+
 def _columns(res: Mapping[str, Any], scenario: str) -> list[str]:
     """The controllers we ran on ``scenario`` and those the paper reports there: HCC, HCC-μ, LQR, PID, then
     any other of ours in run order."""
@@ -357,14 +509,14 @@ def _side_by_side(res: Mapping[str, Any], scenario: str, rows: Sequence[tuple[st
     paper = PAPER.get(scenario, {})
     headers = ["figure"]
     for c in controllers:
-        headers += [f"{display(c, scenario)} paper", f"{display(c, scenario)} ours"]
+        headers += [f"{display(c, scenario)} paper", f"{display(c, scenario)} ours{_header_flag(res, scenario, c)}"]
     out_rows = []
     for label, key in rows:
         cells = [label]
         for c in controllers:
             fig = paper.get(c, {}).get(key)
             v: Any = _ours_cell(res, scenario, c, key)
-            cells += [_paper_cell(fig), fmt(v)]
+            cells += [_paper_cell(fig), _mark(res, scenario, c, fmt(v))]
         out_rows.append(cells)
     return _table(headers, out_rows)
 
@@ -410,10 +562,10 @@ def _mu_step_tables(res: Mapping[str, Any]) -> str:
     rows = []
     for c in controllers:
         p = paper.get(c, {})
-        cells = [display(c, s)]
+        cells = [display(c, s) + _header_flag(res, s, c)]
         for _, key in _MU_COLUMNS:
             pc = _paper_range(p) if key == "regions.low.range_cm" else _paper_cell(p.get(key))
-            cells += [pc, fmt(_ours_cell(res, s, c, key))]
+            cells += [pc, _mark(res, s, c, fmt(_ours_cell(res, s, c, key)))]
         rows.append(cells)
     parts = [
         "**Table 5 and Fig 22: lateral error per region [cm]** (regions by drum x: high [0, 10) m, low [10, 30) m)"
@@ -481,7 +633,8 @@ def _mu_table(res: Mapping[str, Any], scenario: str) -> str:
                     row.append(", ".join(fmt(v) if v is not None else "never" for v in seeds))
                 rows.append(row)
         parts += [
-            f"**Table 4: adhesion estimate of {display(c, scenario)} against the truth** (each contact over its own "
+            f"**Table 4: adhesion estimate of {display(c, scenario)}{_header_flag(res, scenario, c)} against the "
+            "truth** (each contact over its own "
             "X: high from where it starts the run to X = 10 m, low from 10 m to the end of the run; RMSE and mean "
             "after the convergence transient, i.e. from where the estimate stays within ±0.05 of the truth to the "
             "region's end"
@@ -512,6 +665,138 @@ def _mu_table(res: Mapping[str, Any], scenario: str) -> str:
 def _e30_note() -> str:
     fig = PAPER.get("mu_step", {}).get("hcc_mu", {}).get("mu.drum.high.rmse")
     return fig.note if fig is not None else ""
+
+
+# --------------------------------------------------------------------------------------------------------
+# compaction paths (issue 14): legs, turn-back points, end of path, time, compaction progress
+# --------------------------------------------------------------------------------------------------------
+
+
+def _dir_name(d: Any) -> str:
+    return {1: "forward", -1: "reverse"}.get(d, str(d)) if isinstance(d, int) else "—"
+
+
+def _stops_cell(stops: Any) -> str:
+    if not isinstance(stops, list) or not stops:
+        return "—"
+    return ", ".join("never" if v is None else f"{v:+.3f}" for v in stops)
+
+
+def _end_cell(e: Mapping[str, Any]) -> str:
+    v = e.get("end_error_m")
+    if isinstance(v, int | float):
+        return f"{v:+.3f}"
+    return {"progress_window": "— (progress window)", "path_end_not_at_rest": "never at rest"}.get(
+        str(e.get("ends_at")), "—"
+    )
+
+
+def _time_ratio(e: Mapping[str, Any]) -> Any:
+    t, plan = e.get("total_time_s"), e.get("plan_time_s")
+    return 100.0 * t / plan if isinstance(t, int | float) and isinstance(plan, int | float) and plan > 0 else None
+
+
+_LEG_HEADERS = (
+    "leg",
+    "direction",
+    "length [m]",
+    "RMSE [cm]",
+    "max \\|e\\| [cm]",
+    "within ±5 cm [%]",
+    "within ±10 cm [%]",
+)
+
+
+def travel_tables(res: Mapping[str, Any], scenario: str) -> str:
+    """The travel figures of one scenario: completion, end of path, stops, time and compaction per
+    controller; then per controller one table of its legs and the forward / reverse pools."""
+    per: Mapping[str, Any] = lookup(res, f"scenarios.{scenario}") or {}
+    ctrl = [c for c in _columns(res, scenario) if c in per]
+    rows = []
+    for c in ctrl:
+        e = per[c]
+        comp = e.get("compaction") if isinstance(e.get("compaction"), Mapping) else {}
+        reasons = e.get("end_reasons") or [e.get("end_reason", "—")]
+        rows.append(
+            [
+                display(c, scenario) + _header_flag(res, scenario, c),
+                f"{e.get('completed_runs', int(bool(e.get('completed'))))}/{e.get('runs', 1)}",
+                ", ".join(str(r) for r in reasons),
+                _mark(res, scenario, c, _end_cell(e)),
+                _mark(res, scenario, c, _stops_cell(e.get("stops"))),
+                _mark(res, scenario, c, fmt(e.get("total_time_s"), 1)),
+                fmt(e.get("plan_time_s"), 1),
+                _mark(res, scenario, c, fmt(_time_ratio(e), 1)),
+                _mark(res, scenario, c, fmt(comp.get("at_target_pct"), 1)),
+                _mark(res, scenario, c, fmt(comp.get("above_target_pct"), 1)),
+            ]
+        )
+    target = next(
+        (e["compaction"].get("target_passes") for e in per.values() if isinstance(e.get("compaction"), Mapping)), None
+    )
+    parts = [
+        "**Completion, end of path, turn-back points, time, compaction**",
+        "",
+        _table(
+            [
+                "controller",
+                "runs completed",
+                "end reason(s)",
+                "end error [m]",
+                "stops [m] (per turn-back point)",
+                "total time [s]",
+                "plan time [s]",
+                "total / plan [%]",
+                "area at target [%]",
+                "area above target [%]",
+            ],
+            rows,
+        ),
+        "",
+        "- end error and stops: signed distance along the path from the last vertex / each turn-back point where "
+        "the roller came to rest (positive: past it; `never`: it did not stop there); mean over the runs. Plan "
+        "time: the path's length / speed plus the dwells.",
+    ]
+    cell = next((e["compaction"].get("cell_m") for e in per.values() if isinstance(e.get("compaction"), Mapping)), None)
+    if target is not None:
+        parts += [
+            f"- compaction: share of the planned area's {fmt(cell)} m cells whose pass count, from the truth drum's "
+            f"swept area, reached the target of {target} passes (`at target`: ≥ {target}) and exceeded it "
+            "(`above`: over-compaction).",
+        ]
+    parts += [""]
+    for c in ctrl:
+        e = per[c]
+        legs = e.get("legs") if isinstance(e.get("legs"), list) else []
+        lrows = []
+        for k, leg in enumerate(legs):
+            lrows.append(
+                [str(k), _dir_name(leg.get("direction")), fmt(leg.get("length_m"))]
+                + [
+                    _mark(res, scenario, c, fmt(leg.get(key)))
+                    for key in ("lateral_rmse_cm", "lateral_max_abs_cm", "within_5cm_pct", "within_10cm_pct")
+                ]
+            )
+        for name, f in (e.get("by_direction") or {}).items():
+            if isinstance(f, Mapping):
+                lrows.append(
+                    [f"all {name}", "", ""]
+                    + [
+                        _mark(res, scenario, c, fmt(f.get(key)))
+                        for key in ("lateral_rmse_cm", "lateral_max_abs_cm", "within_5cm_pct", "within_10cm_pct")
+                    ]
+                )
+        ratio = e.get("reverse_to_forward_rmse")
+        parts += [
+            f"**Legs of {display(c, scenario)}{_header_flag(res, scenario, c)}** (lateral error of the drum CG over "
+            "the ticks on each leg, stops and dwells included"
+            + (f"; reverse / forward RMSE {fmt(ratio)}" if isinstance(ratio, int | float) else "")
+            + ")",
+            "",
+            _table(_LEG_HEADERS, lrows),
+            "",
+        ]
+    return "\n".join(parts)
 
 
 def _bound(v: float | None, inf: str) -> str:
@@ -557,6 +842,40 @@ def _torque_rms_knm(logs: Sequence[RunLog]) -> str:
     return fmt(1e-3 * float(np.sqrt(np.mean((log.mj_nm - log.mj_target_nm) ** 2))))
 
 
+def _ours_table(res: Mapping[str, Any], scenario: str, rows: Sequence[tuple[str, str]]) -> str:
+    """Our figures only (no paper column: the paper has no counterpart), one column per controller."""
+    controllers = [c for c in _columns(res, scenario) if c in (lookup(res, f"scenarios.{scenario}") or {})]
+    headers = ["figure", *(display(c, scenario) + _header_flag(res, scenario, c) for c in controllers)]
+    out = [
+        [label, *(_mark(res, scenario, c, fmt(_ours_cell(res, scenario, c, key))) for c in controllers)]
+        for label, key in rows
+    ]
+    return _table(headers, out)
+
+
+_WHOLE_RUN_ROWS = (
+    ("RMSE [cm]", "lateral_rmse_cm"),
+    ("peak \\|e\\| [cm]", "lateral_max_abs_cm"),
+    ("within ±5 cm [%]", "within_5cm_pct"),
+    ("within ±10 cm [%]", "within_10cm_pct"),
+    ("distance along the path [m]", "distance_m"),
+)
+
+
+def _run_intro(res: Mapping[str, Any], meta: Mapping[str, Any], seeds: int) -> list[str]:
+    """The head of a report without the paper's scenarios (``uarr experiment run``)."""
+    return [
+        f"Actuator **{meta.get('actuator')}**, **{seeds}** seed(s) per run"
+        + (" (figures: the mean over the completed seeds; distributions pool all seeds)" if seeds > 1 else "")
+        + f", controllers {', '.join(f'`{c}`' for c in meta.get('controllers', []))}.",
+        "",
+        "### Scenario settings (read from the scenario files)",
+        "",
+        _levels_table(res),
+        "",
+    ]
+
+
 def render_markdown(
     res: Mapping[str, Any],
     figures: Mapping[str, Mapping[str, Path | None]],
@@ -566,33 +885,42 @@ def render_markdown(
     meta: Mapping[str, Any] = res.get("meta", {})
     scen: Mapping[str, Any] = res.get("scenarios", {})
     seeds = int(meta.get("seeds") or 1)
-    md = ["# Paper §5 experiments: the paper's figures beside ours", ""]
-    md += [
-        f"Actuator **{meta.get('actuator')}**, **{seeds}** seed(s) per run"
-        + (" (our figures are the mean over seeds; distributions pool all seeds)" if seeds > 1 else "")
-        + f", controllers {', '.join(f'`{c}`' for c in meta.get('controllers', []))}. The paper's numbers are real-"
-        "vehicle runs (§5.2) and a simulation with undisclosed disturbances (§5.3): one run each. A `*` marks a "
-        "paper number with an erratum or caveat (notes under each table; errata numbers are those of "
-        "`model-audit.md`).",
-        "",
-        "## What to expect",
-        "",
-        "The comparison is about trends, not absolute numbers. From `model-audit.md` §4:",
-        "",
-        *("> " + line for line in EXPECTATIONS.splitlines()),
-        "",
-        "### Scenario settings (disturbance levels of model-audit §4, read from the scenario files)",
-        "",
-        _levels_table(res),
-        "",
-        "## Trend checks",
-        "",
-    ]
+    paper_ran = any(x in PAPER for x in scen)
+    title = "# Paper §5 experiments: the paper's figures beside ours" if paper_ran else "# Closed-loop experiments"
+    md = [title, "", *completion_banner(res)]
+    if not paper_ran:
+        md += _run_intro(res, meta, seeds)
+    md += (
+        []
+        if not paper_ran
+        else [
+            f"Actuator **{meta.get('actuator')}**, **{seeds}** seed(s) per run"
+            + (" (our figures are the mean over seeds; distributions pool all seeds)" if seeds > 1 else "")
+            + f", controllers {', '.join(f'`{c}`' for c in meta.get('controllers', []))}. The paper's numbers are real-"
+            "vehicle runs (§5.2) and a simulation with undisclosed disturbances (§5.3): one run each. A `*` marks a "
+            "paper number with an erratum or caveat (notes under each table; errata numbers are those of "
+            "`model-audit.md`).",
+            "",
+            "## What to expect",
+            "",
+            "The comparison is about trends, not absolute numbers. From `model-audit.md` §4:",
+            "",
+            *("> " + line for line in EXPECTATIONS.splitlines()),
+            "",
+            "### Scenario settings (disturbance levels of model-audit §4, read from the scenario files)",
+            "",
+            _levels_table(res),
+            "",
+            "## Trend checks",
+            "",
+        ]
+    )
     trows = [
         [t.claim, t.where, {True: "✓", False: "✗", None: "—"}[t.holds], t.detail.replace("|", "\\|")]
         for t in trends(res)
     ]
-    md += [_table(["claim", "paper", "holds", "ours"], trows) if trows else "No trend could be checked.", ""]
+    if paper_ran:
+        md += [_table(["claim", "paper", "holds", "ours"], trows) if trows else "No trend could be checked.", ""]
     n = 0
     cross = cross_figures(res)
     kinds = {s: (lookup(res, f"meta.scenario_levels.{s}.kind") or "line") for s in scen}
@@ -600,6 +928,7 @@ def render_markdown(
         ("step", "## Step runs (Figs 16, 18): track y = 2 m from (0, 0)", _STEP_ROWS),
         ("line", "## Straight-line runs (Figs 17, 19): track y = 0", _LINE_ROWS),
         ("mu_change", "## Adhesion change (Tables 4-5, Figs 20-22): y = 0, μ 0.8 then 0.35", ()),
+        ("path", "## Compaction paths: forward and reverse legs, turn-back points, end of path", _LINE_ROWS),
     )
     for kind, title, rows in sections:
         names = [s for s in scen if kinds[s] == kind]
@@ -616,6 +945,9 @@ def render_markdown(
             md += [f"### {s}", ""]
             if kind == "mu_change":
                 md += [_mu_step_tables(res), "", _side_by_side(res, s, _LINE_ROWS + _RUN_ROWS)]
+            elif kind == "path":
+                md += [travel_tables(res, s), "", "**The whole run** (every tick)", ""]
+                md += [_ours_table(res, s, _WHOLE_RUN_ROWS + _RUN_ROWS)]
             else:
                 md += [_side_by_side(res, s, tuple(rows) + _RUN_ROWS)]
             notes = _notes(s)
@@ -637,6 +969,8 @@ def render_markdown(
                     f"(cf. paper Fig {ref}).",
                     "mu_change": f"{s}: lateral-error distribution per region and controller, seeds pooled "
                     "(cf. paper Fig 22).",
+                    "path": f"{s}: lateral-error histograms over the whole run (every leg) with 1 cm bins, % of "
+                    f"samples, seeds pooled; dashed ±5 cm, dotted ±10 cm (window at most ±{HIST_MAX_CM:g} cm).",
                 }.get(kind, ""),
                 "delta": f"{s}: articulation angle δ vs drum progress (first seed).",
                 "torque": f"{s}: articulation torque asked of the lower layer (M_j*, black) and delivered by the "
@@ -651,10 +985,21 @@ def render_markdown(
                 "where it stays within the band to the region's end: `converge_m`), the nominal 0.8 of the "
                 "other controllers (dotted); cf. paper Fig 20.",
             }
-            for k in ("lateral", "distribution", "delta", "torque", "mu"):
+            caps["coverage"] = (
+                f"{s}: pass count per grid cell (size in the compaction note above) from the truth drum's swept area "
+                "(first seed per controller), the planned area outlined; "
+                "the share at and above the target in each panel's title."
+            )
+            caps["track"] = (
+                f"{s}: the drum contact's track in the plane, one line per controller (first seed); ○ where each "
+                "run ended."
+            )
+            for k in ("lateral", "distribution", "delta", "torque", "mu", "track", "coverage"):
                 n, block = _figure_md(n, f.get(k), caps[k])
                 if block:
                     md += [block]
+    if not paper_ran:
+        return "\n".join(md)
     md += ["## Across runs", ""]
     crows = []
     for key in ("hcc.step_wet_minus_dry_reach_s", "hcc.line_wet_minus_dry_over_10cm_pp"):
@@ -708,6 +1053,8 @@ def write_report(logs: Sequence[RunLog], res: Mapping[str, Any], out_dir: str | 
             "delta": plot_delta(s, per, res, out),
             "torque": plot_torque(s, per, out),
             "mu": plot_mu(s, per, res, out) if _regions(res, s) else None,
+            "track": plot_track(s, per, out) if lookup(res, f"meta.scenario_levels.{s}.kind") == "path" else None,
+            "coverage": plot_coverage(s, per, out),
         }
         figures[s] = f
         written += [p for p in f.values() if p is not None]
@@ -717,4 +1064,4 @@ def write_report(logs: Sequence[RunLog], res: Mapping[str, Any], out_dir: str | 
     return written
 
 
-__all__ = ["display", "fmt", "render_markdown", "write_report"]
+__all__ = ["NOT_COMPLETED", "completion_banner", "display", "fmt", "render_markdown", "travel_tables", "write_report"]

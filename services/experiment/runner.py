@@ -31,7 +31,7 @@ from uarr.shared.legs import RunMonitor
 from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.paths import Path
-from uarr.shared.scenarios import Scenario, build_path
+from uarr.shared.scenarios import Scenario, build_path, scenario_plan
 from uarr.shared.state import VehicleState
 
 CONTROLLERS = ("hcc", "lqr", "pid")
@@ -137,7 +137,8 @@ def run_closed_loop(
     ``on_tick(sim, sensing, deliveries)`` is called after every tick (simulation studies: recordings)."""
     p = params or default_params()
     sim = SimCore(scenario, params=p)
-    path: Path = build_path(scenario)
+    plan = scenario_plan(scenario)
+    path: Path = plan.path if plan is not None else build_path(scenario)
     up = upper or make_upper(controller, scenario, p, nmpc=nmpc)
     cascade = Cascade(up, make_lower(scenario, sim.params, tick_s=sim.tick_s), Travel(path), sim.tick_s)
     sensing = Sensing()
@@ -244,6 +245,8 @@ def run_closed_loop(
         end_error_m=None if scenario.length_m is not None else monitor.end_error_m,
         end_reason={"window": "completed"}.get(monitor.ended, monitor.ended) or "time_limit",
         plan_time_s=plan_time,
+        area_xy_m=None if plan is None else plan.area_xy_m.copy(),
+        target_passes=0 if plan is None else plan.target_passes,
     )
 
 

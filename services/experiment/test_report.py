@@ -3,6 +3,7 @@ PID, two workers) for the schema, the files and determinism; hand-made logs for 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -20,13 +21,15 @@ from uarr.services.experiment.paper import (
     ours,
     results,
     run_matrix,
+    scenario_info,
     trends,
 )
-from uarr.services.experiment.report import fmt, write_report
+from uarr.services.experiment.report import fmt, render_markdown, write_report
 from uarr.services.experiment.runner import RunLog
 from uarr.shared.metrics import Boxplot
 from uarr.shared.model.dynamics import IPX, N_PLANT_X
-from uarr.shared.scenarios import load_scenario
+from uarr.shared.model.params import default_params
+from uarr.shared.scenarios import PolylinePath, Scenario, load_scenario
 
 REQUIRED = {
     "lateral_rmse_cm",
@@ -444,3 +447,197 @@ def test_paper_constant_is_complete() -> None:
     assert 100 * (r_no - r_mu) / r_no == pytest.approx(20.62, abs=0.01)
     rm, rn = p["hcc_mu"]["regions.low.lateral_rmse_cm"].value, p["hcc"]["regions.low.lateral_rmse_cm"].value
     assert 100 * (rn - rm) / rn == pytest.approx(16.31, abs=0.01)
+
+
+# --------------------------------------------------------------------------------------------------------
+# travel along a compaction path (issue 14): legs, stops, end of path, completion, compaction progress
+# --------------------------------------------------------------------------------------------------------
+
+LANE_INFO = scenario_info(Scenario(name="lane", speed_mps=1.0, path=PolylinePath(file="lane.csv")))
+LEG_TICKS = (400, 300, 400)  # forward, reverse, forward
+
+
+def _alt(n: int, a_m: float) -> np.ndarray:
+    return np.where(np.arange(n) % 2 == 0, a_m, -a_m)
+
+
+def _lane_log(
+    controller: str,
+    amplitudes_m: tuple[float, float, float],
+    *,
+    seed_index: int = 0,
+    stops_m: tuple[float, ...] = (0.02, -0.04),
+    end_error_m: float | None = 0.05,
+    completed: bool = True,
+    **kw: Any,
+) -> RunLog:
+    """A three-leg lane (forward, reverse, forward) with +-a errors on each leg; two turn-back points."""
+    e = np.concatenate([_alt(n, a) for n, a in zip(LEG_TICKS, amplitudes_m)])
+    log = _log("lane", controller, e, meta={"seed_index": seed_index, "seed": 500 + seed_index,
+                                          "scenario_info": LANE_INFO})  # fmt: skip
+    return dataclasses.replace(
+        log,
+        completed=completed,
+        leg=np.repeat(np.arange(3), LEG_TICKS),
+        leg_direction=(1, -1, 1),
+        leg_length_m=(4.0, 3.0, 4.0),
+        stops_m=stops_m,
+        end_error_m=end_error_m,
+        end_reason="completed" if completed else "time_limit",
+        plan_time_s=13.0,
+        **kw,
+    )
+
+
+def test_legs_stops_and_end_error_are_averaged_over_seeds() -> None:
+    s0 = _lane_log("hcc", (0.02, 0.06, 0.02), stops_m=(0.02, -0.04), end_error_m=0.05)
+    s1 = _lane_log("hcc", (0.04, 0.08, 0.04), seed_index=1, stops_m=(0.04, math.nan), end_error_m=0.07)
+    res = results([s0, s1])
+    e = res["scenarios"]["lane"]["hcc"]
+    assert [leg["direction"] for leg in e["legs"]] == [1, -1, 1], "directions stay ints"
+    assert [leg["length_m"] for leg in e["legs"]] == [4.0, 3.0, 4.0]
+    assert [leg["lateral_rmse_cm"] for leg in e["legs"]] == pytest.approx([3.0, 7.0, 3.0])
+    assert [leg["lateral_max_abs_cm"] for leg in e["legs"]] == pytest.approx([3.0, 7.0, 3.0])
+    assert [leg["within_5cm_pct"] for leg in e["legs"]] == [100.0, 0.0, 100.0]
+    assert [leg["within_10cm_pct"] for leg in e["legs"]] == [100.0, 100.0, 100.0]
+    assert e["by_direction"]["reverse"]["lateral_rmse_cm"] == pytest.approx(7.0)
+    assert e["reverse_to_forward_rmse"] == pytest.approx((3.0 + 2.0) / 2)  # mean of 6/2 and 8/4
+    # a seed that never stopped at the second cusp makes that stop's mean null, not the other seed's value
+    assert e["stops"] == pytest.approx([0.03, None]) and e["stops"][1] is None
+    assert e["end_error_m"] == pytest.approx(0.06) and e["ends_at"] == "path_end"
+    assert e["completed"] is True and e["completed_runs"] == 2 and e["runs"] == 2
+    assert e["end_reasons"] == ["completed", "completed"] and e["figures_from"] == "all_runs"
+    assert e["total_time_s"] == pytest.approx(11.0) and e["plan_time_s"] == 13.0
+    assert e["compaction"] is None and e["not_completed"] == []
+    assert [p["stops"] for p in e["per_seed"]] == [pytest.approx([0.02, -0.04]), [pytest.approx(0.04), None]]
+    json.dumps(res, allow_nan=False)
+
+
+def test_paper_runs_have_one_forward_leg_and_no_end_error() -> None:
+    """A log of the paper's kind (no leg tracking, ends at its progress window): one forward leg over every
+    tick, end_error_m null; its headline figures as before."""
+    res = results([_log("step_dry", "hcc", _step_errors())])
+    e = res["scenarios"]["step_dry"]["hcc"]
+    assert len(e["legs"]) == 1 and e["legs"][0]["direction"] == 1
+    assert e["legs"][0]["length_m"] == pytest.approx(1999 * DX)
+    assert e["legs"][0]["lateral_rmse_cm"] > 100.0, "the leg is every tick, the -2 m start included"
+    assert e["lateral_rmse_cm"] == pytest.approx(2.0), "the headline RMSE stays after the settle point"
+    assert e["end_error_m"] is None and e["ends_at"] == "progress_window" and e["stops"] == []
+    assert e["by_direction"]["reverse"] is None and e["reverse_to_forward_rmse"] is None
+
+
+def test_a_run_that_did_not_complete_is_flagged_and_not_averaged(tmp_path: Path) -> None:
+    """Three seeds of HCC, the third ran into its time limit with small errors (the roller drove on past the
+    end, projecting onto it: it looks good). Its figures stay out of the mean; the report says so loudly."""
+    ok = [_lane_log("hcc", (0.04, 0.08, 0.04), seed_index=k) for k in (0, 1)]
+    bad = _lane_log("hcc", (0.001, 0.001, 0.001), seed_index=2, completed=False, end_error_m=math.nan)
+    pid = _lane_log("pid", (0.03, 0.05, 0.03), completed=False, end_error_m=math.nan)
+    res = results([*ok, bad, pid])
+    e = res["scenarios"]["lane"]["hcc"]
+    assert e["completed"] is False and e["completed_runs"] == 2 and e["runs"] == 3
+    assert e["figures_from"] == "completed_runs"
+    assert e["lateral_rmse_cm"] == pytest.approx(math.sqrt((800 * 16 + 300 * 64) / 1100))
+    assert [leg["lateral_rmse_cm"] for leg in e["legs"]] == pytest.approx([4.0, 8.0, 4.0])
+    assert e["end_reasons"] == ["completed", "completed", "time_limit"]
+    assert e["not_completed"] == [
+        {"seed": 502, "end_reason": "time_limit", "distance_m": pytest.approx(1099 * DX), "total_time_s": 11.0}
+    ]
+    p = res["scenarios"]["lane"]["pid"]
+    assert p["figures_from"] == "not_completed_runs" and p["completed"] is False
+    assert p["end_error_m"] is None and p["ends_at"] == "path_end_not_at_rest"
+    assert res["meta"]["runs"] == 4 and res["meta"]["completed_runs"] == 2
+    assert [(f["controller"], f["seed"]) for f in res["meta"]["not_completed"]] == [("hcc", 502), ("pid", 500)]
+
+    write_report([*ok, bad, pid], res, tmp_path)
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    head = md[: md.index("## ")]
+    assert "⚠ NOT COMPLETED: 2 of 4 runs did not complete" in head
+    assert "**lane / HCC / seed 502**: time_limit" in head and "**lane / PID / seed 500**: time_limit" in head
+    rmse = fmt(e["lateral_rmse_cm"])
+    assert f"| {rmse} (2/3 completed) |" in md, "HCC's figures: the completed runs' mean, marked"
+    assert f"NOT COMPLETED {fmt(p['lateral_rmse_cm'])}" in md, "PID's figures: every one marked NOT COMPLETED"
+    assert "HCC ⚠ NOT COMPLETED (1 of 3 runs)" in md and "PID ⚠ NOT COMPLETED (1 of 1 runs)" in md
+    assert "| HCC ⚠ NOT COMPLETED (1 of 3 runs) | 2/3 | completed, completed, time_limit |" in md
+    assert "never at rest" in md
+    # every completed: no banner, no marks
+    clean = results(ok)
+    md_ok = render_markdown(clean, {}, {})
+    assert "NOT COMPLETED" not in md_ok and "Every run completed (2 of 2)" in md_ok
+
+
+def test_report_shows_legs_stops_end_error_and_time(tmp_path: Path) -> None:
+    logs = [_lane_log("hcc_mu", (0.02, 0.03, 0.02)), _lane_log("lqr", (0.05, 0.12, 0.05))]
+    res = results(logs)
+    written = write_report(logs, res, tmp_path)
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert md.startswith("# Closed-loop experiments"), "no paper scenario: no paper sections"
+    assert "Trend checks" not in md and "Sources of the paper's numbers" not in md
+    legs = md[md.index("**Legs of LQR**") :]
+    assert "| 1 | reverse | 3.00 | 12.00 | 12.00 | 0.00 | 0.00 |" in legs
+    assert "| 0 | forward | 4.00 | 5.00 | 5.00 | 0.00 | 100.00 |" in legs
+    assert "| all reverse |  |  | 12.00 |" in legs
+    assert "reverse / forward RMSE 2.40" in legs
+    assert "| HCC (μ est.) | 1/1 | completed | +0.050 | +0.020, -0.040 | 11.0 | 13.0 | 84.6 | — | — |" in md
+    assert {p.name for p in written} >= {"track_lane.png", "lateral_lane.png", "report.md", "results.json"}
+    assert "coverage_lane.png" not in {p.name for p in written}, "no plan, no coverage map"
+
+
+def _perfect_lane_poses(n_passes: int, ticks_per_pass: int) -> np.ndarray:
+    """Plant states whose drum contact drives y = 0 from x = -1 to 26 m and back, ``n_passes`` times."""
+    fwd = np.linspace(-1.0, 26.0, ticks_per_pass)
+    contact = np.concatenate([fwd if k % 2 == 0 else fwd[::-1] for k in range(n_passes)])
+    x = np.zeros((contact.size, N_PLANT_X))
+    x[:, IPX["x_m"]] = contact - default_params().body.lf1_m
+    return x
+
+
+def test_compaction_progress_of_a_plan_run(tmp_path: Path) -> None:
+    """A 25 m x 2 m planned area inside one lane, driven perfectly: 4 passes against a target of 4 is 100 % at
+    target and none above; the same lane against a target of 3 is 100 % above."""
+    n = 4 * 1200
+    e = _alt(n, 0.01)
+    area = np.array([[0.0, -1.0], [25.0, -1.0], [25.0, 1.0], [0.0, 1.0]])
+    logs = []
+    for c, target in (("hcc", 4), ("pid", 3)):
+        log = _log("lane", c, e, meta={"scenario_info": LANE_INFO})
+        travel: dict[str, Any] = {"leg": np.repeat(np.arange(4), 1200), "leg_direction": (1, -1, 1, -1),
+                                  "leg_length_m": (27.0,) * 4, "stops_m": (0.0,) * 3, "end_error_m": 0.0}  # fmt: skip
+        logs.append(
+            dataclasses.replace(log, x=_perfect_lane_poses(4, 1200), area_xy_m=area, target_passes=target, **travel)
+        )
+    res = results(logs)
+    a, b = res["scenarios"]["lane"]["hcc"]["compaction"], res["scenarios"]["lane"]["pid"]["compaction"]
+    assert a == pytest.approx({"at_target_pct": 100.0, "above_target_pct": 0.0, "cell_m": 0.1, "target_passes": 4})
+    assert b["at_target_pct"] == pytest.approx(100.0) and b["above_target_pct"] == pytest.approx(100.0)
+    written = write_report(logs, res, tmp_path)
+    assert tmp_path / "coverage_lane.png" in written
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert "| 100.0 | 0.0 |" in md and "| 100.0 | 100.0 |" in md
+    assert "(coverage_lane.png)" in md
+
+
+def test_experiment_run_cli_on_a_scenario_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`uarr experiment run` on a scenario file whose CSV path is relative to the file's folder, called from
+    another folder; LQR (no NMPC to compile), one short run."""
+    from uarr.deploy.cli import main
+
+    (tmp_path / "sc" / "paths").mkdir(parents=True)
+    (tmp_path / "sc" / "paths" / "lane.csv").write_text("x_m,y_m,direction\n0,0,1\n5,0,1\n", encoding="utf-8")
+    (tmp_path / "sc" / "tiny.toml").write_text(
+        'name = "tiny_lane"\nseed = 5\nspeed_mps = 1.0\n\n[path]\nkind = "polyline"\nfile = "paths/lane.csv"\n',
+        encoding="utf-8",
+    )
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    out = tmp_path / "out"
+    rc = main(["experiment", "run", "--scenarios", "../sc/tiny.toml", "--controllers", "lqr", "--seeds", "1",
+               "--out", str(out), "--workers", "1"])  # fmt: skip
+    assert rc == 0
+    res = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    e = res["scenarios"]["tiny_lane"]["lqr"]
+    assert e["distance_m"] == pytest.approx(5.0, abs=0.35), "the 5 m lane of the CSV beside the file was driven"
+    assert len(e["legs"]) == 1 and e["legs"][0]["length_m"] == pytest.approx(5.0)
+    assert res["meta"]["scenario_levels"]["tiny_lane"]["kind"] == "path"
+    assert "### tiny_lane" in (out / "report.md").read_text(encoding="utf-8")
+    assert main(["experiment", "run", "--out", str(out)]) == 2, "run needs --scenarios"
+    assert main(["experiment", "run", "--scenarios", "no_such_scenario", "--out", str(out)]) == 2
