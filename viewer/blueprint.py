@@ -14,10 +14,17 @@ def blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(name="steering wheel [rad]: command, measured", origin="/plots/steer_wheel_rad"),
         rrb.TimeSeriesView(name="joint torque M_j* vs M_j [N m]", origin="/plots/torque_nm"),
         rrb.TimeSeriesView(name="adhesion μ: estimate, truth", origin="/plots/mu"),
-        rrb.TimeSeriesView(name="speed [m/s]", origin="/plots/speed_mps"),
+        rrb.TimeSeriesView(name="speed [m/s]: measured, command, signed target", origin="/plots/speed_mps"),
+        rrb.TimeSeriesView(name="travel: direction (1 forward, -1 reverse), leg", origin="/plots/travel"),
+        rrb.TimeSeriesView(name="compaction [% of the planned area, m², passes]", origin="/compaction"),
+    )
+    site = rrb.Vertical(
+        rrb.Spatial3DView(name="site", origin="/world"),
+        rrb.Spatial2DView(name="pass counts (image rows from +y down)", origin="/compaction/map"),
+        row_shares=[3, 1],
     )
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(name="site", origin="/world"), plots, column_shares=[3, 2]),
+        rrb.Horizontal(site, plots, column_shares=[3, 2]),
         rrb.TimePanel(state="collapsed"),
         collapse_panels=False,
     )

@@ -14,10 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uarr.shared.coverage import contact_xy_m
 from uarr.shared.messages import MissionPath
 from uarr.shared.model.params import Body
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int8]
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +67,8 @@ class Poses:
 def poses(x_m: float, y_m: float, yaw_rad: float, delta_rad: float, *, dims: BodyDims) -> Poses:
     """The drum, joint and rear-body poses for one state (the bodies hinged at J)."""
     c1, s1 = math.cos(yaw_rad), math.sin(yaw_rad)
-    drum = (x_m + dims.lf1_m * c1, y_m + dims.lf1_m * s1)
+    fx, fy = contact_xy_m(x_m, y_m, yaw_rad, contact_offset_m=dims.lf1_m)  # the point the coverage counts at
+    drum = (float(fx), float(fy))
     joint = (x_m - dims.lf2_m * c1, y_m - dims.lf2_m * s1)
     yaw2 = yaw_rad - delta_rad
     c2, s2 = math.cos(yaw2), math.sin(yaw2)
@@ -94,3 +97,31 @@ def reference_xy(msg: MissionPath) -> FloatArray | None:
     if len(msg.points) < 2:
         return None
     return np.array([[q.x_m, q.y_m] for q in msg.points], dtype=float)
+
+
+def reference_directions(msg: MissionPath) -> IntArray | None:
+    """The travel direction (1 / -1) of each vertex of a ``mission/path`` (of the edge leaving it); None
+    without a path (< 2 points)."""
+    if len(msg.points) < 2:
+        return None
+    return np.array([q.direction for q in msg.points], dtype=np.int8)
+
+
+def direction_runs(xy_m: FloatArray, direction: IntArray, *, max_gap_m: float = 2.0) -> list[tuple[int, FloatArray]]:
+    """A path (N, 2) cut into runs of one travel direction: ``(direction, points (M, 2))`` in path order.
+
+    ``direction[i]`` is that of the edge from point i to i + 1 (:mod:`uarr.shared.paths`); a run ends at a
+    cusp (sharing the cusp point with the next) and at a jump longer than ``max_gap_m`` (not drawn)."""
+    if len(xy_m) != len(direction):
+        raise ValueError(f"direction: {len(direction)} values for {len(xy_m)} points")
+    runs: list[tuple[int, FloatArray]] = []
+    start = 0
+    for i in range(len(xy_m) - 1):
+        jump = float(np.hypot(*(xy_m[i + 1] - xy_m[i]))) > max_gap_m
+        last = i == len(xy_m) - 2
+        if jump or last or direction[i + 1] != direction[i]:
+            end = i if jump else i + 1
+            if end > start:
+                runs.append((int(direction[start]), xy_m[start : end + 1]))
+            start = i + 1
+    return runs

@@ -6,10 +6,16 @@ each message to :class:`RerunBridge`, which logs it on the ``stamp`` timeline fr
 
 - ``/world/drum``, ``/world/rear``: the two bodies as boxes at their poses, hinged at ``/world/joint``;
   ``/world/footprint``: the drum's contact line; ``/world/trail``: the drum path (last ``trail_points``);
-  ``/world/reference``: the reference path (``mission/path``, or ``--scenario`` before one arrives);
+  ``/world/reference``: the reference path (``mission/path``, or ``--scenario`` before one arrives), one
+  strip per leg, forward legs grey and reverse legs crimson; ``/world/area``: a plan's area outline;
   ``/world/plan``: the NMPC's prediction;
 - ``/plots/...``: lateral error, δ measured and planned, steering-wheel command and measurement,
-  M_j* vs M_j, μ per contact (estimate and the simulator's truth), speed measured and commanded.
+  M_j* vs M_j, μ per contact (estimate and the simulator's truth), speed measured, commanded and the
+  travel's signed target; ``/plots/travel/direction`` (1 forward, -1 reverse) and ``/plots/travel/leg``;
+- ``/compaction/...``: the pass counts (:mod:`uarr.viewer.compaction`: from ``sim/truth`` when there is one,
+  else ``state``) as scalars ``compaction/at_target_pct``, ``above_target_pct`` (over a plan's area, the
+  report's :func:`uarr.shared.coverage.progress`), ``rolled_m2`` and ``max_passes``, and the map
+  ``/compaction/map`` (PNG, at most every ``map_period_s`` of message time).
 
 Sinks: ``--rrd FILE`` and/or ``--serve`` (a rerun web viewer bound to 127.0.0.1, its gRPC buffer capped
 by ``--memory-limit``) or ``--connect URL`` (a running viewer). Memory stays bounded: the feed is
@@ -19,6 +25,7 @@ downsampled, the trail is a ring, and the live server drops its oldest data past
 from __future__ import annotations
 
 import argparse
+import io
 import logging
 import shutil
 import signal
@@ -34,6 +41,7 @@ import numpy as np
 import rerun as rr
 
 from uarr.shared.bus import DEFAULT_ENDPOINT
+from uarr.shared.coverage import GridSpec
 from uarr.shared.messages import (
     AnyMessage,
     ControlStatus,
@@ -52,13 +60,18 @@ from uarr.shared.messages import (
 from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
 from uarr.viewer.blueprint import TIMELINE, blueprint
+from uarr.viewer.compaction import Compaction, grid_for
 from uarr.viewer.feed import Feed
-from uarr.viewer.geometry import BodyDims, poses, reference_xy
+from uarr.viewer.geometry import BodyDims, direction_runs, poses, reference_directions, reference_xy
+from uarr.viewer.web.coverage import colour_map
 
 log = logging.getLogger("uarr.viewer.rerun")
 CONTACTS = ("drum", "rear_left", "rear_right")
 DRUM_RGB = (230, 170, 30)
 REAR_RGB = (60, 110, 200)
+REF_RGB = (120, 120, 120)  # forward legs
+REVERSE_RGB = (170, 30, 70)  # reverse legs
+AREA_RGB = (120, 60, 160)
 
 
 def _quat_xyzw(yaw_rad: float) -> rr.Quaternion:
@@ -76,6 +89,11 @@ class RerunBridge:
         trail_points: int = 3000,
         trail_period_s: float = 0.5,
         reference_xy_m: np.ndarray | None = None,
+        reference_dirs: np.ndarray | None = None,
+        grid: GridSpec | None = None,
+        target_passes: int = 4,
+        progress_period_s: float = 0.5,
+        map_period_s: float = 5.0,
     ) -> None:
         self.rec = rec
         self.dims = dims
@@ -84,12 +102,55 @@ class RerunBridge:
         self._trail_logged_s = -1e9
         self.logged = 0
         self._reference_points: tuple[PathPoint, ...] = ()  # the last mission/path drawn
+        g = grid if grid is not None else grid_for(reference_xy_m=reference_xy_m)
+        self.compaction = Compaction(g, drum_width_m=dims.drum_width_m, contact_offset_m=dims.lf1_m,
+                                     default_target_passes=target_passes)  # fmt: skip
+        self.progress_period_s = progress_period_s
+        self.map_period_s = map_period_s
+        self._progress_logged_s = -1e9
+        self._map_logged_s = -1e9
+        self._cov_seen = -1
         if reference_xy_m is not None:
-            self.log_reference(reference_xy_m)
+            self.log_reference(reference_xy_m, reference_dirs)
 
-    def log_reference(self, xy_m: np.ndarray) -> None:
-        pts = np.column_stack([xy_m[:, 0], xy_m[:, 1], np.full(len(xy_m), 0.02)])
-        self.rec.log("/world/reference", rr.LineStrips3D([pts], colors=[(120, 120, 120)], radii=0.05), static=True)
+    def log_reference(self, xy_m: np.ndarray, dirs: np.ndarray | None = None) -> None:
+        """The path, one strip per leg: forward grey, reverse crimson (and a thicker line)."""
+        d = dirs if dirs is not None and len(dirs) == len(xy_m) else np.ones(len(xy_m), dtype=np.int8)
+        runs = [(k, xy) for k, xy in direction_runs(xy_m, d) if len(xy) > 1]
+        if not runs:
+            return
+        strips = [np.column_stack([xy, np.full(len(xy), 0.02 if k == 1 else 0.04)]) for k, xy in runs]
+        colors = [REF_RGB if k == 1 else REVERSE_RGB for k, _ in runs]
+        radii = [0.05 if k == 1 else 0.08 for k, _ in runs]
+        self.rec.log("/world/reference", rr.LineStrips3D(strips, colors=colors, radii=radii), static=True)
+
+    def _compaction(self, stamp_s: float, *, force: bool = False) -> None:
+        """The pass-count scalars (every ``progress_period_s``) and map (every ``map_period_s``)."""
+        comp = self.compaction
+        if comp.version == self._cov_seen and not force:
+            return
+        back = stamp_s < self._progress_logged_s  # a replay restarted: log again
+        if not (force or back or stamp_s - self._progress_logged_s >= self.progress_period_s):
+            return
+        self._cov_seen, self._progress_logged_s = comp.version, stamp_s
+        passes = comp.coverage.passes
+        self._scalar("/compaction/rolled_m2", np.count_nonzero(passes) * comp.grid.cell_m**2)
+        self._scalar("/compaction/max_passes", int(passes.max()))
+        p = comp.progress()
+        if p is not None:
+            self._scalar("/compaction/at_target_pct", p.at_target_pct)
+            self._scalar("/compaction/above_target_pct", p.above_target_pct)
+        if force or back or stamp_s - self._map_logged_s >= self.map_period_s:
+            self._map_logged_s = stamp_s
+            import matplotlib.image as mpimg
+
+            buf = io.BytesIO()
+            mpimg.imsave(buf, colour_map(passes, target=comp.target_passes), format="png")
+            self.rec.log("/compaction/map", rr.EncodedImage(contents=buf.getvalue(), media_type="image/png"))
+
+    def flush_compaction(self) -> None:
+        """Log the pass counts and the map as they are now (at the end of a session)."""
+        self._compaction(self._progress_logged_s, force=True)
 
     def _time(self, stamp_ns: int) -> None:
         self.rec.set_time(TIMELINE, duration=np.timedelta64(stamp_ns, "ns"))
@@ -105,7 +166,15 @@ class RerunBridge:
                 self._state(msg)
             case ControlStatus():
                 self._scalar("/plots/lateral_m/lateral", msg.lateral_m)
-                self.rec.log("/status/control", rr.TextLog(f"{msg.mode} {msg.solve_status} {msg.reason}"))
+                self._scalar("/plots/travel/direction", msg.direction)
+                self._scalar("/plots/travel/leg", msg.leg)
+                self._scalar("/plots/speed_mps/target", msg.speed_target_mps)
+                way = "forward" if msg.direction == 1 else "REVERSE"
+                self.rec.log(
+                    "/status/control",
+                    rr.TextLog(f"{msg.mode} {msg.solve_status} {msg.reason} · {way} leg {msg.leg + 1}/{msg.legs} "
+                               f"{msg.phase}"),
+                )  # fmt: skip
             case TorqueCommand():
                 self._scalar("/plots/torque_nm/target", msg.target_nm)
                 self._scalar("/plots/torque_nm/measured", msg.measured_nm)
@@ -122,6 +191,8 @@ class RerunBridge:
                 for name, mu in zip(CONTACTS, msg.mu):
                     self._scalar(f"/plots/mu/{name}/truth", mu)
                 self._scalar("/plots/delta_rad/truth", msg.x[IPX["delta_rad"]])
+                self.compaction.add_truth(msg)
+                self._compaction(msg.stamp_s)
             case SteeringCommand():
                 self._scalar("/plots/steer_wheel_rad/command", msg.steer_wheel_rad)
             case SpeedCommand():
@@ -131,11 +202,23 @@ class RerunBridge:
                     self._reference_points = msg.points
                     xy = reference_xy(msg)
                     if xy is not None:
-                        self.log_reference(xy)
+                        self.log_reference(xy, reference_directions(msg))
+                if self.compaction.set_path(msg):
+                    area = self.compaction.area
+                    if area is not None:
+                        ring = np.vstack([area.polygon_xy_m, area.polygon_xy_m[:1]])
+                        pts = np.column_stack([ring, np.full(len(ring), 0.03)])
+                        self.rec.log("/world/area", rr.LineStrips3D([pts], colors=[AREA_RGB], radii=0.08))
+                    else:
+                        self.rec.log("/world/area", rr.Clear(recursive=False))
+                    self._compaction(msg.stamp_s, force=True)
             case MissionState():
+                way = "forward" if msg.direction == 1 else "REVERSE"
                 self.rec.log(
-                    "/status/mission", rr.TextLog(f"mode {msg.mode} path {msg.path_name!r} {msg.latched_stop}")
-                )
+                    "/status/mission",
+                    rr.TextLog(f"mode {msg.mode} path {msg.path_name!r} {msg.latched_stop} · {way} "
+                               f"leg {msg.leg + 1}/{msg.legs} {msg.phase}"),
+                )  # fmt: skip
             case Health():
                 if msg.degraded:
                     self.rec.log(f"/status/health/{msg.service}", rr.TextLog(", ".join(msg.degraded)))
@@ -166,6 +249,8 @@ class RerunBridge:
         self._scalar("/plots/delta_rad/measured", s.delta_rad)
         self._scalar("/plots/speed_mps/measured", s.vx_mps)
         self._scalar("/plots/steer_wheel_rad/measured", s.steer_wheel_rad)
+        if self.compaction.add_state(s) or self.compaction.source == "state":
+            self._compaction(s.stamp_s)
         self.trail.append(p.drum_xy_m)
         if s.stamp_s - self._trail_logged_s >= self.trail_period_s or s.stamp_s < self._trail_logged_s:
             self._trail_logged_s = s.stamp_s
@@ -206,18 +291,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=9090, help="--serve: the web viewer's HTTP port")
     p.add_argument("--grpc-port", type=int, default=9876, help="--serve: the gRPC proxy's port")
     p.add_argument("--memory-limit", default="512MiB", help="--serve: the live server's buffer (oldest dropped)")
-    p.add_argument("--scenario", help="draw this scenario's reference path")
+    p.add_argument("--scenario", help="draw this scenario's reference path (and size the coverage grid around it)")
+    p.add_argument("--target-passes", type=int, default=4,
+                   help="passes per cell (a plan's mission/path overrides it)")  # fmt: skip
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: until SIGINT/SIGTERM)")
     return p
 
 
-def reference_of(scenario: str | None) -> np.ndarray | None:
+def scenario_reference(scenario: str | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """A scenario's reference path for drawing: vertices (N, 2) [m] and their travel directions (N,),
+    thinned to about 2000 points (every cusp kept, so no leg is lost)."""
     if not scenario:
         return None
     from uarr.shared.scenarios import build_path, load_scenario
 
     path = build_path(load_scenario(scenario))
-    return np.column_stack([path.x_m, path.y_m])[:: max(1, len(path.x_m) // 2000)]
+    xy = np.column_stack([path.x_m, path.y_m])
+    d = np.asarray(path.direction, dtype=np.int8)
+    step = max(1, len(xy) // 2000)
+    keep = np.zeros(len(xy), dtype=bool)
+    keep[::step] = True
+    keep[-1] = True
+    keep[1:][d[1:] != d[:-1]] = True  # the cusps
+    return xy[keep], d[keep]
+
+
+def reference_of(scenario: str | None) -> np.ndarray | None:
+    """A scenario's reference vertices (N, 2) [m] (:func:`scenario_reference` without the directions)."""
+    ref = scenario_reference(scenario)
+    return None if ref is None else ref[0]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -240,7 +342,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         sinks.append(rr.GrpcSink(a.connect))
     rec.set_sinks(*sinks, default_blueprint=blueprint())
     rec.send_blueprint(blueprint())
-    bridge = RerunBridge(rec, dims=BodyDims.from_body(default_params().body), reference_xy_m=reference_of(a.scenario))
+    ref = scenario_reference(a.scenario)
+    bridge = RerunBridge(rec, dims=BodyDims.from_body(default_params().body),
+                         reference_xy_m=None if ref is None else ref[0], reference_dirs=None if ref is None else ref[1],
+                         target_passes=a.target_passes)  # fmt: skip
     feed = Feed(a.endpoint, bridge.handle, vehicle=a.vehicle, zenoh_config_file=a.zenoh_config)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -249,6 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.info("subscribed to the viewers' keys of %s on %s (client mode)", feed.keys.all, a.endpoint)
     stop.wait(a.duration_s if a.duration_s > 0 else None)
     feed.stop()
+    bridge.flush_compaction()
     rec.flush(timeout_sec=10.0)
     rec.disconnect()
     if server is not None:

@@ -135,3 +135,42 @@ def test_feed_downsamples_per_key(period_s: float) -> None:
     assert 0.5 * elapsed_s / period_s <= n <= 1.5 * elapsed_s / period_s + 1
     # zenoh's ingress rule drops the rest before the Python callback: it ran for about n samples, not 100 Hz
     assert feed.received <= 1.5 * elapsed_s / period_s + 2 < len(states) / 2, (feed.received, len(states))
+
+
+def test_bridge_logs_travel_direction_reverse_legs_and_the_compaction_progress_of_the_truth(tmp_path: Path) -> None:
+    import numpy as np
+    import rerun as rr
+
+    from uarr.shared.coverage import area_mask, coverage_of_poses, progress
+    from uarr.shared.messages import MissionPath, Truth
+    from uarr.shared.model.dynamics import IPX
+    from uarr.shared.model.params import default_params
+    from uarr.viewer.compaction import DEFAULT_GRID
+    from uarr.viewer.geometry import BodyDims
+    from uarr.viewer.rerun_bridge import RerunBridge
+    from uarr.viewer.scripted import shuttle_stream
+
+    out = tmp_path / "shuttle.rrd"
+    rec = rr.RecordingStream("uarr-test")
+    rec.set_sinks(rr.FileSink(str(out)))
+    body = default_params().body
+    bridge = RerunBridge(rec, dims=BodyDims.from_body(body))
+    msgs = list(shuttle_stream(lanes=2, target_passes=2, truth_offset_m=0.3))
+    for key, msg in msgs:
+        bridge.handle(key, msg)
+    bridge.flush_compaction()
+    rec.flush(timeout_sec=10.0)
+    rec.disconnect()
+    got = bridge.compaction.progress()
+    truth = np.array([(q.x[IPX["x_m"]], q.x[IPX["y_m"]], q.x[IPX["yaw_rad"]]) for _, q in msgs if isinstance(q, Truth)])
+    cov = coverage_of_poses(*truth.T, spec=DEFAULT_GRID, drum_width_m=body.drum_width_m, contact_offset_m=body.lf1_m)
+    path = msgs[0][1]
+    assert isinstance(path, MissionPath)
+    mask = area_mask(DEFAULT_GRID, [(a.x_m, a.y_m) for a in path.area])
+    assert got == progress(cov.passes, mask, target_passes=2, cell_m=DEFAULT_GRID.cell_m)
+    assert got is not None and 90.0 < got.at_target_pct < 99.0
+    text = rrd_print(out)
+    for entity in ("/compaction/at_target_pct", "/compaction/above_target_pct", "/compaction/max_passes",
+                   "/compaction/map", "/plots/travel/direction", "/plots/speed_mps/target", "/world/area",
+                   "/world/reference"):  # fmt: skip
+        assert entity in text, entity
