@@ -51,10 +51,13 @@ class HccUpper:
 
     def reference(self, path: Path, errors: PathErrors, speed_mps: float) -> np.ndarray:
         """(N+1, 3) reference points along the path at the target speed."""
-        c = self.nmpc.config
-        s = errors.progress_m + abs(speed_mps) * c.period_s * np.arange(c.horizon + 1)
-        x, y, yaw = path.sample(s)
+        x, y, yaw = path.sample(self._nodes_s(errors, speed_mps))
         return np.column_stack([x, y, yaw])
+
+    def _nodes_s(self, errors: PathErrors, speed_mps: float) -> np.ndarray:
+        """(N+1,) arc length of the reference nodes [m]: the path grows with progress in either direction."""
+        c = self.nmpc.config
+        return errors.progress_m + abs(speed_mps) * c.period_s * np.arange(c.horizon + 1)
 
     def step(
         self, state: VehicleState, *, path: Path, errors: PathErrors, mu: np.ndarray, speed_mps: float
@@ -72,7 +75,12 @@ class HccUpper:
         if abs(drive) < 0.05:  # no wheel speed yet: the target speed stands in
             drive = speed_mps
         res = self.nmpc.solve(
-            x0, ref_xyyaw=self.reference(path, errors, speed_mps), mu=mu, drive_speed_mps=drive, u_prev=self._u_prev
+            x0,
+            ref_xyyaw=self.reference(path, errors, speed_mps),
+            mu=mu,
+            drive_speed_mps=drive,
+            u_prev=self._u_prev,
+            curvature_1pm=path.curvature_at(self._nodes_s(errors, speed_mps)),
         )
         self.last = res
         self._u_prev = res.torque_nm

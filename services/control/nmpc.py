@@ -150,6 +150,9 @@ class _Problem:
     p: np.ndarray  # model parameters: mu (3), v_w
     u_prev: float
     mu_min: float
+    # on a curved path: the steady cornering the errors are taken from (None on a straight path)
+    head_off: np.ndarray | None = None  # (N+1,) steady heading error e_psi_ss(kappa_k) at each node [rad]
+    z_off: np.ndarray | None = None  # (7,) steady terminal state (_TERMINAL_KEEP coordinates) at node N
 
 
 def _rk4(f: ca.Function, x: ca.SX, u: ca.SX, p: ca.SX, h: float, n: int) -> ca.SX:
@@ -229,7 +232,8 @@ class Nmpc:
         self._qp_dual: np.ndarray | None = None  # DAQP's multipliers (bounds, then rows) of the last QP
         self._qp_iterations = 0  # DAQP's iterations in the last QP
         # terminal weight and its factor L^T (L L^T = the weight on the kept coordinates), per (mu, speed) key
-        self._terminal_cache: dict[tuple[float, float, float], tuple[np.ndarray, np.ndarray]] = {}
+        # and the steady state per unit curvature (_TERMINAL_KEEP coordinates), per (mu, speed) key
+        self._terminal_cache: dict[tuple[float, float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # the parts of the condensed QP that do not change between periods
         ru, rd = 1.0 / self.u_scale, 1.0 / self.u_step
         self._eye_n = np.eye(n)
@@ -327,8 +331,16 @@ class Nmpc:
         """Riccati terminal cost (NX x NX, in the error coordinates of the terminal node) at straight driving."""
         return self._terminal(mu, v_w)[0]
 
-    def _terminal(self, mu: np.ndarray, v_w: float) -> tuple[np.ndarray, np.ndarray]:
-        """The terminal weight and its factor L^T (L L^T = the weight on the kept error coordinates)."""
+    def curve_steady_state(self, mu: np.ndarray, v_w: float) -> np.ndarray:
+        """Steady cornering per unit path curvature, (7,) in the terminal coordinates ``_TERMINAL_KEEP``
+        (e_y, e_psi, vy, w1, delta, delta', M) [per 1/m]: the linearised model's equilibrium with ``e_y = 0`` on
+        a path whose reference yaw turns at ``kappa |vx|`` (Rajamani 2012, §3.2.2), at the drive speed
+        ``v_w`` (its sign: the direction of travel) and adhesion ``mu``."""
+        return self._terminal(mu, v_w)[2]
+
+    def _terminal(self, mu: np.ndarray, v_w: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The terminal weight, its factor L^T (L L^T = the weight on the kept error coordinates) and the
+        steady cornering state per unit curvature (kept coordinates)."""
         # cached on a 0.05 grid of mu: a live adhesion estimate moves every period (a new entry costs ~3 ms)
         m = [float(v) for v in mu]
         key = (round(min(m) / 0.05) * 0.05, round(sum(m) / len(m) / 0.05) * 0.05, round(v_w, 1))
@@ -358,8 +370,19 @@ class Nmpc:
         full = np.zeros((NX, NX))
         full[np.ix_(keep, keep)] = pz
         lz = np.linalg.cholesky(pz + 1e-12 * np.eye(len(keep))).T
-        self._terminal_cache[key] = (full, lz)
-        return full, lz
+        # steady cornering, per unit curvature: z = Az z + Bz u + d with d the reference yaw's advance per
+        # period (e_psi row: -kappa |vx| Ts) and e_y = 0 (unknowns: z[1:] and u). In reverse the static gain
+        # delta -> w1 flips sign: the articulation and the sideslip of the steady turn flip with it.
+        nk = len(keep)
+        lhs = np.zeros((nk, nk))
+        lhs[:, : nk - 1] = (np.eye(nk) - az)[:, 1:]
+        lhs[:, nk - 1] = -bz[:, 0]
+        rhs = np.zeros(nk)
+        rhs[1] = -abs(float(x_op[4])) * c.period_s
+        sol = np.linalg.solve(lhs, rhs)
+        zss = np.concatenate([[0.0], sol[: nk - 1]])
+        self._terminal_cache[key] = (full, lz, zss)
+        return full, lz, zss
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -370,6 +393,7 @@ class Nmpc:
         mu: np.ndarray,
         drive_speed_mps: float,
         u_prev: float,
+        curvature_1pm: np.ndarray | None = None,
     ) -> NmpcResult:
         """One NMPC period.
 
@@ -380,6 +404,11 @@ class Nmpc:
         mu : (3,) adhesion under drum, rear left, rear right used by the prediction.
         drive_speed_mps : the drive's peripheral speed over the horizon.
         u_prev : the torque command applied in the last period (for the rate penalty).
+        curvature_1pm : (N+1,) path curvature at the reference nodes [1/m] (positive: the direction of travel
+            turns left), optional. On a curved path the heading error and the terminal state are taken from
+            the model's steady cornering there (:meth:`curve_steady_state`), not from straight driving: the
+            drum's sideslip and the articulation of a steady turn, whose signs flip in reverse. None or all
+            zero: straight (the same arithmetic as without it).
         """
         t0 = time.perf_counter()
         c = self.config
@@ -399,6 +428,16 @@ class Nmpc:
             return self._fallback(prob, "non-finite input to the NMPC", t0, 0)
         self._update_disturbance(prob.x0)
         prob.p[4:6] = self.disturbance_n
+        if curvature_1pm is not None:
+            kappa = np.asarray(curvature_1pm, dtype=float)
+            if kappa.shape != (n + 1,):
+                raise ValueError(f"curvature_1pm: need shape ({n + 1},), got {kappa.shape}")
+            if not np.all(np.isfinite(kappa)):
+                return self._fallback(prob, "non-finite curvature_1pm", t0, 0)
+            if np.any(kappa != 0.0):
+                zss = self.curve_steady_state(prob.p[0:3], float(prob.p[3]))
+                prob.head_off = zss[1] * kappa
+                prob.z_off = zss * kappa[n]
         self._last_p = prob.p.copy()
         if self._u_guess is None:
             u = np.full(n, float(np.clip(u_prev, -self.u_max, self.u_max)))
@@ -426,11 +465,15 @@ class Nmpc:
         snp, csp = np.sin(yaw_p), np.cos(yaw_p)
         e_lat = -(xs[:, 0] - prob.ref[:, 0]) * snp + (xs[:, 1] - prob.ref[:, 1]) * csp
         e_head = xs[:, 2] - yaw_p
+        if prob.head_off is not None:
+            e_head = e_head - prob.head_off
         j_lat = csp[:, None] * sens[:, :, 1] - snp[:, None] * sens[:, :, 0]
         j_head = sens[:, :, 2]
         # terminal: z = [e_lat, e_head, vy, w1, delta, delta', M] at node n
         lz = self._terminal(prob.p[0:3], float(prob.p[3]))[1]
         z = xs[n, _TERMINAL_KEEP]
+        if prob.z_off is not None:
+            z = z - prob.z_off
         z[0], z[1] = e_lat[n], e_head[n]
         jz = sens[n][:, _TERMINAL_KEEP].T  # (7, n)
         jz[0], jz[1] = j_lat[n], j_head[n]
@@ -630,6 +673,8 @@ class Nmpc:
         up = ca.SX.sym("u_prev")
         pterm = ca.SX.sym("P", NX, NX)
         mu_min = ca.SX.sym("mu_min")
+        hoff = ca.SX.sym("head_off", n + 1)  # steady cornering (zeros on a straight path): as in _qp_data
+        zoff = ca.SX.sym("z_off", NX)
         f_map = self._f_step.map(n)
         prev = ca.horzcat(x0, xv[:, : n - 1])
         gap = f_map(prev, uv.T, ca.repmat(pp, 1, n)) - xv
@@ -641,11 +686,12 @@ class Nmpc:
         for k in range(1, n + 1):
             xk = xv[:, k - 1]
             e_lat = -(xk[0] - ref[k, 0]) * ca.sin(ref[k, 2]) + (xk[1] - ref[k, 1]) * ca.cos(ref[k, 2])
-            e_head = xk[2] - ref[k, 2]
+            e_head = xk[2] - ref[k, 2] - hoff[k]
             if k < n:
                 cost += (e_lat / c.lateral_m) ** 2 + (e_head / self.heading_scale_rad) ** 2
             else:  # same index layout as the terminal weight (positions 1, 2 carry e_lat, e_head)
-                zf = ca.vertcat(0, e_lat, e_head, xk[3], 0, xk[5], xk[6], xk[7], xk[8])
+                zx = xk - zoff
+                zf = ca.vertcat(0, e_lat, e_head, zx[3], 0, zx[5], zx[6], zx[7], zx[8])
                 cost += ca.bilin(pterm, zf, zf)
             vx = ca.fmax(ca.fabs(xk[4]), 0.3)
             rate_lim = c.delta_rate_max_radps * c.rate_margin
@@ -667,7 +713,7 @@ class Nmpc:
         penalty = c.slack_l1 * ca.sum1(sv) + c.slack_l2 * ca.sumsqr(sv)
         nlp: dict[str, Any] = {
             "x": ca.vertcat(ca.vec(xv), uv, sv),
-            "p": ca.vertcat(x0, ca.vec(ref), pp, up, ca.vec(pterm), mu_min),
+            "p": ca.vertcat(x0, ca.vec(ref), pp, up, ca.vec(pterm), mu_min, hoff, zoff),
             "f": 0.5 * cost + penalty,
             "g": ca.vertcat(*g),
         }
@@ -685,8 +731,12 @@ class Nmpc:
         if self._ipopt is None:
             self._ipopt = self._build_ipopt()
         pt = self.terminal_weight(prob.p[0:3], float(prob.p[3]))
+        hoff = np.zeros(n + 1) if prob.head_off is None else prob.head_off
+        zoff = np.zeros(NX)
+        if prob.z_off is not None:
+            zoff[_TERMINAL_KEEP] = prob.z_off
         pvec = np.concatenate(
-            [prob.x0, prob.ref.ravel(order="F"), prob.p, [prob.u_prev], pt.ravel(order="F"), [prob.mu_min]]
+            [prob.x0, prob.ref.ravel(order="F"), prob.p, [prob.u_prev], pt.ravel(order="F"), [prob.mu_min], hoff, zoff]
         )
         lbg, ubg = self._ipopt_bounds
         xs_guess = self.predict(prob.x0, u, prob.p)[1:]

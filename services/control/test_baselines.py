@@ -194,6 +194,28 @@ def test_lqr_gain_stabilises_the_linear_model_dry_and_wet(actuator: Actuator) ->
     assert np.allclose(k, ctrl.gain, rtol=1e-9)
 
 
+@pytest.mark.parametrize("actuator", ["S1", "S2"])
+def test_lqr_forward_gain_does_not_stabilise_reverse(actuator: Actuator) -> None:
+    """Reverse needs its own design: the static gain delta -> w1 flips sign at -v (the delta' term does not),
+    and the forward gain closed on the model at -v is unstable (measured 1.010 S1, 1.013 S2)."""
+    ctrl = LqrController(P, actuator=actuator, speed_mps=1.0)
+    build = torque_model if actuator == "S1" else rate_model
+    for mu in (0.8, 0.35):
+        plant = build(P, speed_mps=-1.0, mu=mu)
+        assert float(np.max(np.abs(ctrl.designs[1].closed_loop_eigenvalues(plant)))) > 1.0
+        assert float(np.max(np.abs(ctrl.designs[-1].closed_loop_eigenvalues(plant)))) < 1.0
+    # and the controller picks the reverse gain by the sign of the target speed
+    st = VehicleState(0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+    err = _errors(0.1, 0.0, 0.0)
+    path = paths.line(y0_m=0.0, length_m=10.0)
+    mu = np.full(3, 0.8)
+    fwd = ctrl.step(st, path=path, errors=err, mu=mu, speed_mps=1.0)
+    rev = ctrl.step(st, path=path, errors=err, mu=mu, speed_mps=-1.0)
+    k_f, k_r = ctrl.designs[1].k[0], ctrl.designs[-1].k[0]
+    u_f, u_r = (fwd.torque_nm, rev.torque_nm) if actuator == "S1" else (fwd.delta_rate_radps, rev.delta_rate_radps)
+    assert u_f == pytest.approx(-k_f * 0.1, rel=1e-9) and u_r == pytest.approx(-k_r * 0.1, rel=1e-9)
+
+
 def test_lqr_ignores_mu_and_fills_both_outputs() -> None:
     ctrl = LqrController(P, actuator="S1", speed_mps=1.0)
     path = paths.line(y0_m=0.0, length_m=10.0)

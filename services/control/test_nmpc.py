@@ -184,3 +184,80 @@ def test_warm_started_qps_give_the_cold_answer() -> None:
         u_w, u_c = rw.torque_nm, rc.torque_nm
         x0 = warm.predict(x0, rw.plan_u, np.array([*MU, 1.006, 0.0, 0.0]))[1]
     assert sum(iters_w) < 0.5 * sum(iters_c), (iters_w, iters_c)  # measured: 92 against 523
+
+
+# ---------------------------------------------------------------------------------------------
+# reverse and curved paths (issue 14)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_steady_cornering_flips_the_articulation_in_reverse() -> None:
+    """The steady turn the curved-path errors are taken from: the same yaw rate kappa |v| both ways, the
+    articulation of the opposite sign in reverse (the static gain delta -> w1 flips, the delta' term does not),
+    and an equilibrium of the model the NMPC linearises."""
+    m = Nmpc(P, NmpcConfig())
+    fwd, rev = m.curve_steady_state(MU, 1.006), m.curve_steady_state(MU, -1.006)
+    # coordinates: e_y, e_psi, vy, w1, delta, delta', M (per 1/m of curvature)
+    for z in (fwd, rev):
+        assert z[0] == 0.0 and z[5] == pytest.approx(0.0, abs=1e-9)
+        assert z[3] == pytest.approx(1.0, rel=0.02)  # w1 = kappa |vx|, vx a little below |v_w|
+    assert fwd[4] > 0.0 > rev[4]
+    assert abs(fwd[4] + rev[4]) < 0.05 * abs(fwd[4])  # the same geometry, mirrored
+    assert fwd[1] * rev[1] < 0.0  # the drum's sideslip changes sign with the direction of travel
+
+
+def test_zero_curvature_is_the_straight_path_bit_for_bit() -> None:
+    """Forward behaviour on the paper's straight paths is unchanged: zero curvature = no curvature argument."""
+    outs = []
+    for kappa in (None, np.zeros(NmpcConfig().horizon + 1)):
+        m = Nmpc(P, NmpcConfig())
+        x0, ref = _problem(m)
+        outs.append(m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.006, u_prev=0.0, curvature_1pm=kappa))
+    assert np.array_equal(outs[0].plan_u, outs[1].plan_u) and np.array_equal(outs[0].plan_x, outs[1].plan_x)
+
+
+def _reverse_arc_loop(nmpc: Nmpc, *, steady: bool, seconds: float = 30.0) -> float:
+    """Reverse at 1 m/s onto a lane that turns into a 40 m radius arc, on the NMPC's own model: the largest
+    lateral error of the drum CG [m]."""
+    c = nmpc.config
+    pts = [(-0.1 * k, 0.0) for k in range(50)]  # 5 m straight towards -x, then the arc (turning left)
+    r_m = 40.0
+    pts += [(-5.0 - r_m * math.sin(a), -r_m + r_m * math.cos(a)) for a in np.linspace(0.0, 0.9, 400)[1:]]
+    xy = np.array(pts)
+    path = paths.polyline(xy, directions=-np.ones(len(xy)))
+    x = np.zeros(NX)
+    x[4] = -1.0  # body yaw 0 (rear body ahead, towards -x), driving backwards
+    p = np.array([*MU, -1.006, 0.0, 0.0])
+    u_prev, worst = 0.0, 0.0
+    hint = None
+    for _ in range(int(seconds / c.period_s)):
+        pe = path.project(x[0], x[1], x[2], hint_index=hint)
+        hint = pe.index
+        worst = max(worst, abs(pe.lateral_m))
+        s = pe.progress_m + np.arange(c.horizon + 1) * c.period_s
+        xr, yr, yawr = path.sample(s)
+        kappa = path.curvature_at(s) if steady else None
+        r = nmpc.solve(
+            x,
+            ref_xyyaw=np.column_stack([xr, yr, yawr]),
+            mu=MU,
+            drive_speed_mps=-1.006,
+            u_prev=u_prev,
+            curvature_1pm=kappa,
+        )
+        assert r.ok, r.reason
+        u_prev = r.torque_nm
+        x = np.asarray(nmpc._f_step(x, u_prev, p)).ravel()
+    return worst
+
+
+def test_reverse_onto_an_arc_stays_on_the_path_and_the_steady_turn_helps() -> None:
+    """Closed loop in reverse on a curved lane (the NMPC's own model, no disturbance): within 5 cm, and the
+    errors taken from the steady turn (curvature given) beat those taken from straight driving."""
+    with_turn = _reverse_arc_loop(Nmpc(P, NmpcConfig()), steady=True)
+    without = _reverse_arc_loop(Nmpc(P, NmpcConfig()), steady=False)
+    print(
+        f"reverse onto a 40 m arc, own model: max |e_y| {100 * with_turn:.2f} cm (steady turn), {100 * without:.2f} cm"
+    )
+    assert with_turn < 0.05
+    assert with_turn < without
