@@ -627,7 +627,8 @@ def polyline(
         Vertices [m].
     directions : array_like, shape (N,), optional
         Travel direction per vertex (+1 forward, -1 reverse), applying to the edge leaving the
-        vertex; the last vertex's value is not used. Default all +1.
+        vertex; the last vertex's value is not used, unless the last vertex is written twice with
+        another direction (a cusp with no leg after it: refused). Default all +1.
     spacing_m : float, optional
         Maximum distance between resampled points [m], default 0.05.
 
@@ -639,7 +640,7 @@ def polyline(
     ------
     ValueError
         On a wrong shape, non-finite values, a direction other than +1 / -1, a non-positive
-        spacing or fewer than 2 distinct vertices.
+        spacing, fewer than 2 distinct vertices or a cusp written at the last vertex.
 
     Notes
     -----
@@ -667,14 +668,22 @@ def polyline(
         dirs = raw.astype(np.int8)
     keep_pts: list[FloatArray] = []
     keep_dir: list[int] = []
+    merged_last = False
     for k in range(n):
-        if keep_pts and math.hypot(*(pts[k] - keep_pts[-1])) <= _MIN_SEGMENT_M:
+        merged_last = bool(keep_pts) and math.hypot(*(pts[k] - keep_pts[-1])) <= _MIN_SEGMENT_M
+        if merged_last:
             keep_dir[-1] = int(dirs[k])
             continue
         keep_pts.append(pts[k])
         keep_dir.append(int(dirs[k]))
     if len(keep_pts) < 2:
         raise ValueError(f"polyline: needs at least 2 distinct points, got {len(keep_pts)}")
+    if merged_last and keep_dir[-1] != keep_dir[-2]:
+        # a cusp written at the end (the last point repeated with the other direction): nothing after it
+        raise ValueError(
+            f"polyline: directions[{n - 1}] = {keep_dir[-1]} changes the direction at the last vertex "
+            f"({keep_pts[-1][0]}, {keep_pts[-1][1]}): a cusp needs a leg after it (add the point to drive to)"
+        )
     v = np.array(keep_pts)
     d = np.array(keep_dir, dtype=np.int8)
     edge = np.diff(v, axis=0)

@@ -536,3 +536,11 @@ def test_polyline_checks() -> None:
     p = paths.polyline(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0]]))
     assert p.length_m == pytest.approx(1.0, abs=EPS)  # repeated points dropped
     assert isinstance(p.project(0.5, 0.0, 0.0), PathErrors)
+
+
+def test_a_cusp_with_no_leg_after_it_is_refused_naming_the_field() -> None:
+    with pytest.raises(ValueError, match=r"directions\[2\].*a cusp needs a leg after it"):
+        paths.polyline([[0.0, 0.0], [5.0, 0.0], [5.0, 0.0]], directions=[1, 1, -1])
+    # the last vertex's own value applies to no edge and is not used
+    p = paths.polyline([[0.0, 0.0], [5.0, 0.0], [2.0, 0.0]], directions=[1, -1, 1])
+    assert p.leg_bounds() == ((0, 100), (100, 160))
