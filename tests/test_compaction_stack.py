@@ -65,9 +65,10 @@ def test_lockstep_shuttle_turns_back_stops_at_the_end_and_equals_the_in_process_
     assert xy[:, 0].max() > 5.9 and abs(xy[-1, 0]) < 0.1, "out to the cusp at x = 6 and back to x = 0"
     status = [s for s in watch.of("control/status") if isinstance(s, m.ControlStatus)]
     assert {s.direction for s in status} == {1, -1} and max(s.leg for s in status) == 1
-    assert {"dwell", "done"} <= {s.phase for s in status}
-    modes = [s.mode for s in watch.of("mission/state") if isinstance(s, m.MissionState)]
-    assert modes[-1] == "done"
+    assert "dwell" in {s.phase for s in status}, "it dwelt at the turn-back point"
+    # the run ends as the truth comes to rest: mission/state (published on every change) says done
+    states = [s for s in watch.of("mission/state") if isinstance(s, m.MissionState)]
+    assert states[-1].mode == "done" and states[-1].phase == "done", states[-1]
 
 
 def test_real_time_mission_path_with_a_reverse_leg_is_driven_and_ends_done(tmp_path: Path) -> None:

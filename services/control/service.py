@@ -71,13 +71,15 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         for msg in msgs:
             pubs[type(msg)].put(msg)
 
-    last_mode = [""]
+    last_mode: list[object] = [None]
 
     last_path: list[object] = [object()]
 
     def publish_mission_state(now_ns: int, *, force: bool = False) -> None:
-        if force or node.mode != last_mode[0]:
-            last_mode[0] = node.mode
+        tr = node.travel
+        now_key = (node.mode, tr.leg, tr.phase) if tr is not None else (node.mode,)  # on a mode, leg or phase change
+        if force or now_key != last_mode[0]:
+            last_mode[0] = now_key
             publish([node.mission_state(now_ns)])
         if force or node.path is not last_path[0]:  # the path at 1 Hz (late joiners) and when a new one is loaded
             last_path[0] = node.path
