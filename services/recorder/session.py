@@ -26,7 +26,7 @@ from uarr.shared.config import decode_toml
 from uarr.shared.legs import RunMonitor
 from uarr.shared.model.dynamics import IPX, contact_positions
 from uarr.shared.model.params import default_params
-from uarr.shared.scenarios import Scenario, build_path
+from uarr.shared.scenarios import Scenario, build_path, scenario_plan
 
 
 def _latest(stamps: np.ndarray, values: np.ndarray, at: np.ndarray, default: float) -> np.ndarray:
@@ -59,7 +59,8 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
     params = plant_params(scenario, default_params())
     prev = np.vstack([x[:1], x[:-1]])  # mu of tick k was taken at the contacts at the tick's start
     contact_x = np.array([contact_positions(p, params)[:, 0] for p in prev])
-    path_ = build_path(scenario)
+    plan = scenario_plan(scenario)
+    path_ = plan.path if plan is not None else build_path(scenario)
     start = path_.project(float(x[0, 0]), float(x[0, 1]), float(x[0, 2])).progress_m
     monitor = RunMonitor(path_, window_m=scenario.length_m)  # the runner's legs, stops and end of the run
     monitor.begin(float(x[0, 0]), float(x[0, 1]), float(x[0, 2]))
@@ -129,6 +130,8 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
         end_error_m=None if scenario.length_m is not None else monitor.end_error_m,
         end_reason="completed" if length_ok else (monitor.ended if monitor.ended == "overran" else "time_limit"),
         plan_time_s=plan_time,
+        area_xy_m=None if plan is None else plan.area_xy_m.copy(),
+        target_passes=0 if plan is None else plan.target_passes,
     )
     return log
 
