@@ -246,6 +246,15 @@ class StukfConfig:
     # excitation gating (note §5)
     gate_window_s: float = 0.5
     gate_info_min: float = 25.0  # 1/mu^2 over the window: the window alone must pin a direction to +-0.2
+    # The drive's transients hold the estimate (no direction passes the gate): the longitudinal channel models
+    # the slip of steady driving, but while the hydrostatic drive brakes to a stop or speeds up from one (a
+    # compaction path's turn-back points) the slip follows the drive's lag and acceleration limit, and at a crawl
+    # the tyre model's 0.1 m/s slip floors (E10) dominate; fed those, the drum's estimate fell to its floor.
+    transient_accel_mps2: float = 0.2  # |a_fx| above this (steady driving: the noise, a few cm/s^2)
+    # or the drum's rim speed changing faster than this over the last 0.1 s: the drive leads the body, so this
+    # sees a brake before the (filtered, delayed) accelerometer does (steady driving: ~0.03 m/s^2 of noise)
+    transient_drive_mps2: float = 0.15
+    transient_speed_mps: float = 0.3  # |v_x| below this
     observable_share: float = 0.9  # Pi_ii above this: the contact is observable
     # sigma points (Wan & van der Merwe 2000)
     sp_alpha: float = 1.0
@@ -561,6 +570,8 @@ class AdhesionObserver:
         self._hist: deque[tuple[float, np.ndarray, float, float, np.ndarray]] = deque(maxlen=12)
         self.last_inputs: StepInputs | None = None
         self._last_fading = np.ones(3)
+        self._transient = False  # the drive in a transient this step: the estimate is held
+        self._rim: deque[tuple[float, float]] = deque()  # (stamp, drum rim speed) of the recent wheel readings
 
     def _init_state(self, m: Measurement, state: VehicleState | None) -> None:
         cfg = self.config
@@ -794,6 +805,13 @@ class AdhesionObserver:
                 return self._result(t, "no_state", None)
             h_args = args
         idx, z, why = self._channels(meas, drive_speed_mps)
+        vx = state.vx_mps if state is not None else math.nan
+        a_fx = meas.a_fx_mps2  # only a valid reading says "transient" (a bad one is dropped by _channels)
+        self._transient = (
+            (math.isfinite(a_fx) and cfg.transient_accel_mps2 < abs(a_fx) <= self._limits[0])
+            or (math.isfinite(vx) and abs(vx) < cfg.transient_speed_mps)
+            or abs(self._drive_slope(meas)) > cfg.transient_drive_mps2
+        )
         snap = self._snapshot()
         ok = True
         try:
@@ -807,6 +825,18 @@ class AdhesionObserver:
             return self._result(t, "numerical", None)
         self.steps += 1
         return self._result(t, why[0] if why else None, out)
+
+    def _drive_slope(self, m: Measurement) -> float:
+        """The drum rim speed's rate of change over the last >= 0.1 s of wheel readings [m/s^2] (0 until then)."""
+        ts, w = m.wheel_stamp_s, m.drum_speed_radps
+        rim = self._rim
+        if math.isfinite(ts) and math.isfinite(w) and (not rim or ts > rim[-1][0]):
+            rim.append((ts, w * self.params.body.drum_radius_m))
+        while len(rim) > 2 and rim[-1][0] - rim[1][0] >= 0.1:
+            rim.popleft()
+        if len(rim) < 2 or rim[-1][0] - rim[0][0] < 0.1:
+            return 0.0
+        return (rim[-1][1] - rim[0][1]) / (rim[-1][0] - rim[0][0])
 
     def _filter(
         self, steps: int, u: np.ndarray, idx: np.ndarray, z: np.ndarray, h_args: tuple[np.ndarray, ...]
@@ -859,7 +889,7 @@ class AdhesionObserver:
         d_info = 0.5 * (d_info + d_info.T)
         info_w = self._window_add(d_info)
         ev, vec = np.linalg.eigh(info_w)
-        excited = ev >= cfg.gate_info_min
+        excited = (ev >= cfg.gate_info_min) & (not self._transient)
         ve = vec[:, excited]
         proj = ve @ ve.T  # onto the excited directions (sets `observable`)
         share = proj.diagonal()

@@ -4,6 +4,7 @@ tyre's unobservability, bad data, and invariants under random inputs (Hypothesis
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import replace
 
 import msgspec
@@ -281,3 +282,21 @@ def test_random_inputs_keep_the_bounds_and_a_positive_definite_covariance(varian
         assert np.linalg.eigvalsh(p).min() > 0.0
         assert np.all(r.mu_std <= cfg.mu_std_max + 1e-12)
         assert np.all((r.fading >= 1.0) & (r.fading <= cfg.fading_max))
+
+
+def test_a_drive_transient_holds_the_estimate(mu_step: Recording) -> None:
+    """Braking to a turn-back point (or leaving one): the longitudinal channel's steady-slip model does not hold,
+    so the estimate is held — and without the hold the same samples move it (the test can fail)."""
+    held = AdhesionObserver(mu_step.params, config=fast())
+    free = AdhesionObserver(mu_step.params, config=fast(transient_accel_mps2=math.inf, transient_drive_mps2=math.inf))
+    for m, s in zip(mu_step.meas[:600], mu_step.states[:600]):
+        held.step(m, state=s)
+        free.step(m, state=s)
+    mu0 = held.x[held.mu_slice].copy()
+    assert np.array_equal(mu0, free.x[free.mu_slice])
+    for m, s in zip(mu_step.meas[600:640], mu_step.states[600:640]):
+        r = held.step(replace(m, a_fx_mps2=-0.45), state=s)  # the drive brakes at 0.45 m/s^2
+        assert not any(r.observable)
+        free.step(replace(m, a_fx_mps2=-0.45), state=s)
+    assert np.allclose(held.x[held.mu_slice], mu0, rtol=0, atol=1e-6), "held through the transient"
+    assert np.max(np.abs(free.x[free.mu_slice] - mu0)) > 0.01, "without the hold the braking moves mu"
