@@ -5,12 +5,14 @@ reverse travel (the crimson arrow, the panel) and the compaction progress."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +57,10 @@ def send(session: zenoh.Session, msgs: list[tuple[str, Message]]) -> None:
             time.sleep(0.002)
 
 
-def test_page_draws_the_roller_and_the_coverage_map_grows_as_it_moves() -> None:
+@contextlib.contextmanager
+def web_app(site: str, *, target_passes: int) -> Iterator[tuple[zenoh.Session, int, list[str]]]:
+    """The web viewer on a free port, subscribed to a peer session on loopback (skipped without chromium, a
+    failure on CI); yields (the session to publish on, the port, [the app's output once it has stopped])."""
     if not os.path.exists(CHROMIUM):
         why = "chromium is not installed (apt-get install -y chromium; .ci/run does it)"
         if os.environ.get("UARR_REQUIRE_BROWSER") == "1":  # CI: the browser test must run
@@ -65,15 +70,25 @@ def test_page_draws_the_roller_and_the_coverage_map_grows_as_it_moves() -> None:
     session = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(), listen=(endpoint,))))
     app = subprocess.Popen(
         [sys.executable, "-m", "uarr.viewer.web.app", "--endpoint", endpoint, "--port", str(port),
-         "--site=-3,-4,15,6", "--target-passes", "2"],
+         f"--site={site}", "--target-passes", str(target_passes)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
+    out: list[str] = []
     try:
         pub = session.declare_publisher(Keys().state)
         deadline = time.monotonic() + 30.0
         while not pub.matching_status.matching:
             assert time.monotonic() < deadline and app.poll() is None, "the web viewer never subscribed"
             time.sleep(0.05)
+        yield session, port, out
+    finally:
+        app.terminate()
+        out.append(app.communicate(timeout=10)[0])
+        session.close()
+
+
+def test_page_draws_the_roller_and_the_coverage_map_grows_as_it_moves() -> None:
+    with web_app("-3,-4,15,6", target_passes=2) as (session, port, output):
         msgs = list(lanes_stream(lanes=2, length_m=12.0))
         first = len(msgs) // 4  # the first 6 m of lane 1
         with playwright.sync_playwright() as p:
@@ -93,10 +108,7 @@ def test_page_draws_the_roller_and_the_coverage_map_grows_as_it_moves() -> None:
             b = classify(pages[0].screenshot())
             b2 = classify(pages[1].screenshot())
             browser.close()
-    finally:
-        app.terminate()
-        out, _ = app.communicate(timeout=10)
-        session.close()
+    out = output[0]
     print("before", a, "after", b, "second browser", b2)
     assert a["roller"] > 2000 and b["roller"] > 2000, (a, b)  # the bodies are drawn
     assert b["roller_x"] > a["roller_x"] + 50  # and moved right (+x) on the screen
@@ -105,30 +117,13 @@ def test_page_draws_the_roller_and_the_coverage_map_grows_as_it_moves() -> None:
     assert cov_b > 2.5 * cov_a, (a, b)  # the coverage map grew with the drum's travel
     assert b["green"] > 1500 and b["green"] > 5 * max(a["green"], 1), (a, b)  # the overlap reached 2 passes
     assert abs(b2["green"] - b["green"]) < 0.2 * b["green"]  # the second browser sees the same map
-    assert app.returncode is not None and "dropped 0" in out, out
+    assert "dropped 0" in out, out
 
 
 def test_page_shows_reverse_travel_and_the_compaction_progress_of_a_shuttle_plan() -> None:
-    if not os.path.exists(CHROMIUM):
-        why = "chromium is not installed (apt-get install -y chromium; .ci/run does it)"
-        if os.environ.get("UARR_REQUIRE_BROWSER") == "1":
-            pytest.fail(why)
-        pytest.skip(why)
     import re
 
-    endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
-    session = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(), listen=(endpoint,))))
-    app = subprocess.Popen(
-        [sys.executable, "-m", "uarr.viewer.web.app", "--endpoint", endpoint, "--port", str(port),
-         "--site=-3,-4,13,6", "--target-passes", "4"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    try:
-        pub = session.declare_publisher(Keys().state)
-        deadline = time.monotonic() + 30.0
-        while not pub.matching_status.matching:
-            assert time.monotonic() < deadline and app.poll() is None, "the web viewer never subscribed"
-            time.sleep(0.05)
+    with web_app("-3,-4,13,6", target_passes=4) as (session, port, _output):
         msgs = list(shuttle_stream(lanes=2, target_passes=2))
         leg2 = next(i for i, (k, q) in enumerate(msgs) if k == "control/status" and getattr(q, "leg", 0) == 1)
         with playwright.sync_playwright() as p:
@@ -153,10 +148,6 @@ def test_page_shows_reverse_travel_and_the_compaction_progress_of_a_shuttle_plan
             time.sleep(1.5)
             body = page.inner_text("body")
             browser.close()
-    finally:
-        app.terminate()
-        out, _ = app.communicate(timeout=10)
-        session.close()
     print("forward", fwd, "reverse", rev)
     assert rev["crimson"] > fwd["crimson"] + 300, (fwd, rev)  # the arrow turned crimson in reverse
     assert fwd["crimson"] > 0  # the reverse legs of the path are drawn (crimson dashes)
@@ -164,4 +155,3 @@ def test_page_shows_reverse_travel_and_the_compaction_progress_of_a_shuttle_plan
     assert found is not None, body
     assert float(found.group(1)) > 90.0, body  # driven perfectly (downsampled by the feed): near 100 %
     assert "passes: at target" in body and "above target" in body and "μ overlay" in body  # the legends
-    assert app.returncode is not None, out
