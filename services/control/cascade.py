@@ -11,7 +11,7 @@ import numpy as np
 from uarr.services.control.speed import SpeedController
 from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import LowerLayer, SolveStatus, UpperController, UpperOutput
-from uarr.shared.paths import Path, PathErrors
+from uarr.shared.paths import PathErrors
 from uarr.shared.state import VehicleState
 
 
@@ -44,10 +44,6 @@ class Cascade:
     _target: UpperOutput | None = None
     _holding: bool = False
     last_lower_target: UpperOutput | None = None  # what the lower layer was last asked (for logs)
-
-    @property
-    def path(self) -> Path:
-        return self.travel.path
 
     def reset(self, state: VehicleState) -> None:
         """A fresh start of the layers (mission start, resume, a fresh state after a stale one); the travel
