@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 from uarr.shared.paths import Path, PathErrors
 
-__all__ = ["Leg", "RunMonitor", "split_legs"]
+__all__ = ["Leg", "RunMonitor", "plan_time_s", "split_legs"]
 
 #: Past the end of a leg by at most this much [m] the roller is still on it (a projection clamps there).
 _EPS_M = 1e-9
@@ -75,6 +75,12 @@ class Leg:
         if left > _EPS_M:
             return left
         return -max(self.along_end_m(x_m, y_m), 0.0)
+
+
+def plan_time_s(path: Path, *, speed_mps: float, dwell_s: float) -> float:
+    """The plan's own time [s]: the path at the mission speed plus a dwell at every turn-back point (the goal's
+    yardstick for a compaction run's total time; braking and starting are not in it)."""
+    return path.length_m / max(abs(speed_mps), 1e-6) + dwell_s * (len(path.leg_bounds()) - 1)
 
 
 def split_legs(path: Path) -> tuple[Leg, ...]:

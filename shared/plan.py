@@ -80,6 +80,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uarr.shared import paths
+from uarr.shared.model.params import default_params
 
 __all__ = [
     "DELTA_MAX_DEG",
@@ -102,11 +103,12 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 DirectionArray = npt.NDArray[np.int8]
 
+_BODY = default_params().body  # the shipped roller's geometry, read once (the parameter file, never copied)
 #: Joint to drum axle JF [m] and joint to rear axle JR [m] (``roller_22t.toml``, paper Tab. 3).
-JOINT_TO_DRUM_M = 1.5
-JOINT_TO_REAR_AXLE_M = 1.6
+JOINT_TO_DRUM_M = _BODY.joint_to_drum_m
+JOINT_TO_REAR_AXLE_M = _BODY.joint_to_rear_axle_m
 #: The drum contact line lies this far ahead of the drum CG the path is for [m] (L_f1 = JF - L_f2, E6).
-DRUM_AHEAD_M = 0.30
+DRUM_AHEAD_M = _BODY.lf1_m
 #: Articulation limits (paper Tab. 1 / eq 22, eq 23).
 DELTA_MAX_DEG = 35.0
 DELTA_RATE_MAX_DPS = 5.5

@@ -27,7 +27,7 @@ from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
 from uarr.services.sim.sensors import Delivery
-from uarr.shared.legs import RunMonitor
+from uarr.shared.legs import RunMonitor, plan_time_s
 from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.paths import Path
@@ -212,7 +212,7 @@ def run_closed_loop(
             break
     wall = time.perf_counter() - t0
     travel = cascade.travel
-    plan_time = path.length_m / max(abs(scenario.speed_mps), 1e-6) + travel.config.dwell_s * (len(travel.legs) - 1)
+    plan_time = plan_time_s(path, speed_mps=scenario.speed_mps, dwell_s=travel.config.dwell_s)
     return RunLog(
         scenario=scenario.name,
         controller=controller,

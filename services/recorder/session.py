@@ -23,7 +23,7 @@ from uarr.services.recorder.mcapio import Recorded, read_messages, recording_inf
 from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
 from uarr.shared.config import decode_toml
-from uarr.shared.legs import RunMonitor
+from uarr.shared.legs import RunMonitor, plan_time_s
 from uarr.shared.model.dynamics import IPX, contact_positions
 from uarr.shared.model.params import default_params
 from uarr.shared.scenarios import Scenario, build_path, scenario_plan
@@ -91,7 +91,7 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
         length_ok = bool(prog[-1] >= scenario.length_m - 0.05)
     else:
         length_ok = monitor.ended == "completed"
-    plan_time = path_.length_m / max(abs(scenario.speed_mps), 1e-6) + TravelConfig().dwell_s * (len(monitor.legs) - 1)
+    plan_time = plan_time_s(path_, speed_mps=scenario.speed_mps, dwell_s=TravelConfig().dwell_s)
     log = RunLog(
         scenario=scenario.name,
         controller=controller,
