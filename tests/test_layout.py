@@ -36,3 +36,52 @@ def test_readme_topic_table_is_generated_from_the_topics() -> None:
     assert block.group(1).strip() == readme_table().strip(), (
         "regenerate: python -c 'from uarr.shared.topics import readme_table; print(readme_table())'"
     )
+
+
+# Vehicle services and the pure math never reach a study tool or the simulator (transitively, within uarr).
+VEHICLE = ("uarr.services.control", "uarr.services.sensing", "uarr.services.estimator", "uarr.services.canbridge")
+TOOLS = ("uarr.services.sim", "uarr.services.experiment", "uarr.services.identify", "uarr.bench")
+
+
+def _module_file(name: str) -> Path | None:
+    rel = Path(*name.split(".")[1:])
+    for cand in (ROOT / rel.with_suffix(".py"), ROOT / rel / "__init__.py"):
+        if cand.exists():
+            return cand
+    return None
+
+
+def _imports(file: Path) -> set[str]:
+    import ast
+
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(file.read_text())):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.startswith("uarr."))
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("uarr."):
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names if _module_file(f"{node.module}.{a.name}"))
+    return out
+
+
+def test_vehicle_services_import_no_study_tool_and_no_simulator() -> None:
+    bad: list[str] = []
+    for pkg in VEHICLE:
+        folder = ROOT / Path(*pkg.split(".")[1:])
+        for file in folder.glob("*.py"):
+            if file.name.startswith("test_"):
+                continue
+            start = f"{pkg}.{file.stem}" if file.stem != "__init__" else pkg
+            seen, todo, via = {start}, [start], {start: start}
+            while todo:
+                name = todo.pop()
+                f = _module_file(name)
+                if f is None:
+                    continue
+                for dep in _imports(f):
+                    if dep.startswith(TOOLS):
+                        bad.append(f"{start} -> ... {name} -> {dep}")
+                    elif dep not in seen:
+                        seen.add(dep)
+                        todo.append(dep)
+    assert not bad, "vehicle code imports a study tool or the simulator:\n" + "\n".join(sorted(set(bad)))

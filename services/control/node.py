@@ -22,17 +22,16 @@ import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.cascade import Cascade
+from uarr.services.control.factory import CONTROLLERS, make_lower, make_upper
 from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import UpperOutput
-from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
 from uarr.shared.codec import message_to_state
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path, polyline
-from uarr.shared.scenarios import Scenario
+from uarr.shared.scenarios import Scenario, plant_params
 from uarr.shared.state import VehicleState
 
-CONTROLLERS = ("hcc", "hcc_mu", "lqr", "pid")
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,10 +62,6 @@ class ControlNode:
         autostart: bool = False,
         source: str = "control",
     ) -> None:
-        from uarr.services.experiment.runner import make_lower, make_upper  # the runner's factories: one place
-
-        self._make_upper = make_upper
-        self._make_lower = make_lower
         if config.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {config.controller!r}; expected one of {CONTROLLERS}")
         self.scenario = scenario
@@ -183,8 +178,8 @@ class ControlNode:
         if self.path is None:
             return
         # as the runner: the upper layer on the vehicle's parameters, the lower on the site's (soil overrides)
-        up = self._make_upper(self.controller, self.scenario, self.params)
-        low = self._make_lower(self.scenario, plant_params(self.scenario, self.params), tick_s=self.tick_s)
+        up = make_upper(self.controller, self.scenario, self.params)
+        low = make_lower(self.scenario, plant_params(self.scenario, self.params), tick_s=self.tick_s)
         old = self._cascade
         # a new controller on the same path goes on from the leg it is on; a new path starts at its first leg
         travel = old.travel if old is not None and old.travel.path is self.path else Travel(self.path)

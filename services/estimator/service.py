@@ -14,11 +14,10 @@ import msgspec
 
 from uarr.services.estimator import wire
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
-from uarr.services.sim.core import plant_params
 from uarr.shared.messages import MuEstimate, ObserverInput
 from uarr.shared.model.params import default_params, load_params
 from uarr.shared.runtime import Context, serve
-from uarr.shared.scenarios import load_scenario
+from uarr.shared.scenarios import load_scenario, plant_params
 from uarr.shared.service_cli import load_config, parse_service_args
 
 

@@ -15,13 +15,10 @@ import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.cascade import Cascade
-from uarr.services.control.hcc import HccUpper
-from uarr.services.control.lqr import LqrController
+from uarr.services.control.factory import make_lower, make_upper
 from uarr.services.control.nmpc import NmpcConfig
-from uarr.services.control.pid import PidController
-from uarr.services.control.sosmc import RateTrackerS2, SosmcS1
 from uarr.services.control.travel import Travel
-from uarr.services.control.types import LowerLayer, SolveStatus, UpperController
+from uarr.services.control.types import SolveStatus, UpperController
 from uarr.services.estimator.signals import Measurement, Signals
 from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
@@ -34,29 +31,7 @@ from uarr.shared.paths import Path
 from uarr.shared.scenarios import Scenario, build_path, scenario_plan
 from uarr.shared.state import VehicleState
 
-CONTROLLERS = ("hcc", "lqr", "pid")
-
 STATUS_CODES = {"ok": 0, "max_iter": 1, "fallback_shifted": 2, "fallback_hold": 3, "not_ready": 4}
-
-
-def make_upper(
-    name: str, scenario: Scenario, params: VehicleParams, *, nmpc: NmpcConfig | None = None
-) -> UpperController:
-    """The upper layer called ``name`` for this scenario's actuator and speed."""
-    if name in ("hcc", "hcc_mu"):
-        return HccUpper(params, config=nmpc, tyre=scenario.tyre, actuator=scenario.actuator)
-    if name == "lqr":
-        return LqrController(params, actuator=scenario.actuator, speed_mps=scenario.speed_mps, tyre=scenario.tyre)
-    if name == "pid":
-        return PidController(params, actuator=scenario.actuator)
-    raise ValueError(f"unknown controller {name!r}; expected one of {(*CONTROLLERS, 'hcc_mu')}")
-
-
-def make_lower(scenario: Scenario, params: VehicleParams, *, tick_s: float) -> LowerLayer:
-    """The lower layer of the scenario's actuator (the same for every upper layer)."""
-    if scenario.actuator == "S1":
-        return SosmcS1(params, period_s=tick_s)
-    return RateTrackerS2(params, period_s=tick_s)
 
 
 @dataclass

@@ -24,11 +24,10 @@ from uarr.services.control.node import ControlNode, NodeConfig
 from uarr.services.estimator import wire
 from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.recorder.mcapio import Recorded, read_messages, recording_info
-from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
 from uarr.shared.config import decode_toml
 from uarr.shared.model.params import default_params
-from uarr.shared.scenarios import Scenario, build_path
+from uarr.shared.scenarios import Scenario, build_path, plant_params
 
 MU_TOL = 1e-9  # the observer is deterministic arithmetic on the same inputs
 STEER_TOL_RAD = 1e-7  # the NMPC's QP solution to round-off

@@ -20,13 +20,12 @@ from uarr.services.control.travel import TravelConfig
 from uarr.services.experiment.paper import scenario_info
 from uarr.services.experiment.runner import STATUS_CODES, RunLog
 from uarr.services.recorder.mcapio import Recorded, read_messages, recording_info
-from uarr.services.sim.core import plant_params
 from uarr.shared import messages as m
 from uarr.shared.config import decode_toml
 from uarr.shared.legs import RunMonitor, plan_time_s
 from uarr.shared.model.dynamics import IPX, contact_positions
 from uarr.shared.model.params import default_params
-from uarr.shared.scenarios import Scenario, build_path, scenario_plan
+from uarr.shared.scenarios import Scenario, build_path, plant_params, scenario_plan
 
 
 def _latest(stamps: np.ndarray, values: np.ndarray, at: np.ndarray, default: float) -> np.ndarray:

@@ -28,7 +28,7 @@ from uarr.shared.model.dynamics import (
 )
 from uarr.shared.model.evaluator import Evaluator
 from uarr.shared.model.params import VehicleParams, default_params
-from uarr.shared.scenarios import Scenario
+from uarr.shared.scenarios import Scenario, plant_params
 
 
 class SimulationError(RuntimeError):
@@ -55,17 +55,6 @@ class Truth:
     mu: np.ndarray
     w: np.ndarray
     contact_m: np.ndarray
-
-
-def plant_params(scenario: Scenario, params: VehicleParams) -> VehicleParams:
-    """The parameter set with the scenario's soil overrides (rolling resistance) applied."""
-    g = scenario.ground
-    tyre = params.tyre
-    if g.rolling_resistance_front is not None:
-        tyre = msgspec.structs.replace(tyre, rolling_resistance_front=g.rolling_resistance_front)
-    if g.rolling_resistance_rear is not None:
-        tyre = msgspec.structs.replace(tyre, rolling_resistance_rear=g.rolling_resistance_rear)
-    return params.replace(tyre=tyre)
 
 
 def initial_state(scenario: Scenario) -> np.ndarray:

@@ -22,6 +22,7 @@ from msgspec import Meta
 from uarr.shared import paths
 from uarr.shared import plan as plans
 from uarr.shared.config import ConfigError, load_toml
+from uarr.shared.model.params import VehicleParams
 from uarr.shared.model.steering import Actuator
 from uarr.shared.model.tyres import TyreForm
 
@@ -321,3 +322,15 @@ def scenario_plan(scenario: Scenario) -> plans.Plan | None:
             "write it again with `uarr plan`, or load it as kind 'polyline')"
         )
     return plan
+
+
+def plant_params(scenario: Scenario, params: VehicleParams) -> VehicleParams:
+    """The parameter set with the scenario's soil overrides (rolling resistance) applied: the site's plant, as
+    the simulator integrates it and the lower layers and the observer model it."""
+    g = scenario.ground
+    tyre = params.tyre
+    if g.rolling_resistance_front is not None:
+        tyre = msgspec.structs.replace(tyre, rolling_resistance_front=g.rolling_resistance_front)
+    if g.rolling_resistance_rear is not None:
+        tyre = msgspec.structs.replace(tyre, rolling_resistance_rear=g.rolling_resistance_rear)
+    return params.replace(tyre=tyre)
