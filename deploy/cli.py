@@ -56,9 +56,19 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from uarr.services.experiment.paper import PAPER_SCENARIOS, matrix_jobs, results, run_matrix
     from uarr.services.experiment.report import write_report
 
+    if args.which == "latency":
+        return _cmd_latency(args)
     if args.which not in ("paper", "run"):  # pragma: no cover - argparse restricts the choices
         raise SystemExit(f"unknown experiment {args.which!r}")
-    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    given = {"--latency-ms": args.latency_ms, "--jitter-ms": args.jitter_ms, "--compensate-ms": args.compensate_ms}
+    latency_only = [f for f, v in given.items() if v is not None]
+    if latency_only:
+        print(
+            f"uarr: error: experiment {args.which}: {', '.join(latency_only)}: only for `experiment latency`",
+            file=sys.stderr,
+        )
+        return 2
+    controllers = [c.strip() for c in (args.controllers or "hcc,lqr,pid").split(",") if c.strip()]
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     if args.which == "paper":
         scenarios = scenarios or list(PAPER_SCENARIOS)
@@ -83,6 +93,83 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     failed = res["meta"]["not_completed"]
     for f in failed:
         print(f"NOT COMPLETED: {f['scenario']} / {f['controller']} / seed {f['seed']}: {f['end_reason']}")
+    print(f"{res['meta']['completed_runs']} of {res['meta']['runs']} runs completed")
+    return 0
+
+
+def _latency_line(e: dict[str, object]) -> str:
+    """One entry of the latency sweep on the console (a figure of an entry with failed runs is flagged)."""
+
+    def num(key: str, unit: str) -> str:
+        v = e.get(key)
+        return f"{v:.2f} {unit}" if isinstance(v, int | float) else "—"
+
+    line = f"lateral RMSE {num('lateral_rmse_cm', 'cm')}, max {num('lateral_max_abs_cm', 'cm')}"
+    if e.get("overshoot_pct") is not None:
+        line += f", overshoot {num('overshoot_pct', '%')}"
+    line += f", {e.get('completed_runs')}/{e.get('runs')} completed"
+    return line if e.get("completed") else f"NOT COMPLETED {line}"
+
+
+def _cmd_latency(args: argparse.Namespace) -> int:
+    """``uarr experiment latency``: the matrix at several command latencies (issue 15)."""
+    from tqdm import tqdm
+
+    from uarr.services.experiment.latency import (
+        DEFAULT_CONTROLLERS,
+        DEFAULT_LATENCIES_MS,
+        DEFAULT_SCENARIOS,
+        plan_sweep,
+        run_sweep,
+        write_latency_report,
+    )
+
+    def _names(text: str | None, default: Sequence[str]) -> list[str]:
+        return list(default) if text is None else [v.strip() for v in text.split(",") if v.strip()]
+
+    try:
+        if args.latency_ms is None:
+            latencies = list(DEFAULT_LATENCIES_MS)
+        else:
+            latencies = []
+            for v in (x.strip() for x in args.latency_ms.split(",")):
+                try:
+                    latencies.append(float(v))
+                except ValueError:
+                    raise ValueError(f"--latency-ms: {v!r} is not a number of milliseconds") from None
+        sweep = plan_sweep(
+            _names(args.scenarios or None, DEFAULT_SCENARIOS),
+            _names(args.controllers, DEFAULT_CONTROLLERS),
+            latencies,
+            jitter_ms=args.jitter_ms,
+            compensate_ms=args.compensate_ms,
+            seeds=args.seeds,
+            actuator=args.actuator,
+        )
+    except ValueError as err:  # ConfigError (an unknown scenario) is one
+        print(f"uarr: error: experiment latency: {err}", file=sys.stderr)
+        return 2
+    comp = sweep.compensation()
+    print(
+        f"latency sweep: {', '.join(f'{lv.key} ms (±{lv.jitter_ms:g})' for lv in sweep.levels)}; "
+        f"compensation {comp['mode']}"
+        + (f" {sweep.compensate_ms:g} ms" if sweep.compensate_ms is not None else "")
+        + f"; {sweep.runs} runs"
+    )
+    with tqdm(total=sweep.runs, desc="closed-loop runs", unit="run") as bar:
+        _, res = run_sweep(sweep, workers=args.workers, progress=bar.update)
+    out = Path(args.out)
+    files = write_latency_report(res, out)
+    print(f"wrote {len(files)} files to {out}: {', '.join(p.name for p in files)}")
+    for key, lv in res["latency_ms"].items():
+        for s, per in lv["scenarios"].items():
+            for c, e in per.items():
+                print(f"{key:>6} ms  {s} / {c}: {_latency_line(e)}")
+    for f in res["meta"]["not_completed"]:
+        print(
+            f"NOT COMPLETED: {f['latency_ms']:g} ms / {f['scenario']} / {f['controller']} / seed {f['seed']}: "
+            f"{f['end_reason']}"
+        )
     print(f"{res['meta']['completed_runs']} of {res['meta']['runs']} runs completed")
     return 0
 
@@ -139,21 +226,47 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "experiment",
-        help="run closed loops in-process and write results and a report: `paper` (the paper's five scenarios) "
-        "or `run` (any scenarios, by shipped name or file path)",
+        help="run closed loops in-process and write results and a report: `paper` (the paper's five scenarios), "
+        "`run` (any scenarios, by shipped name or file path) or `latency` (the matrix at several command latencies)",
     )
-    s.add_argument("which", choices=["paper", "run"])
+    s.add_argument("which", choices=["paper", "run", "latency"])
     s.add_argument("--out", required=True, help="output folder (results.json, report.md, PNG plots)")
-    s.add_argument("--controllers", default="hcc,lqr,pid", help="comma-separated: hcc, lqr, pid, hcc_mu")
+    s.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated: hcc, lqr, pid, hcc_mu (default hcc,lqr,pid; latency: hcc_mu,hcc,lqr,pid)",
+    )
     s.add_argument(
         "--scenarios",
         default="",
         help="comma-separated shipped names or scenario files (paper: a subset, default the paper's five; "
-        "run: required)",
+        "run: required; latency: default step_dry,line_wet,mu_step)",
     )
     s.add_argument("--actuator", choices=["S1", "S2"], help="override the scenarios' actuator model")
     s.add_argument("--seeds", type=int, default=3, help="seeds per scenario (seed k = the file's seed + k)")
     s.add_argument("--workers", type=int, default=2, help="parallel processes")
+    g = s.add_argument_group("latency", "options of `uarr experiment latency` only")
+    g.add_argument(
+        "--latency-ms",
+        default=None,
+        metavar="L1,L2,...",
+        help="comma-separated command latencies [ms] (default 0,50,100,150)",
+    )
+    g.add_argument(
+        "--jitter-ms",
+        type=float,
+        default=None,
+        metavar="J",
+        help="command jitter ±J ms at every latency, clipped to it (default: a fifth of each latency)",
+    )
+    g.add_argument(
+        "--compensate-ms",
+        type=float,
+        default=None,
+        metavar="C",
+        help="the controllers compensate C ms of command delay whatever the real latency (0: unannounced "
+        "latency; default: each run's own latency)",
+    )
     s.set_defaults(func=_cmd_experiment)
 
     s = sub.add_parser("calibrate", help="find the disturbance level that gives the paper's 2.6 cm (mu_step, high)")

@@ -286,6 +286,9 @@ class Health(Message, frozen=True, tag="Health/1"):
     solve_ms_p50: float | None = None
     solve_ms_max: float | None = None
     note: Text = ""
+    # delays measured online [ms] (control: the state's age and the compensated horizon; canbridge: the
+    # command-to-response dead time from the motors' feedback echo)
+    latency_ms: dict[str, float] = {}
 
 
 class PathPoint(msgspec.Struct, frozen=True, kw_only=True, array_like=True):

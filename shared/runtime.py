@@ -44,6 +44,7 @@ class Context:
     inputs: dict[str, int] = field(default_factory=dict)  # input name -> last receive (clock ns)
     solve_ms: list[float] = field(default_factory=list)  # since the last health message
     note: str = ""
+    latency_ms: Callable[[], dict[str, float]] | None = None  # the service's delay figures for each health message
     _tick_handlers: list[TickHandler] = field(default_factory=list)
     _barrier: Barrier | None = None
     _pump: Callable[[], None] = lambda: None
@@ -121,6 +122,7 @@ class Context:
             solve_ms_p50=solves[len(solves) // 2] if solves else None,
             solve_ms_max=solves[-1] if solves else None,
             note=self.note,
+            latency_ms=self.latency_ms() if self.latency_ms is not None else {},
         )
         self._health_seq += 1
         return h

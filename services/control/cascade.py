@@ -4,10 +4,12 @@ each at its own rate. Pure: the experiment runner and the control service both d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from uarr.services.control.delay import DelayCompensator, Prediction
 from uarr.services.control.speed import SpeedController
 from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import LowerLayer, SolveStatus, UpperController, UpperOutput
@@ -34,6 +36,10 @@ class Cascade:
     travel: Travel
     tick_s: float
     speed: SpeedController = field(default_factory=SpeedController)
+    # Input-delay compensation (delay.py): every layer works from the state predicted to the time the command
+    # acts. None: from the measured state (no command delay, as the paper's runs).
+    delay: DelayCompensator | None = None
+    last_prediction: Prediction | None = None
     # Plan feedback (an addition to the paper's cascade): where the upper layer hands down a plan, the
     # lower layer's torque target between upper-layer periods is M* + k_r (delta'_plan(t) - delta'),
     # which absorbs the actuator chain's lag beyond the NMPC's first-order torque model (steering-motor
@@ -51,13 +57,29 @@ class Cascade:
         self.upper.reset()
         self.lower.reset(state)
         self.speed.reset()
+        if self.delay is not None:
+            self.delay.reset(state)
         self.travel.restart()
-        self._next_upper_s = state.t_s
+        self._next_upper_s = -math.inf  # the upper layer runs at the first step (on its state's clock)
         self._target = None
         self._holding = False
 
-    def step(self, state: VehicleState, *, mu: np.ndarray, speed_mps: float) -> CascadeOutput:
-        """One tick; ``speed_mps``: the mission's travel speed (magnitude: the path gives the direction)."""
+    def step(
+        self, measured: VehicleState, *, mu: np.ndarray, speed_mps: float, now_s: float | None = None
+    ) -> CascadeOutput:
+        """One tick at ``now_s`` (default: the state's stamp) from the ``measured`` state; ``speed_mps``: the
+        mission's travel speed (magnitude: the path gives the direction)."""
+        now = measured.t_s if now_s is None else now_s
+        state = measured
+        if self.delay is not None:
+            self.last_prediction = self.delay.predict(measured, now_s=now, mu=mu)
+            state = self.last_prediction.state
+        out = self._step(state, mu=mu, speed_mps=speed_mps)
+        if self.delay is not None:
+            self.delay.sent(now, steer_wheel_rad=out.steer_wheel_cmd_rad, speed_mps=out.speed_cmd_mps)
+        return out
+
+    def _step(self, state: VehicleState, *, mu: np.ndarray, speed_mps: float) -> CascadeOutput:
         ran: UpperOutput | None = None
         tr = self.travel.step(state, speed_mps=speed_mps)
         errors = tr.errors

@@ -22,16 +22,15 @@ import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.cascade import Cascade
-from uarr.services.control.factory import CONTROLLERS, make_lower, make_upper
+from uarr.services.control.factory import CONTROLLERS, make_cascade
 from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import UpperOutput
 from uarr.shared import messages as m
 from uarr.shared.codec import message_to_state
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path, polyline
-from uarr.shared.scenarios import Scenario, plant_params
+from uarr.shared.scenarios import Scenario
 from uarr.shared.state import VehicleState
-
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +39,38 @@ class NodeConfig:
     stale_after_s: float = 0.1
     mu_stale_after_s: float = 0.5  # older mu estimates: back to the nominal mu (reported)
     speed_mps: float | None = None  # None: the scenario's
+    # The command path's dead time the controllers compensate (delay.py), the vehicle's commissioned figure.
+    # None: the scenario's actuation.command_latency_s. The state's own age is measured at every period.
+    command_delay_s: float | None = None
+
+
+@dataclass
+class LatencyFigures:
+    """The delay the controller compensates, measured online: the state's age at each period (its stamp against
+    the clock) and the prediction horizon (age + the configured command delay), since the last :meth:`take`."""
+
+    command_delay_s: float
+    _ages: list[float] = field(default_factory=list)
+    _horizons: list[float] = field(default_factory=list)
+
+    def add(self, *, age_s: float, horizon_s: float) -> None:
+        self._ages.append(age_s)
+        self._horizons.append(horizon_s)
+
+    def take(self) -> dict[str, float]:
+        """The figures for health (ms), and a fresh window."""
+        out = {"command_delay_configured_ms": self.command_delay_s * 1e3}
+        if self._ages:
+            a = np.array(self._ages) * 1e3
+            out |= {
+                "state_age_ms_mean": float(a.mean()),
+                "state_age_ms_p95": float(np.percentile(a, 95)),
+                "state_age_ms_max": float(a.max()),
+                "horizon_ms_mean": float(np.mean(self._horizons) * 1e3),
+            }
+        self._ages.clear()
+        self._horizons.clear()
+        return out
 
 
 @dataclass
@@ -88,6 +119,11 @@ class ControlNode:
         self._hold_steer: float | None = None
         self._seq: dict[str, int] = {}
         self.last_upper: UpperOutput | None = None
+        self.latency = LatencyFigures(
+            command_delay_s=config.command_delay_s
+            if config.command_delay_s is not None
+            else scenario.actuation.command_latency_s
+        )
         if path is not None:
             self._build()
             if autostart:
@@ -178,12 +214,12 @@ class ControlNode:
         if self.path is None:
             return
         # as the runner: the upper layer on the vehicle's parameters, the lower on the site's (soil overrides)
-        up = make_upper(self.controller, self.scenario, self.params)
-        low = make_lower(self.scenario, plant_params(self.scenario, self.params), tick_s=self.tick_s)
         old = self._cascade
         # a new controller on the same path goes on from the leg it is on; a new path starts at its first leg
         travel = old.travel if old is not None and old.travel.path is self.path else Travel(self.path)
-        self._cascade = Cascade(up, low, travel, self.tick_s)
+        self._cascade = make_cascade(
+            self.controller, self.scenario, self.params, travel=travel, command_delay_s=self.config.command_delay_s
+        )
         self._started = False
 
     # ------------------------------------------------------------------------------------------ tick
@@ -214,7 +250,10 @@ class ControlNode:
         if not self._started:
             cascade.reset(vs)
             self._started = True
-        res = cascade.step(vs, mu=mu, speed_mps=self.speed_mps)
+        res = cascade.step(vs, mu=mu, speed_mps=self.speed_mps, now_s=now_ns * 1e-9)
+        pred = cascade.last_prediction
+        if pred is not None:
+            self.latency.add(age_s=pred.age_s, horizon_s=pred.horizon_s)
         self._hold_steer = res.steer_wheel_cmd_rad
         tr = res.travel
         if tr is not None:

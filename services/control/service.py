@@ -41,6 +41,8 @@ class ControlConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     wait_for: tuple[str, ...] = ("sensing",)  # lockstep upstreams (add "estimator" for hcc_mu)
     autostart: bool = False  # run the scenario's path from the start (launcher --scenario)
     stale_after_s: float = 0.1
+    # the command path's dead time to compensate [s] (the machine's commissioned figure); None: the scenario's
+    command_delay_s: float | None = None
 
 
 async def run(cfg: ControlConfig, ctx: Context) -> int:
@@ -50,13 +52,25 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
     node = ControlNode(
         scenario,
         params,
-        config=NodeConfig(controller=cfg.controller, stale_after_s=cfg.stale_after_s),
+        config=NodeConfig(
+            controller=cfg.controller, stale_after_s=cfg.stale_after_s, command_delay_s=cfg.command_delay_s
+        ),
         path=path,
         path_name=scenario.name if path is not None else "",
         autostart=cfg.autostart,
         source=ctx.name,
     )
     keys, bus = ctx.keys, ctx.bus
+    compute_ms: list[float] = []  # each period's own compute time, since the last health message
+
+    def latency_figures() -> dict[str, float]:
+        out = node.latency.take()
+        if compute_ms:
+            out["compute_ms_mean"], out["compute_ms_max"] = float(sum(compute_ms) / len(compute_ms)), max(compute_ms)
+            compute_ms.clear()
+        return out
+
+    ctx.latency_ms = latency_figures
     pubs: dict[type[m.Message], TypedPublisher] = {  # type: ignore[type-arg]
         m.SteeringCommand: bus.publisher(keys.cmd_steering, m.SteeringCommand, realtime=True),
         m.SpeedCommand: bus.publisher(keys.cmd_speed, m.SpeedCommand, realtime=True),
@@ -143,7 +157,10 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         ctx.degraded.clear()
         ctx.degraded.update(node.degraded)
         publish_mission_state(now_ns)
-        ctx.note = f"mode {node.mode}, controller {node.controller}, tick {(time.perf_counter() - t0) * 1e3:.2f} ms"
+        took_ms = (time.perf_counter() - t0) * 1e3
+        if out.commanded:
+            compute_ms.append(took_ms)
+        ctx.note = f"mode {node.mode}, controller {node.controller}, tick {took_ms:.2f} ms"
 
     def lockstep_tick(d: m.Done) -> dict[str, int]:
         run_tick(d.stamp_ns, d.tick)

@@ -38,7 +38,7 @@ from uarr.shared.model.evaluator import Evaluator
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.model.steering import Actuator, s1_torque_map_function, s2_flow_feedforward
 from uarr.shared.readings import WheelReading
-from uarr.shared.scenarios import Ground, Scenario, SensorSpec
+from uarr.shared.scenarios import Actuation, Ground, Scenario, SensorSpec
 from uarr.shared.state import VehicleState
 
 P = default_params()
@@ -79,6 +79,9 @@ def _closed_loop(
         sensors=SensorSpec(noise=sensors),
         ground=Ground(mu_nominal=0.8),
         time_limit_s=duration_s + 1.0,
+        # the layer's own design, without the command path's dead time (the cascade compensates that for every
+        # layer: services/control/delay.py, tested in test_delay.py and the closed-loop tests)
+        actuation=Actuation(command_latency_s=0.0, command_jitter_s=0.0),
     )
     sim = SimCore(sc)
     sensing = Sensing()

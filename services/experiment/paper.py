@@ -101,20 +101,29 @@ def scenario_info(scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def _run_job(job: tuple[Scenario, str, int]) -> RunLog:
-    """One run of the matrix (top level, so that spawned workers can import it)."""
+def _run_job(job: tuple[Scenario, str, int], command_delay_s: float | None = None) -> RunLog:
+    """One run of the matrix (top level, so that spawned workers can import it); ``command_delay_s``: the
+    command delay the controller compensates (:func:`~uarr.services.experiment.runner.run_closed_loop`)."""
     scenario, controller, seed_index = job
-    log = run_closed_loop(scenario, controller)
+    log = run_closed_loop(scenario, controller, command_delay_s=command_delay_s)
     log.meta.update({"seed": scenario.seed, "seed_index": seed_index, "scenario_info": scenario_info(scenario)})
     return log
 
 
 def matrix_jobs(
-    scenarios: Sequence[str | Scenario], controllers: Sequence[str], *, seeds: int = 1, actuator: str | None = None
+    scenarios: Sequence[str | Scenario],
+    controllers: Sequence[str],
+    *,
+    seeds: int = 1,
+    actuator: str | None = None,
+    command_delay_s: float | None = None,
 ) -> list[tuple[Scenario, str, int]]:
-    """The runs of the matrix in result order: scenario, then controller, then seed (seed k: the file's + k)."""
+    """The runs of the matrix in result order: scenario, then controller, then seed (seed k: the file's + k).
+    ``command_delay_s`` (the compensated command delay, None: each scenario's own) is only checked here."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
+    if command_delay_s is not None and not (math.isfinite(command_delay_s) and 0.0 <= command_delay_s <= 1.0):
+        raise ValueError(f"command_delay_s must be within [0, 1] s, got {command_delay_s}")
     if actuator not in (None, "S1", "S2"):
         raise ValueError(f"actuator must be 'S1' or 'S2', got {actuator!r}")
     jobs: list[tuple[Scenario, str, int]] = []
@@ -143,6 +152,7 @@ def run_matrix(
     actuator: str | None = None,
     workers: int = 2,
     progress: Callable[[int], object] | None = None,
+    command_delay_s: float | None = None,
 ) -> list[RunLog]:
     """Run every (scenario, controller, seed) closed loop and return the logs in :func:`matrix_jobs` order.
 
@@ -153,9 +163,12 @@ def run_matrix(
     ``progress`` is called with 1 after each finished run (pass tqdm's ``update``). A failing run raises a
     ``RuntimeError`` naming the scenario, the controller and the seed (the other runs are cancelled).
 
+    ``command_delay_s``: the command delay every controller compensates (None: each scenario's own
+    ``actuation.command_latency_s``; see :func:`~uarr.services.experiment.runner.run_closed_loop`).
+
     Each log's ``meta`` gains ``seed``, ``seed_index`` and ``scenario_info`` (:func:`scenario_info`).
     """
-    jobs = matrix_jobs(scenarios, controllers, seeds=seeds, actuator=actuator)
+    jobs = matrix_jobs(scenarios, controllers, seeds=seeds, actuator=actuator, command_delay_s=command_delay_s)
     out: list[RunLog | None] = [None] * len(jobs)
 
     def _fail(i: int, err: BaseException) -> RuntimeError:
@@ -165,7 +178,7 @@ def run_matrix(
     if workers <= 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
             try:
-                out[i] = _run_job(job)
+                out[i] = _run_job(job, command_delay_s)
             except Exception as err:
                 raise _fail(i, err) from err
             if progress is not None:
@@ -173,7 +186,9 @@ def run_matrix(
     else:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
-            futures: dict[Future[RunLog], int] = {pool.submit(_run_job, job): i for i, job in enumerate(jobs)}
+            futures: dict[Future[RunLog], int] = {
+                pool.submit(_run_job, job, command_delay_s): i for i, job in enumerate(jobs)
+            }
             for fut in as_completed(futures):
                 i = futures[fut]
                 try:

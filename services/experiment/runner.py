@@ -14,10 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
-from uarr.services.control.cascade import Cascade
-from uarr.services.control.factory import make_lower, make_upper
+from uarr.services.control.factory import make_cascade
 from uarr.services.control.nmpc import NmpcConfig
-from uarr.services.control.travel import Travel
 from uarr.services.control.types import SolveStatus, UpperController
 from uarr.services.estimator.signals import Measurement, Signals
 from uarr.services.estimator.stukf import AdhesionObserver
@@ -105,17 +103,21 @@ def run_closed_loop(
     nmpc: NmpcConfig | None = None,
     upper: UpperController | None = None,
     on_tick: TickHook | None = None,
+    command_delay_s: float | None = None,
 ) -> RunLog:
     """Run ``controller`` on ``scenario`` until the drum has progressed ``length_m`` along the path (or the
     time limit). mu for the controller: the nominal 0.8 (``hcc``, ``lqr``, ``pid``), or for ``hcc_mu`` the
     live estimate of the strong-tracking UKF, run at the IMU rate on the sensors' readings (paper §4.4).
-    ``on_tick(sim, sensing, deliveries)`` is called after every tick (simulation studies: recordings)."""
+    ``on_tick(sim, sensing, deliveries)`` is called after every tick (simulation studies: recordings).
+    ``command_delay_s``: the command delay the controller compensates (None: the scenario's own latency; the
+    plant always has the scenario's, so a value that differs is an unannounced latency)."""
     p = params or default_params()
     sim = SimCore(scenario, params=p)
     plan = scenario_plan(scenario)
     path: Path = plan.path if plan is not None else build_path(scenario)
-    up = upper or make_upper(controller, scenario, p, nmpc=nmpc)
-    cascade = Cascade(up, make_lower(scenario, sim.params, tick_s=sim.tick_s), Travel(path), sim.tick_s)
+    cascade = make_cascade(
+        controller, scenario, p, travel=path, command_delay_s=command_delay_s, nmpc=nmpc, upper=upper
+    )
     sensing = Sensing()
     n_max = math.ceil(scenario.max_time_s / sim.tick_s) + 1
     x = np.empty((n_max, sim.x.size))

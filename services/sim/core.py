@@ -12,9 +12,9 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-import msgspec
 import numpy as np
 
+from uarr.services.sim.actuation import CommandDelay
 from uarr.services.sim.ground import GroundModel
 from uarr.services.sim.sensors import Delivery, SensorSuite
 from uarr.shared.model.dynamics import (
@@ -96,6 +96,14 @@ class SimCore:
         self.tick_s = scenario.tick_s
         self.ticks = 0
         self.x = initial_state(scenario)
+        # the command path's dead time (control -> CAN -> motor/valve); until the first command acts, the
+        # actuators hold the initial state's (steering where it is, the drive at its speed)
+        x0 = self.x
+        self.delay = CommandDelay(
+            scenario.actuation,
+            seed=scenario.seed,
+            initial=Command(float(x0[IPX["steer_wheel_rad"]]), float(x0[IPX["drive_speed_mps"]])),
+        )
         self._pending: deque[Delivery] = deque()
         self._contacts = contact_positions(self.x, self.params)
         self._w = self._environment(self._contacts, self.x)
@@ -111,11 +119,14 @@ class SimCore:
         return self.ground.environment(c, rear_axle, x[0:2].copy())
 
     def step(self, cmd: Command) -> list[Delivery]:
-        """Advance one tick under ``cmd``; return the sensor readings that became available during it."""
-        u = np.array([cmd.steer_wheel_rad, cmd.speed_mps], dtype=float)
-        if not np.all(np.isfinite(u)):
-            field = "steer_wheel_rad" if not math.isfinite(u[0]) else "speed_mps"
-            raise SimulationError(f"tick {self.ticks}: command field {field} is not finite ({u})")
+        """Advance one tick; ``cmd`` is handed to the command path now and acts once its dead time has passed
+        (:attr:`delay`); return the sensor readings that became available during the tick."""
+        if not (math.isfinite(cmd.steer_wheel_rad) and math.isfinite(cmd.speed_mps)):
+            field = "steer_wheel_rad" if not math.isfinite(cmd.steer_wheel_rad) else "speed_mps"
+            raise SimulationError(f"tick {self.ticks}: command field {field} is not finite ({cmd})")
+        self.delay.push(self.t_s, cmd)
+        acting = self.delay.at(self.t_s)
+        u = np.array([acting.steer_wheel_rad, acting.speed_mps], dtype=float)
         bad = np.flatnonzero(~np.isfinite(self.x))
         if bad.size:
             names = ", ".join(PLANT_X_NAMES[i] for i in bad)

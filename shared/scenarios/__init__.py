@@ -171,6 +171,24 @@ class SensorSpec(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     steer_encoder_deg: NonNeg = 0.1
 
 
+class Actuation(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Dead time of the command path, control -> CAN -> motor controller -> valve/motor, with jitter (on top of
+    the sensors' latencies of :class:`SensorSpec`). A command computed at t acts on the plant from
+    t + latency + U(-jitter, +jitter), never before the command sent before it (the path keeps its order).
+
+    Default 40 ms +- 10 ms, an assumption for a hydraulic roller, not a measurement: one 10 ms CAN cycle of the
+    bridge, the motor controller's own 10 ms loop, and 10-30 ms of proportional-valve / swash-plate dead time
+    (the spool must move before flow changes; typical proportional-valve step responses start after 10-30 ms).
+    Set it from the machine's commissioning (``uarr identify``'s step drives show the dead time)."""
+
+    command_latency_s: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.040
+    command_jitter_s: Annotated[float, Meta(ge=0.0, le=0.5)] = 0.010
+
+    def __post_init__(self) -> None:
+        if self.command_jitter_s > self.command_latency_s:
+            raise ValueError("command_jitter_s: larger than command_latency_s (a command cannot act before it is sent)")
+
+
 class OpenLoop(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Scripted inputs for ``uarr sim`` / ``uarr record-drive``: piecewise-linear steering-wheel angle and
     (optionally) drive-speed command vs time; without speed knots the drive runs at the scenario's speed."""
@@ -211,6 +229,7 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     disturbance: Disturbance = Disturbance()
     initial: Initial = Initial()
     sensors: SensorSpec = SensorSpec()
+    actuation: Actuation = Actuation()
     open_loop: OpenLoop = OpenLoop()
     source: str = ""  # file the scenario was read from (set by the loader)
 
