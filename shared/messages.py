@@ -378,6 +378,17 @@ class MotorFeedback(Message, frozen=True, tag="MotorFeedback/1"):
     speed_mps: Speed | None = None
 
 
+class CommandLatency(Message, frozen=True, tag="CommandLatency/1"):
+    """The command path's dead time as the CAN bridge measures it from the steering motor's echo: from a
+    steering command's stamp to the motor's response (services/canbridge/echo.py), over a sliding window.
+    Sent only while the steering moves enough to measure it."""
+
+    dead_time_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+    fit: Annotated[float, msgspec.Meta(ge=-1.0e6, le=1.0)]  # 1 - residual / echo variance (1: all explained)
+    excitation_rad: Annotated[float, msgspec.Meta(ge=0.0, le=1.0e3)]
+    window_s: Annotated[float, msgspec.Meta(gt=0.0, le=600.0)]
+
+
 ALL_TYPES: tuple[type[Message], ...] = (
     Clock,
     Done,
@@ -402,6 +413,7 @@ ALL_TYPES: tuple[type[Message], ...] = (
     MissionPath,
     CanFrame,
     MotorFeedback,
+    CommandLatency,
 )
 AnyMessage = (
     Clock
@@ -427,6 +439,7 @@ AnyMessage = (
     | MissionPath
     | CanFrame
     | MotorFeedback
+    | CommandLatency
 )
 
 

@@ -114,6 +114,15 @@ TOPICS: tuple[Topic, ...] = (
         profiles=CAN,
     ),
     Topic(
+        "canbridge/latency",
+        m.CommandLatency,
+        "1 Hz (while the steering moves)",
+        "canbridge",
+        "control, recorder",
+        "the command path's dead time from the steering motor's echo; control compensates it when fresh",
+        profiles=CAN,
+    ),
+    Topic(
         "canbridge/rearm",
         m.MissionRequest,
         "on call",
@@ -231,6 +240,10 @@ class Keys:
         if motor not in ("steering", "drive"):
             raise ValueError(f"unknown motor {motor!r}")
         return self.key(f"canbridge/feedback/{motor}")
+
+    @property
+    def command_latency(self) -> str:
+        return self.key("canbridge/latency")
 
     @property
     def canbridge_rearm(self) -> str:

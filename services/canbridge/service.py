@@ -37,9 +37,11 @@ import can
 import msgspec
 
 from uarr.services.canbridge import frames as fr
+from uarr.services.canbridge.echo import EchoDelay, EchoEstimate
 from uarr.services.canbridge.gate import Command, Gate, GateConfig, Targets, Verdict
 from uarr.shared import messages as m
 from uarr.shared.codec import DecodeError, Decoder, encode
+from uarr.shared.model.params import SteeringMotor, default_params
 from uarr.shared.runtime import Context, serve
 from uarr.shared.service_cli import load_config, parse_service_args
 
@@ -98,6 +100,7 @@ class Bridge:
     on_feedback: FeedbackSink = lambda _fb: None
     writer: can.Listener | None = None
     source: str = "canbridge"
+    steering_motor: SteeringMotor = field(default_factory=lambda: default_params().steering_motor)
 
     def __post_init__(self) -> None:
         self.bus: can.BusABC = self.open_bus()
@@ -111,6 +114,8 @@ class Bridge:
         self.sent = 0
         self.rx_restarts = 0
         self._seq = {"steering": 0, "drive": 0}
+        # the command path's dead time, from the steering motor's echo of the commands (canbridge/latency)
+        self.echo = EchoDelay(self.steering_motor)
 
     # ------------------------------------------------------------------------------------ commands
     def count(self, name: str, detail: str = "") -> None:
@@ -122,6 +127,10 @@ class Bridge:
         v = self.gate.offer(cmd, now_ns=self.clock_ns())
         if not v.accepted:
             self.count(f"{cmd.kind}:{v.reason}", v.detail)
+        elif cmd.kind == "steering" and cmd.enable and not self.gate.latched:
+            # from the command's own stamp: the echo then spans the whole path (zenoh hop, the bridge's
+            # cycle, the bus, the motor controller and the valve), which is what the controller compensates
+            self.echo.commanded(cmd.stamp_ns * 1e-9, cmd.value)
         return v
 
     def rearm(self, reason: str) -> m.MissionReply:
@@ -240,6 +249,7 @@ class Bridge:
             faults = fr.faults_of(d)
             if motor == "steering":
                 self.actual_steer_rad = d.signals["AngleActual_rad"]
+                self.echo.echoed(self.clock_ns() * 1e-9, self.actual_steer_rad)
             if faults and not (faults == ("FaultWatchdog",) and self.gate.latched):
                 self.latch(f"motor fault: {d.name} {','.join(faults)}")
         else:
@@ -422,8 +432,25 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
 
     bus.queryable(keys.canbridge_rearm, on_rearm)
 
+    latency_pub = bus.publisher(keys.command_latency, m.CommandLatency)
+    last_latency = [0.0]
+    last_est: list[EchoEstimate | None] = [None]
+
+    def publish_latency() -> None:
+        now = time.monotonic()
+        if now - last_latency[0] < 1.0:
+            return
+        last_latency[0] = now
+        est = last_est[0] = bridge.echo.estimate()
+        if est is not None:
+            latency_pub.put(m.CommandLatency(stamp_ns=ctx.clock.now_ns(), source=ctx.name, seq=latency_pub.seq,
+                                             dead_time_s=min(est.dead_time_s, 1.0), fit=est.fit,
+                                             excitation_rad=min(est.excitation_rad, 1e3),
+                                             window_s=bridge.echo.window_s))  # fmt: skip
+
     async def report() -> None:
         while not ctx.stop.is_set():
+            publish_latency()
             errors, degraded, note = bridge.health()
             ctx.errors.update(errors)
             ctx.degraded.clear()
@@ -432,6 +459,13 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(ctx.stop.wait(), timeout=0.25)
 
+    def latency_figures() -> dict[str, float]:
+        est = last_est[0]
+        if est is None:  # the steering has not moved enough in the window to measure it
+            return {}
+        return {"command_to_motor_ms": est.dead_time_s * 1e3, "echo_fit": est.fit}
+
+    ctx.latency_ms = latency_figures
     ctx.ready()
     reporter = asyncio.create_task(report())
     try:

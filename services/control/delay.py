@@ -74,6 +74,7 @@ class DelayCompensator:
         config: DelayConfig = DelayConfig(),
     ) -> None:
         self.config = config
+        self.command_delay_s = config.command_delay_s  # the delay compensated now (the node may use a measured one)
         self.tick_s = tick_s
         self._sub_dt = tick_s / config.substeps
         plant = build_plant(params, actuator=actuator, tyre=tyre, dt_s=self._sub_dt, substeps=config.substeps)
@@ -83,10 +84,6 @@ class DelayCompensator:
         self._sent: deque[tuple[float, float, float]] = deque()  # (sent at, steer-wheel cmd, speed cmd)
         self._carried: tuple[float, np.ndarray] | None = None  # (stamp, full plant state) from the last prediction
         self._in_force = (0.0, 0.0)  # the command acting before the oldest one kept
-
-    @property
-    def enabled(self) -> bool:
-        return self.config.command_delay_s > 0.0
 
     def reset(self, state: VehicleState) -> None:
         """A fresh start: no commands sent yet; the actuators hold (steering where it is, the drive at speed)."""
@@ -102,9 +99,9 @@ class DelayCompensator:
         """The state at ``now_s + command_delay_s`` (the time a command leaving now acts), from ``state``."""
         cfg = self.config
         age = max(now_s - state.t_s, 0.0)
-        horizon = min(age + cfg.command_delay_s, cfg.max_horizon_s)
+        d = self.command_delay_s
+        horizon = min(age + d, cfg.max_horizon_s)
         n = round(horizon / self.tick_s)
-        d = cfg.command_delay_s
         # commands that acted before the state's stamp are in it: forget them (keep the one in force then)
         while self._sent and self._sent[0][0] + d <= state.t_s - self.tick_s + 1e-9:
             _, s, v = self._sent.popleft()

@@ -42,16 +42,25 @@ class NodeConfig:
     # The command path's dead time the controllers compensate (delay.py), the vehicle's commissioned figure.
     # None: the scenario's actuation.command_latency_s. The state's own age is measured at every period.
     command_delay_s: float | None = None
+    # In the CAN profiles the bridge measures the whole command path from the steering motor's echo
+    # (canbridge/latency); a fresh measurement (younger than this, fit >= 0.9) is compensated instead of the
+    # configured figure. 0: always the configured one.
+    measured_delay_fresh_s: float = 3.0
 
 
 @dataclass
 class LatencyFigures:
     """The delay the controller compensates, measured online: the state's age at each period (its stamp against
-    the clock) and the prediction horizon (age + the configured command delay), since the last :meth:`take`."""
+    the clock), the command delay used (configured, or the CAN bridge's echo measurement) and the prediction
+    horizon (age + command delay), since the last :meth:`take`."""
 
-    command_delay_s: float
+    command_delay_s: float  # the configured one
     _ages: list[float] = field(default_factory=list)
     _horizons: list[float] = field(default_factory=list)
+    _used: tuple[float, str] | None = None
+
+    def used(self, delay_s: float, source: str) -> None:
+        self._used = (delay_s, source)
 
     def add(self, *, age_s: float, horizon_s: float) -> None:
         self._ages.append(age_s)
@@ -60,6 +69,9 @@ class LatencyFigures:
     def take(self) -> dict[str, float]:
         """The figures for health (ms), and a fresh window."""
         out = {"command_delay_configured_ms": self.command_delay_s * 1e3}
+        if self._used is not None:
+            out["command_delay_used_ms"] = self._used[0] * 1e3
+            out["command_delay_measured"] = 1.0 if self._used[1] == "measured" else 0.0
         if self._ages:
             a = np.array(self._ages) * 1e3
             out |= {
@@ -109,6 +121,7 @@ class ControlNode:
         self.latched = ""
         self.state: m.State | None = None
         self.mu: m.MuEstimate | None = None
+        self.measured_delay: m.CommandLatency | None = None
         self.degraded: dict[str, str] = {}
         self.progress_m = 0.0
         self.travel: TravelStep | None = None  # where the roller is along the path's legs (last tick)
@@ -134,6 +147,18 @@ class ControlNode:
         if self.state is not None and msg.stamp_ns <= self.state.stamp_ns:
             return  # not newer: the latest value wins
         self.state = msg
+
+    def on_command_latency(self, msg: m.CommandLatency) -> None:
+        if self.measured_delay is None or msg.stamp_ns > self.measured_delay.stamp_ns:
+            self.measured_delay = msg
+
+    def command_delay_s(self, now_ns: int) -> tuple[float, str]:
+        """The command delay to compensate now and where it comes from (``configured`` or ``measured``)."""
+        md = self.measured_delay
+        fresh = self.config.measured_delay_fresh_s
+        if md is not None and fresh > 0 and md.fit >= 0.9 and (now_ns - md.stamp_ns) * 1e-9 <= fresh:
+            return min(md.dead_time_s, 0.3), "measured"
+        return self.latency.command_delay_s, "configured"
 
     def on_mu(self, msg: m.MuEstimate) -> None:
         if self.mu is None or msg.stamp_ns > self.mu.stamp_ns:
@@ -250,6 +275,9 @@ class ControlNode:
         if not self._started:
             cascade.reset(vs)
             self._started = True
+        if cascade.delay is not None:
+            cascade.delay.command_delay_s, source = self.command_delay_s(now_ns)
+            self.latency.used(cascade.delay.command_delay_s, source)
         res = cascade.step(vs, mu=mu, speed_mps=self.speed_mps, now_s=now_ns * 1e-9)
         pred = cascade.last_prediction
         if pred is not None:

@@ -118,6 +118,13 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
     bus.subscribe(keys.state, m.State, on_state, name="state")
     bus.subscribe(keys.mu, m.MuEstimate, on_mu, name="mu")
 
+    def on_command_latency(msg: m.CommandLatency, _k: str, _r: int) -> None:
+        ctx.seen("command_latency")
+        node.on_command_latency(msg)
+
+    if not ctx.lockstep:  # the CAN bridge's echo measurement (real time only: the bridge runs on the clock)
+        bus.subscribe(keys.command_latency, m.CommandLatency, on_command_latency, name="canbridge/latency")
+
     request_decoder = Decoder(m.MissionRequest)
 
     def mission_handler(action: str):  # type: ignore[no-untyped-def]

@@ -127,3 +127,37 @@ def test_mission_path_for_the_viewers_follows_the_loaded_path(scenario) -> None:
     assert max(gaps) <= 0.25 + 1e-6 and len(xy) < 17.0 / 0.05, "decimated, no gap above 0.25 m"
     assert {q.direction for q in msg.points} == {1, -1}
     assert Decoder(m.MissionPath).decode(encode(msg)) == msg
+
+
+def test_the_delay_compensated_is_the_configured_one_or_a_fresh_echo_measurement(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)
+    t = 10_000 * MS
+    node.on_state(state(t - 14 * MS))  # 14 ms old at the tick
+    node.tick(t)
+    cascade = node._cascade
+    assert cascade is not None and cascade.delay is not None
+    assert cascade.delay.command_delay_s == pytest.approx(scenario.actuation.command_latency_s)
+    pred = cascade.last_prediction
+    assert pred is not None and pred.age_s == pytest.approx(0.014)
+    assert pred.horizon_s == pytest.approx(0.05), "age + the configured 40 ms, to the 10 ms tick"
+
+    def latency(stamp_ns: int, *, fit: float = 0.99) -> m.CommandLatency:
+        return m.CommandLatency(
+            stamp_ns=stamp_ns, source="canbridge", dead_time_s=0.07, fit=fit, excitation_rad=0.5, window_s=4.0
+        )
+
+    node.on_command_latency(latency(t, fit=0.5))  # a poor fit is not trusted
+    node.on_state(state(t + 10 * MS))
+    node.tick(t + 10 * MS)
+    assert cascade.delay.command_delay_s == pytest.approx(0.04)
+    node.on_command_latency(latency(t + 10 * MS))
+    node.on_state(state(t + 20 * MS))
+    node.tick(t + 20 * MS)
+    assert cascade.delay.command_delay_s == pytest.approx(0.07)
+    figures = node.latency.take()
+    assert figures["command_delay_used_ms"] == pytest.approx(70.0) and figures["command_delay_measured"] == 1.0
+    assert figures["state_age_ms_max"] == pytest.approx(14.0)
+    later = t + 20 * MS + 4_000 * MS  # the measurement is 4 s old: back to the configured figure
+    node.on_state(state(later))
+    node.tick(later)
+    assert cascade.delay.command_delay_s == pytest.approx(0.04)
