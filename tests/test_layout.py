@@ -72,7 +72,7 @@ def test_vehicle_services_import_no_study_tool_and_no_simulator() -> None:
             if file.name.startswith("test_"):
                 continue
             start = f"{pkg}.{file.stem}" if file.stem != "__init__" else pkg
-            seen, todo, via = {start}, [start], {start: start}
+            seen, todo = {start}, [start]
             while todo:
                 name = todo.pop()
                 f = _module_file(name)

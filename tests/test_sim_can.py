@@ -30,6 +30,7 @@ import pytest
 
 from uarr.deploy.harness import Watch, child_pids, run_watched, short_scenario, undocumented_gaps
 from uarr.services.canbridge import frames as fr
+from uarr.services.experiment.deployed import lateral_vs_progress
 from uarr.services.experiment.runner import run_closed_loop
 from uarr.shared import messages as m
 from uarr.shared.metrics import rmse_cm
@@ -49,13 +50,6 @@ SETTLED_TOL_CM = 8.0  # |RMSE(CAN) - RMSE(in-process)| over the settling part
 DEV_TOL_CM = 15.0  # max |e_CAN(s) - e_in-process(s)| along the path
 FINAL_TOL_CM = 5.0  # |final lateral error| of the CAN run
 FRAMES = ("STEER_CMD", "DRIVE_CMD", "STEER_FB", "DRIVE_FB", "STEER_HB", "DRIVE_HB", "BRIDGE_HB")
-
-
-def lateral_vs_progress(progress_m: np.ndarray, lateral_m: np.ndarray, grid_m: np.ndarray) -> np.ndarray:
-    """Lateral error at the grid's progress values (the first sample that reached each progress value
-    counts: standing still adds samples in time, not along the path)."""
-    keep = np.concatenate([[True], np.diff(np.maximum.accumulate(progress_m)) > 0])
-    return np.interp(grid_m, progress_m[keep], lateral_m[keep])
 
 
 def read_bus_log(path: Path) -> tuple[list[can.Message], Counter[str]]:

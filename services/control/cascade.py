@@ -72,7 +72,8 @@ class Cascade:
         now = measured.t_s if now_s is None else now_s
         state = measured
         if self.delay is not None:
-            self.last_prediction = self.delay.predict(measured, now_s=now, mu=mu)
+            dist = getattr(self.upper, "disturbance_n", None)  # the NMPC's lateral-force estimate, if it has one
+            self.last_prediction = self.delay.predict(measured, now_s=now, mu=mu, disturbance_n=dist)
             state = self.last_prediction.state
         out = self._step(state, mu=mu, speed_mps=speed_mps)
         if self.delay is not None:

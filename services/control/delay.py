@@ -95,7 +95,9 @@ class DelayCompensator:
         """The command that left at ``t_s``."""
         self._sent.append((t_s, steer_wheel_rad, speed_mps))
 
-    def predict(self, state: VehicleState, *, now_s: float, mu: np.ndarray) -> Prediction:
+    def predict(
+        self, state: VehicleState, *, now_s: float, mu: np.ndarray, disturbance_n: np.ndarray | None = None
+    ) -> Prediction:
         """The state at ``now_s + command_delay_s`` (the time a command leaving now acts), from ``state``."""
         cfg = self.config
         age = max(now_s - state.t_s, 0.0)
@@ -112,6 +114,8 @@ class DelayCompensator:
         x0 = x.copy()
         w = self._w.copy()
         w[0:3] = mu
+        if disturbance_n is not None:  # the upper layer's estimate of the lateral forces (NMPC: offset-free)
+            w[6:8] = disturbance_n
         u = np.empty(2)
         sent = list(self._sent)
         in_force = self._in_force

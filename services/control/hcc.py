@@ -44,6 +44,11 @@ class HccUpper:
         self._u_prev = 0.0
         self.last: NmpcResult | None = None
 
+    @property
+    def disturbance_n(self) -> np.ndarray:
+        """The NMPC's estimate of the lateral forces at the drum CG and the rear axle [N] (offset-free MPC)."""
+        return self.nmpc.disturbance_n
+
     def reset(self) -> None:
         self.nmpc.reset()
         self._u_prev = 0.0

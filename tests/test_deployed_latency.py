@@ -1,0 +1,46 @@
+"""Deployed = tested (issue 15): with the same command-path dead time (the scenario's 40 ms +- 10 ms), the
+real-time multi-process stack tracks the 2 m step as the in-process runner does, in profile ``sim`` (commands on
+zenoh topics) and ``sim-can`` (through the CAN bridge, the bus and the simulated motor controllers); control
+measures the delay online (the state's age; in sim-can the bridge's echo of the whole command path) and reports
+it in health. Figures printed; ``bench/deployed.py`` writes them.
+
+Bounds, from measurements on this 2-core machine (README, "Latency"): sim deviates from the in-process drum path
+by ~1.6 cm at most, sim-can by ~3.2 cm; the step's overshoot differs by ~1.6 / ~3 cm. Before the compensation
+(main 648658e) the real-time stack overshot by ~10 cm against ~2 cm in-process and deviated by up to 8.9 cm.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from uarr.services.experiment.deployed import compare
+
+BOUNDS_CM = {"sim": (3.0, 2.5), "sim-can": (5.0, 4.5)}  # (max drum-path deviation, |overshoot difference|)
+
+
+@pytest.mark.closed_loop
+@pytest.mark.parametrize("profile", ["sim", "sim-can"])
+def test_real_time_stack_tracks_as_the_in_process_runner_with_the_same_latency(profile: str, tmp_path: Path) -> None:
+    c = compare(profile, tmp_path)
+    print(
+        f"\n{profile} vs in-process (15 m step_dry, 40 +- 10 ms command latency, standing start): max deviation "
+        f"{c.deviation_max_cm:.2f} cm, overshoot {c.overshoot_rt_cm:.2f} vs {c.overshoot_in_process_cm:.2f} cm, "
+        f"RMSE {c.rmse_rt_cm:.2f} vs {c.rmse_in_process_cm:.2f} cm; latency {c.latency_ms}"
+    )
+    assert c.completed, f"exit {c.exit_code}"
+    dev, over = BOUNDS_CM[profile]
+    assert c.deviation_max_cm < dev
+    assert c.overshoot_diff_cm < over
+    assert c.final_rt_cm < 5.0
+    # the delay is measured online and reported: the state's age, and in sim-can the echo of the whole path
+    lat = c.latency_ms
+    assert 5.0 < lat["control.state_age_ms_mean"] < 60.0, lat
+    assert lat["control.command_delay_configured_ms"] == pytest.approx(40.0)
+    if profile == "sim-can":
+        assert 40.0 <= lat["canbridge.command_to_motor_ms"] <= 80.0, lat
+        assert lat["control.command_delay_measured"] == 1.0, "control compensates the bridge's measurement"
+        assert lat["control.command_delay_used_ms"] == pytest.approx(lat["canbridge.command_to_motor_ms"], abs=10.0)
+    else:
+        assert lat["control.command_delay_used_ms"] == pytest.approx(40.0), "no bridge: the configured delay"
