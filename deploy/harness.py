@@ -107,8 +107,8 @@ class Watch:
             for token in self._tokens:
                 token.undeclare()
             self._tokens.clear()
-            self._sub.undeclare()
-            self.session.close()
+            self._sub.undeclare()  # type: ignore[no-untyped-call]
+            self.session.close()  # type: ignore[no-untyped-call]
             self.session = None
 
 

@@ -20,16 +20,16 @@ def _entry(res: dict[str, Any], ms: str, scenario: str, controller: str) -> dict
 
 
 @pytest.mark.closed_loop
-def test_compensated_hcc_at_100_ms_stays_near_its_delay_free_figures() -> None:
-    _, res = run_latency_sweep(["step_dry"], ["hcc"], [0, 100], seeds=3, workers=2)
-    _, unc = run_latency_sweep(["step_dry"], ["hcc"], [100], compensate_ms=0, seeds=3, workers=2)
+def test_compensated_hcc_mu_at_100_ms_stays_near_its_delay_free_figures() -> None:
+    _, res = run_latency_sweep(["step_dry"], ["hcc_mu"], [0, 100], seeds=3, workers=2)
+    _, unc = run_latency_sweep(["step_dry"], ["hcc_mu"], [100], compensate_ms=0, seeds=3, workers=2)
     e0, e100, u100 = (
-        _entry(res, "0", "step_dry", "hcc"),
-        _entry(res, "100", "step_dry", "hcc"),
-        _entry(unc, "100", "step_dry", "hcc"),
+        _entry(res, "0", "step_dry", "hcc_mu"),
+        _entry(res, "100", "step_dry", "hcc_mu"),
+        _entry(unc, "100", "step_dry", "hcc_mu"),
     )
     print(
-        f"\nstep_dry hcc, 3 seeds: RMSE 0 ms {e0['lateral_rmse_cm']:.2f}, 100 +- 20 ms compensated "
+        f"\nstep_dry hcc_mu, 3 seeds: RMSE 0 ms {e0['lateral_rmse_cm']:.2f}, 100 +- 20 ms compensated "
         f"{e100['lateral_rmse_cm']:.2f}, uncompensated {u100['lateral_rmse_cm']:.2f} cm; overshoot "
         f"{e0['overshoot_pct']:.2f} / {e100['overshoot_pct']:.2f} / {u100['overshoot_pct']:.2f} %"
     )
