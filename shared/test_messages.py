@@ -69,6 +69,7 @@ def example(t: type[m.Message]) -> m.Message:
         },
         m.CanFrame: {"arbitration_id": 0x101, "data": b"\x01\x02"},
         m.MotorFeedback: {"motor": "steering", "enabled": True, "current_a": 2.5, "steer_wheel_rad": 1.0},
+        m.CommandLatency: {"dead_time_s": 0.05, "fit": 0.99, "excitation_rad": 0.4, "window_s": 4.0},
     }
     return t(**h, **values[t])
 

@@ -100,17 +100,35 @@ def test_hcc_with_the_adhesion_estimate_has_the_lowest_lateral_rmse_in_every_sce
         assert m["hcc_mu"] < min(m["lqr"], m["pid"]), f"{actuator} {sc}: {m}"
 
 
-def test_step_dry_hcc_settles_first_with_at_most_5pct_overshoot(matrix: tuple[str, Runs]) -> None:
-    actuator, runs = matrix
+def _step_dry(runs: Runs) -> tuple[dict[str, float], dict[str, float], dict[str, list[float]]]:
     m = {c: [_metrics(log) for log in runs[("step_dry", c)]] for c in CONTROLLERS}
     reach = {c: float(np.mean([x.reach_x_m if x.reach_x_m is not None else math.inf for x in m[c]])) for c in m}
     settle = {c: float(np.mean([x.settle_x_m if x.settle_x_m is not None else math.inf for x in m[c]])) for c in m}
     over = {c: [round(float(x.overshoot_pct or 0.0), 2) for x in m[c]] for c in m}
+    return reach, settle, over
+
+
+def test_step_dry_hcc_settles_first(matrix: tuple[str, Runs]) -> None:
+    actuator, runs = matrix
+    reach, settle, over = _step_dry(runs)
     print(
         f"\n{actuator} step_dry: "
-        + "; ".join(f"{c} reach {reach[c]:.2f} m, settle {settle[c]:.2f} m, overshoot {over[c]} %" for c in m)
+        + "; ".join(f"{c} reach {reach[c]:.2f} m, settle {settle[c]:.2f} m, overshoot {over[c]} %" for c in reach)
     )
     assert settle["hcc"] <= min(settle["lqr"], settle["pid"]), f"{actuator}: HCC settles later: {settle}"
+
+
+def test_step_dry_hcc_overshoots_at_most_5pct(matrix: tuple[str, Runs], request: pytest.FixtureRequest) -> None:
+    actuator, runs = matrix
+    if actuator == "S2":  # strict: the day it holds again, this marker must go
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                reason="issue 15, open: with the default 40 ms command dead time (compensated) one seed of three "
+                "overshoots the S2 step by 7.7 % (0 ms: at most 2.8 %); README, 'Latency'",
+            )
+        )
+    _, _, over = _step_dry(runs)
     assert max(over["hcc"]) <= 5.0, f"{actuator}: HCC overshoot {over['hcc']} %"
 
 

@@ -13,6 +13,7 @@ Pure: the caller passes the times.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -60,6 +61,13 @@ class EchoDelay:
     def echoed(self, t_s: float, angle_rad: float) -> None:
         self._fb.append((t_s, angle_rad))
         self._trim(t_s)
+
+    def frozen(self) -> EchoDelay:
+        """A copy of the window to estimate from elsewhere (a worker thread: the fit takes ~10 ms of CPU, more
+        than a CAN cycle, so it must not run on the bridge's loop)."""
+        c = copy.copy(self)
+        c._cmd, c._fb = deque(self._cmd), deque(self._fb)
+        return c
 
     def _trim(self, now_s: float) -> None:
         keep = self.window_s + self.max_delay_s + 0.5

@@ -436,12 +436,12 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
     last_latency = [0.0]
     last_est: list[EchoEstimate | None] = [None]
 
-    def publish_latency() -> None:
+    async def publish_latency() -> None:
         now = time.monotonic()
         if now - last_latency[0] < 1.0:
             return
         last_latency[0] = now
-        est = last_est[0] = bridge.echo.estimate()
+        est = last_est[0] = await asyncio.to_thread(bridge.echo.frozen().estimate)  # off the CAN cycle's loop
         if est is not None:
             latency_pub.put(m.CommandLatency(stamp_ns=ctx.clock.now_ns(), source=ctx.name, seq=latency_pub.seq,
                                              dead_time_s=min(est.dead_time_s, 1.0), fit=est.fit,
@@ -450,7 +450,7 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
 
     async def report() -> None:
         while not ctx.stop.is_set():
-            publish_latency()
+            await publish_latency()
             errors, degraded, note = bridge.health()
             ctx.errors.update(errors)
             ctx.degraded.clear()

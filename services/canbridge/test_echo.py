@@ -45,3 +45,13 @@ def test_jitter_is_measured_as_its_mean() -> None:
 def test_no_steering_no_estimate() -> None:
     assert _measure(0.05, amplitude_rad=0.01).estimate() is None
     assert EchoDelay(default_params().steering_motor).estimate() is None
+
+
+def test_a_frozen_copy_estimates_the_same_and_does_not_follow_new_samples() -> None:
+    echo = _measure(0.04)
+    frozen = echo.frozen()
+    a = frozen.estimate()
+    for k in range(200):  # the live window moves on (no steering: the estimate would go)
+        echo.commanded(10.0 + k * 0.01, 0.0)
+        echo.echoed(10.0 + k * 0.01, 0.0)
+    assert frozen.estimate() == a and a is not None

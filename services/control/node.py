@@ -63,6 +63,8 @@ class LatencyFigures:
         self._used = (delay_s, source)
 
     def add(self, *, age_s: float, horizon_s: float) -> None:
+        if len(self._ages) >= 10_000:  # nobody took the figures (no health loop): keep the newest window only
+            del self._ages[:5_000], self._horizons[:5_000]
         self._ages.append(age_s)
         self._horizons.append(horizon_s)
 

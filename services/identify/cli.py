@@ -113,8 +113,8 @@ def cmd_record_drive(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------- loading
 
 
-def load_drives(paths: list[str], *, keys: Keys) -> list[DriveData]:
-    from uarr.services.identify.data import DataError, drive_data
+def load_drives(paths: list[str], *, keys: Keys, command_delay_s: float = 0.0) -> list[DriveData]:
+    from uarr.services.identify.data import DataError, drive_data, with_command_delay
     from uarr.services.recorder.mcapio import RecordingError, read_messages
 
     drives: list[DriveData] = []
@@ -126,7 +126,7 @@ def load_drives(paths: list[str], *, keys: Keys) -> list[DriveData]:
         d = drive_data(read_messages(p, keys=used), name=name, keys=keys)  # never the truth channel
         if isinstance(d, DataError):
             raise RecordingError(f"{p}: {d.reason}")
-        drives.append(d)
+        drives.append(with_command_delay(d, command_delay_s))
     return drives
 
 
@@ -244,7 +244,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     keys = Keys(args.vehicle)
     base = _params(args.params)
-    drives = load_drives(args.recordings, keys=keys)
+    drives = load_drives(args.recordings, keys=keys, command_delay_s=args.command_delay_ms * 1e-3)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt = Path(args.checkpoint) if args.checkpoint else out.with_name(out.stem + ".ckpt.npz")
@@ -403,7 +403,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     keys = Keys(args.vehicle)
     params = load_params_file(args.params)
-    drives = load_drives([args.recording], keys=keys)
+    drives = load_drives([args.recording], keys=keys, command_delay_s=args.command_delay_ms * 1e-3)
     ds = DriveSet(params, drives, config=_replay_config(args), batch=1, start=args.start)
     v = validate_drive(ds, drive=drives[0], q=nominal_q(params))
     out = Path(args.out)
@@ -437,6 +437,13 @@ def _replay_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--tyre", choices=["mu_scaled", "classical"], default="mu_scaled")
     s.add_argument("--vehicle", default="roller1", help="vehicle id of the recorded keys (uarr/<vehicle>/...)")
     s.add_argument("--no-compile", action="store_true", help="interpret the model instead of compiling it")
+    s.add_argument(
+        "--command-delay-ms",
+        type=float,
+        default=40.0,
+        help="the command path's dead time: the recorded commands act this much later (default 40, the assumed "
+        "figure of the scenarios' [actuation]; a commissioned machine's own)",
+    )
 
 
 def add_commands(sub: Any) -> None:

@@ -15,7 +15,7 @@ The truth channel (``sim/truth``) is never read here: identification sees what a
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -144,3 +144,20 @@ def drive_data(
         rest_samples=int(rest.sum()),
         t0_ns=t0,
     )
+
+
+def with_command_delay(d: DriveData, delay_s: float) -> DriveData:
+    """The drive with its commands acting ``delay_s`` later (rounded to the tick): what reaches the plant. The
+    recording holds the commands as sent; the command path's dead time (the vehicle's commissioned figure,
+    :class:`uarr.shared.scenarios.Actuation`) lies between them and the motor and valve, so a replay that fed
+    them at their stamps would fit the parameters to a plant that answers too early."""
+    n = round(delay_s / d.tick_s)
+    if n <= 0:
+        return d
+    if delay_s > 1.0:
+        raise ValueError(f"command delay {delay_s} s: more than 1 s")
+
+    def late(c: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.full(min(n, c.size), c[0]), c[: max(c.size - n, 0)]])
+
+    return replace(d, steer_cmd_rad=late(d.steer_cmd_rad), speed_cmd_mps=late(d.speed_cmd_mps))

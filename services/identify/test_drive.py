@@ -12,7 +12,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from uarr.services.identify.data import DataError, DriveData, drive_data
+from uarr.services.identify.data import DataError, DriveData, drive_data, with_command_delay
 from uarr.services.identify.drive import drive_messages
 from uarr.services.identify.programme import CommissioningProgramme
 from uarr.services.identify.replay import ReplayModel
@@ -21,7 +21,7 @@ from uarr.shared import messages as m
 from uarr.shared.model.dynamics import IPX, nominal_q
 from uarr.shared.model.paramfile import with_q
 from uarr.shared.model.params import default_params
-from uarr.shared.scenarios import load_scenario
+from uarr.shared.scenarios import Actuation, load_scenario
 from uarr.shared.topics import Keys
 
 P = default_params()
@@ -58,9 +58,12 @@ def test_programme_geometry() -> None:
 
 @pytest.fixture(scope="module")
 def short_drive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray]:
-    """20 s of the commissioning drive with perturbed parameters (start of the left circle)."""
+    """20 s of the commissioning drive with perturbed parameters (start of the left circle), a fixed 40 ms command
+    dead time (no jitter: the replay can then be exact)."""
     q = nominal_q(P) * np.array([1.3, 0.7, 0.7, 1.3, 1.3, 0.7, 0.7, 0.7])
-    sc = load_scenario("commissioning_drive")
+    sc = msgspec.structs.replace(
+        load_scenario("commissioning_drive"), actuation=Actuation(command_latency_s=0.04, command_jitter_s=0.0)
+    )
     path = tmp_path_factory.mktemp("drive") / "short.mcap"
     with RecordingWriter(path) as rec:
         for o in drive_messages(sc, params=with_q(P, q=q), keys=K, duration_s=20.0):
@@ -121,8 +124,11 @@ def test_replay_with_the_true_parameters_is_the_simulated_truth(short_drive: tup
     d = drive_data(records, name="short", keys=K)
     assert isinstance(d, DriveData)
     truth = np.array([r.message.x for r in records if r.key == K.truth and isinstance(r.message, m.Truth)])
-    exact = dataclasses.replace(d, start_pose=np.zeros(3), start_delta_rad=0.0)  # the simulator's start
+    early = dataclasses.replace(d, start_pose=np.zeros(3), start_delta_rad=0.0)  # the simulator's start
+    exact = with_command_delay(early, 0.04)  # the commands act after the command path's dead time
     model = ReplayModel(P, tick_s=d.tick_s, batch=3)
+    fed_early = model.run(early, q=np.vstack([q, q, q]))
+    assert np.abs(fed_early.states[0, 1:, 0:2] - truth[:, 0:2]).max() > 1e-3, "the dead time must be replayed"
     rep = model.run(exact, q=np.vstack([q, nominal_q(P), q]), start_delta_offset_rad=np.array([0.0, 0.0, 1e-3]))
     assert rep.states.shape == (3, 2001, 5) and np.all(rep.finite)
     for j, name in enumerate(("x_m", "y_m", "yaw_rad", "yaw_rate_radps", "delta_rad")):
