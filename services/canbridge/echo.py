@@ -1,12 +1,13 @@
 """The command path's dead time measured online from the steering motor's feedback echo (CAN profiles).
 
-The bridge knows when it sent each steering-angle target (``STEER_CMD``) and sees the motor's actual angle
-come back (``STEER_FB``). The motor's own response to a target is known (the parameter file's position loop,
-velocity-loop lag and rate limit: the plant model's steering motor); what is not known is how long a target
-takes to reach the motor and the valve. So the estimate is the dead time L that makes the motor model, fed the
-targets L late, reproduce the echoed angle best over a sliding window (least squares over a grid of L).
+The bridge knows each steering command's stamp and sees the motor's actual angle come back (``STEER_FB``). The
+motor's own response to a target is known: the shared model's steering motor
+(:func:`uarr.shared.model.steering.steering_motor_accel`: position loop, rate limit, velocity lag). What is
+not known is how long a command takes to reach the motor and the valve. So the estimate is the dead time L that
+makes that motor model, fed the commands L late, reproduce the echoed angle best over a sliding window (least
+squares over a grid of L, every candidate in one compiled call).
 
-It needs the steering to move: below ``min_excitation_rad`` of target travel in the window there is no
+It needs the steering to move: below ``min_excitation_rad`` of command travel in the window there is no
 estimate (None), and a fit that explains less than ``min_fit`` of the echo's variation is not trusted either.
 Pure: the caller passes the times.
 """
@@ -18,16 +19,31 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
-from uarr.shared.model.params import SteeringMotor
+from uarr.shared.model.evaluator import Evaluator
+from uarr.shared.model.params import VehicleParams
+from uarr.shared.model.steering import steering_motor_accel
 
 
 @dataclass(frozen=True, slots=True)
 class EchoEstimate:
     dead_time_s: float
     fit: float  # 1 - residual variance / echo variance over the window (1: the model explains it all)
-    excitation_rad: float  # target travel (max - min) in the window
+    excitation_rad: float  # command travel (max - min) in the window
+
+
+def _motor_rollout(params: VehicleParams, *, lags: int, steps: int, dt_s: float) -> ca.Function:
+    """(angle0, commands (lags x steps)) -> angles (lags x steps): the shared motor model for every candidate."""
+    th, dth, cmd = ca.SX.sym("th", lags), ca.SX.sym("dth", lags), ca.SX.sym("cmd", lags)
+    acc = steering_motor_accel(th, dth, cmd, params, limit_angle=False)
+    dth_next = dth + dt_s * acc  # semi-implicit Euler at the grid step
+    step = ca.Function("echo_motor_step", [ca.vertcat(th, dth), cmd], [ca.vertcat(th + dt_s * dth_next, dth_next)])
+    roll = step.mapaccum("echo_motor_roll", steps)
+    x0, u = ca.SX.sym("x0", 2 * lags), ca.SX.sym("u", lags, steps)
+    xs = roll(x0, u)
+    return ca.Function("echo_motor", [x0, u], [xs[:lags, :]])
 
 
 class EchoDelay:
@@ -35,7 +51,7 @@ class EchoDelay:
 
     def __init__(
         self,
-        motor: SteeringMotor,
+        params: VehicleParams,
         *,
         window_s: float = 4.0,
         grid_s: float = 0.005,
@@ -43,14 +59,14 @@ class EchoDelay:
         min_excitation_rad: float = 0.05,
         min_fit: float = 0.9,
     ) -> None:
-        self.gain_1ps = motor.position_gain_1ps
-        self.lag_s = motor.lag_s
-        self.rate_max_radps = math.radians(motor.rate_max_dps)
         self.window_s = window_s
         self.grid_s = grid_s
         self.max_delay_s = max_delay_s
         self.min_excitation_rad = min_excitation_rad
         self.min_fit = min_fit
+        self._lags = np.arange(0.0, max_delay_s + 1e-9, grid_s)
+        self._steps = round(window_s / grid_s)
+        self._roll = Evaluator(_motor_rollout(params, lags=self._lags.size, steps=self._steps, dt_s=grid_s))
         self._cmd: deque[tuple[float, float]] = deque()
         self._fb: deque[tuple[float, float]] = deque()
 
@@ -63,8 +79,8 @@ class EchoDelay:
         self._trim(t_s)
 
     def frozen(self) -> EchoDelay:
-        """A copy of the window to estimate from elsewhere (a worker thread: the fit takes ~10 ms of CPU, more
-        than a CAN cycle, so it must not run on the bridge's loop)."""
+        """A copy of the window to estimate from elsewhere (a worker thread: the bridge's loop runs the CAN
+        cycle). The compiled rollout is shared: use one copy at a time."""
         c = copy.copy(self)
         c._cmd, c._fb = deque(self._cmd), deque(self._fb)
         return c
@@ -82,31 +98,25 @@ class EchoDelay:
         tc, ac = (np.array(v) for v in zip(*self._cmd, strict=True))
         tf, af = (np.array(v) for v in zip(*self._fb, strict=True))
         t_end = min(tf[-1], tc[-1] + self.max_delay_s)
-        t0 = max(tf[0], tc[0] + self.max_delay_s, t_end - self.window_s)
-        if t_end - t0 < 0.5 * self.window_s:
-            return None
-        g = np.arange(t0, t_end, self.grid_s)
-        lags = np.arange(0.0, self.max_delay_s + 1e-9, self.grid_s)
-        # the target at g - L (zero-order hold of the frames), one column per candidate L
-        idx = np.searchsorted(tc, g[:, None] - lags[None, :], side="right") - 1
+        t0 = t_end - self._steps * self.grid_s
+        if t0 < max(tf[0], tc[0] + self.max_delay_s):
+            return None  # not a whole window yet
+        g = t0 + self.grid_s * np.arange(self._steps)
+        # the command at g - L (zero-order hold of the frames), one row per candidate L
+        idx = np.searchsorted(tc, g[None, :] - self._lags[:, None], side="right") - 1
         target = ac[np.clip(idx, 0, len(ac) - 1)]
-        in_window = target[:, 0]
-        excitation = float(in_window.max() - in_window.min())
-        echo = np.interp(g, tf, af)
+        excitation = float(target[0].max() - target[0].min())
         if excitation < self.min_excitation_rad:
             return None
-        angle = np.full(lags.size, echo[0])
-        rate = np.zeros(lags.size)
-        dt = self.grid_s
-        err = np.zeros(lags.size)
-        for k in range(g.size):  # the motor model for every candidate at once
-            err += (angle - echo[k]) ** 2
-            cmd = np.clip(self.gain_1ps * (target[k] - angle), -self.rate_max_radps, self.rate_max_radps)
-            rate += (cmd - rate) * (dt / self.lag_s)
-            angle += rate * dt
+        echo = np.interp(g, tf, af)
+        x0 = np.concatenate([np.full(self._lags.size, echo[0]), np.zeros(self._lags.size)])
+        (angles,) = self._roll(x0, target.ravel(order="F"))
+        model = angles.reshape((self._lags.size, self._steps), order="F")
+        # the model's angle after step k is compared with the echo at k + 1
+        err = np.sum((model[:, :-1] - echo[None, 1:]) ** 2, axis=1)
         best = int(np.argmin(err))
-        var = float(np.var(echo)) * g.size
+        var = float(np.var(echo[1:])) * (g.size - 1)
         fit = 1.0 - float(err[best]) / var if var > 0 else 0.0
-        if fit < self.min_fit:
+        if not math.isfinite(fit) or fit < self.min_fit:
             return None
-        return EchoEstimate(dead_time_s=float(lags[best]), fit=fit, excitation_rad=excitation)
+        return EchoEstimate(dead_time_s=float(self._lags[best]), fit=fit, excitation_rad=excitation)

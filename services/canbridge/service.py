@@ -41,7 +41,7 @@ from uarr.services.canbridge.echo import EchoDelay, EchoEstimate
 from uarr.services.canbridge.gate import Command, Gate, GateConfig, Targets, Verdict
 from uarr.shared import messages as m
 from uarr.shared.codec import DecodeError, Decoder, encode
-from uarr.shared.model.params import SteeringMotor, default_params
+from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.runtime import Context, serve
 from uarr.shared.service_cli import load_config, parse_service_args
 
@@ -100,7 +100,7 @@ class Bridge:
     on_feedback: FeedbackSink = lambda _fb: None
     writer: can.Listener | None = None
     source: str = "canbridge"
-    steering_motor: SteeringMotor = field(default_factory=lambda: default_params().steering_motor)
+    params: VehicleParams = field(default_factory=default_params)  # the steering motor's model (the echo fit)
 
     def __post_init__(self) -> None:
         self.bus: can.BusABC = self.open_bus()
@@ -115,7 +115,7 @@ class Bridge:
         self.rx_restarts = 0
         self._seq = {"steering": 0, "drive": 0}
         # the command path's dead time, from the steering motor's echo of the commands (canbridge/latency)
-        self.echo = EchoDelay(self.steering_motor)
+        self.echo = EchoDelay(self.params)
 
     # ------------------------------------------------------------------------------------ commands
     def count(self, name: str, detail: str = "") -> None:

@@ -19,7 +19,7 @@ def _measure(latency_s: float, *, amplitude_rad: float = 0.6, jitter_s: float = 
         load_scenario("step_dry"), actuation=Actuation(command_latency_s=latency_s, command_jitter_s=jitter_s)
     )
     sim = SimCore(sc)
-    echo = EchoDelay(default_params().steering_motor)
+    echo = EchoDelay(default_params())
     for k in range(600):
         t = k * sim.tick_s
         steer = amplitude_rad * math.sin(2 * math.pi * 0.5 * t) + (0.3 * amplitude_rad if (k // 70) % 2 else 0.0)
@@ -44,7 +44,7 @@ def test_jitter_is_measured_as_its_mean() -> None:
 
 def test_no_steering_no_estimate() -> None:
     assert _measure(0.05, amplitude_rad=0.01).estimate() is None
-    assert EchoDelay(default_params().steering_motor).estimate() is None
+    assert EchoDelay(default_params()).estimate() is None
 
 
 def test_a_frozen_copy_estimates_the_same_and_does_not_follow_new_samples() -> None:
