@@ -1,16 +1,15 @@
 """Deployed = tested (issue 15): with the same command-path dead time (the scenario's 40 ms +- 10 ms), the
-real-time multi-process stack tracks the 2 m step as the in-process runner does, in profile ``sim`` (commands on
-zenoh topics) and ``sim-can`` (through the CAN bridge, the bus and the simulated motor controllers); control
-measures the delay online (the state's age; in sim-can the bridge's echo of the whole command path) and reports
-it in health. Figures printed; ``bench/deployed.py`` writes them.
+real-time multi-process stack in profile ``sim`` (commands on zenoh topics) tracks the 2 m step as the in-process
+runner does; control measures the delay online (the state's age) and reports it in health. The same comparison
+through the CAN bus, with the bridge's echo measurement, is ``tests/test_sim_can.py``. Figures printed;
+``bench/deployed.py`` writes them for both profiles.
 
-Bounds, from measurements on this 2-core machine (README, "Latency"; ``bench/deployed.py``, 2 runs per profile):
-the real-time drum path deviates from the in-process one by 3.2-3.7 cm (sim) and 1.9-3.3 cm (sim-can) at most,
-the step's overshoot differs by 2.8-3.4 / 0.9-2.5 cm (the issue's goal, 2 cm and 1 cm, is not met); in one run of
-the whole suite (the machine busy with other work) sim deviated by 8.1 cm. The bounds are loose for that (real time
-on a shared 2-core machine): the figures are the benchmark's. Before the
-compensation (main 648658e) the real-time stack overshot by ~10 cm against ~2 cm in-process and deviated by up
-to 8.9 cm.
+Bounds, from measurements on this 2-core machine (README, "Latency"): in quiet runs the real-time drum path
+deviated from the in-process one by 0.9-3.7 cm at most and the step's overshoot differed by 0.8-3.4 cm (the
+issue's goal, 2 cm and 1 cm, is met in some runs, not in all); in one run of the whole suite it deviated by 8.1 cm.
+The bounds are loose for that (real time on a shared 2-core machine): the figures are the benchmark's. Before the
+compensation (main 648658e) the real-time stack overshot by ~10 cm against ~2 cm in-process and deviated by up to
+8.9 cm.
 """
 
 from __future__ import annotations
@@ -21,11 +20,11 @@ import pytest
 
 from uarr.services.experiment.deployed import compare
 
-BOUNDS_CM = {"sim": (12.0, 10.0), "sim-can": (12.0, 10.0)}  # (max drum-path deviation, |overshoot difference|)
+DEV_BOUND_CM, OVERSHOOT_BOUND_CM = 12.0, 10.0  # max drum-path deviation, |overshoot difference|
 
 
 @pytest.mark.closed_loop
-@pytest.mark.parametrize("profile", ["sim", "sim-can"])
+@pytest.mark.parametrize("profile", ["sim"])  # sim-can: tests/test_sim_can.py (the same comparison, the echo)
 def test_real_time_stack_tracks_as_the_in_process_runner_with_the_same_latency(profile: str, tmp_path: Path) -> None:
     c = compare(profile, tmp_path)
     print(
@@ -34,17 +33,11 @@ def test_real_time_stack_tracks_as_the_in_process_runner_with_the_same_latency(p
         f"RMSE {c.rmse_rt_cm:.2f} vs {c.rmse_in_process_cm:.2f} cm; latency {c.latency_ms}"
     )
     assert c.completed, f"exit {c.exit_code}"
-    dev, over = BOUNDS_CM[profile]
-    assert c.deviation_max_cm < dev
-    assert c.overshoot_diff_cm < over
+    assert c.deviation_max_cm < DEV_BOUND_CM
+    assert c.overshoot_diff_cm < OVERSHOOT_BOUND_CM
     assert c.final_rt_cm < 5.0
     # the delay is measured online and reported: the state's age, and in sim-can the echo of the whole path
     lat = c.latency_ms
     assert 5.0 < lat["control.state_age_ms_mean"] < 60.0, lat
     assert lat["control.command_delay_configured_ms"] == pytest.approx(40.0)
-    if profile == "sim-can":
-        assert 40.0 <= lat["canbridge.command_to_motor_ms"] <= 80.0, lat
-        assert lat["control.command_delay_measured"] == 1.0, "control compensates the bridge's measurement"
-        assert lat["control.command_delay_used_ms"] == pytest.approx(lat["canbridge.command_to_motor_ms"], abs=10.0)
-    else:
-        assert lat["control.command_delay_used_ms"] == pytest.approx(40.0), "no bridge: the configured delay"
+    assert lat["control.command_delay_used_ms"] == pytest.approx(40.0), "no bridge: the configured delay"

@@ -115,6 +115,18 @@ def test_sim_can_scenario_runs_closed_loop_through_the_bus(scenario: Path, tmp_p
     assert dev_cm < DEV_TOL_CM
     assert final_can < FINAL_TOL_CM
 
+    # the command path measured online (issue 15): the bridge's echo of the whole path in health; control
+    # compensates its configured figure (the echo is a round trip: services/control/node.py)
+    def last_latency(svc: str) -> dict[str, float]:
+        hs = [h for h in watch.of(f"health/{svc}") if isinstance(h, m.Health) and h.latency_ms]
+        return dict(hs[-2].latency_ms if len(hs) > 1 else hs[-1].latency_ms) if hs else {}
+
+    bridge, control = last_latency("canbridge"), last_latency("control")
+    print(f"latency: bridge {bridge}, control {control}")
+    assert 40.0 <= bridge["command_to_motor_ms"] <= 120.0, bridge
+    assert control["command_delay_measured"] == 0.0 and control["command_delay_used_ms"] == pytest.approx(40.0)
+    assert 5.0 < control["state_age_ms_mean"] < 60.0, control
+
     # the session's bus log decodes completely with cantools against the DBC
     msgs, names = read_bus_log(rec / "can.blf")
     print(f"bus log: {len(msgs)} frames, all decoded: {dict(sorted(names.items()))}")

@@ -43,6 +43,7 @@ class ControlConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     stale_after_s: float = 0.1
     # the command path's dead time to compensate [s] (the machine's commissioned figure); None: the scenario's
     command_delay_s: float | None = None
+    measured_delay_fresh_s: float = 0.0  # > 0: compensate the CAN bridge's echo measurement (node.py: why not)
 
 
 async def run(cfg: ControlConfig, ctx: Context) -> int:
@@ -53,7 +54,10 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         scenario,
         params,
         config=NodeConfig(
-            controller=cfg.controller, stale_after_s=cfg.stale_after_s, command_delay_s=cfg.command_delay_s
+            controller=cfg.controller,
+            stale_after_s=cfg.stale_after_s,
+            command_delay_s=cfg.command_delay_s,
+            measured_delay_fresh_s=cfg.measured_delay_fresh_s,
         ),
         path=path,
         path_name=scenario.name if path is not None else "",

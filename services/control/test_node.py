@@ -130,7 +130,10 @@ def test_mission_path_for_the_viewers_follows_the_loaded_path(scenario) -> None:
 
 
 def test_the_delay_compensated_is_the_configured_one_or_a_fresh_echo_measurement(scenario) -> None:  # type: ignore[no-untyped-def]
-    node = running(scenario)
+    node = ControlNode(
+        scenario, default_params(), config=NodeConfig(controller="pid", measured_delay_fresh_s=3.0),
+        path=build_path(scenario), autostart=True,
+    )  # fmt: skip
     t = 10_000 * MS
     node.on_state(state(t - 14 * MS))  # 14 ms old at the tick
     node.tick(t)
@@ -161,3 +164,15 @@ def test_the_delay_compensated_is_the_configured_one_or_a_fresh_echo_measurement
     node.on_state(state(later))
     node.tick(later)
     assert cascade.delay.command_delay_s == pytest.approx(0.04)
+
+
+def test_by_default_the_echo_is_reported_not_compensated(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)
+    t = 10_000 * MS
+    node.on_command_latency(
+        m.CommandLatency(stamp_ns=t, source="canbridge", dead_time_s=0.07, fit=0.99, excitation_rad=0.5, window_s=4.0)
+    )
+    node.on_state(state(t))
+    node.tick(t)
+    assert node._cascade is not None and node._cascade.delay is not None
+    assert node._cascade.delay.command_delay_s == pytest.approx(scenario.actuation.command_latency_s)
