@@ -45,9 +45,8 @@ class NodeConfig:
     # In the CAN profiles the bridge measures the command path from the steering motor's echo (canbridge/latency).
     # > 0: a measurement younger than this (fit >= 0.9) is compensated instead of the configured figure. Off by
     # default: the echo is a round trip (command -> motor -> feedback frame -> bridge), so it also counts the
-    # feedback frame's own latency, 5-10 ms on a quiet machine and more under load; compensating it over-predicted
-    # on sim-can (max deviation 20-46 cm in 3 of 6 runs against 4.7-7.3 cm with the configured 40 ms). Health
-    # reports it either way.
+    # feedback frame's own latency, which grows under load; compensating it over-predicted on sim-can (README,
+    # "Latency"). Health reports it either way.
     measured_delay_fresh_s: float = 0.0
 
 
