@@ -153,14 +153,16 @@ class ControlNode:
         self.state = msg
 
     def on_command_latency(self, msg: m.CommandLatency) -> None:
-        if self.measured_delay is None or msg.stamp_ns > self.measured_delay.stamp_ns:
-            self.measured_delay = msg
+        # the latest received, not the newest stamp: one sample stamped in the future must not shadow the
+        # later real ones (it is refused at use, below, and replaced by the next measurement)
+        self.measured_delay = msg
 
     def command_delay_s(self, now_ns: int) -> tuple[float, str]:
         """The command delay to compensate now and where it comes from (``configured`` or ``measured``)."""
         md = self.measured_delay
         fresh = self.config.measured_delay_fresh_s
-        if md is not None and fresh > 0 and md.fit >= 0.9 and (now_ns - md.stamp_ns) * 1e-9 <= fresh:
+        age_s = (now_ns - md.stamp_ns) * 1e-9 if md is not None else math.inf
+        if md is not None and fresh > 0 and md.fit >= 0.9 and -0.1 <= age_s <= fresh:
             return min(md.dead_time_s, 0.3), "measured"
         return self.latency.command_delay_s, "configured"
 

@@ -164,6 +164,15 @@ def test_the_delay_compensated_is_the_configured_one_or_a_fresh_echo_measurement
     node.on_state(state(later))
     node.tick(later)
     assert cascade.delay.command_delay_s == pytest.approx(0.04)
+    # a hostile sample stamped 1000 s ahead is not used, and the next real one replaces it
+    node.on_command_latency(latency(later + 1_000_000 * MS))
+    node.on_state(state(later + 10 * MS))
+    node.tick(later + 10 * MS)
+    assert cascade.delay.command_delay_s == pytest.approx(0.04)
+    node.on_command_latency(latency(later + 10 * MS))
+    node.on_state(state(later + 20 * MS))
+    node.tick(later + 20 * MS)
+    assert cascade.delay.command_delay_s == pytest.approx(0.07)
 
 
 def test_by_default_the_echo_is_reported_not_compensated(scenario) -> None:  # type: ignore[no-untyped-def]
