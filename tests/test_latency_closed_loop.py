@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from uarr.services.experiment.latency import run_latency_sweep
+from uarr.services.experiment.latency import plan_sweep, run_sweep
 
 CONTROLLERS = ("hcc_mu", "hcc", "lqr", "pid")
 
@@ -21,8 +21,8 @@ def _entry(res: dict[str, Any], ms: str, scenario: str, controller: str) -> dict
 
 @pytest.mark.closed_loop
 def test_compensated_hcc_mu_at_100_ms_stays_near_its_delay_free_figures() -> None:
-    _, res = run_latency_sweep(["step_dry"], ["hcc_mu"], [0, 100], seeds=3, workers=2)
-    _, unc = run_latency_sweep(["step_dry"], ["hcc_mu"], [100], compensate_ms=0, seeds=3, workers=2)
+    _, res = run_sweep(plan_sweep(["step_dry"], ["hcc_mu"], [0, 100], seeds=3), workers=2)
+    _, unc = run_sweep(plan_sweep(["step_dry"], ["hcc_mu"], [100], compensate_ms=0, seeds=3), workers=2)
     e0, e100, u100 = (
         _entry(res, "0", "step_dry", "hcc_mu"),
         _entry(res, "100", "step_dry", "hcc_mu"),
@@ -42,7 +42,7 @@ def test_compensated_hcc_mu_at_100_ms_stays_near_its_delay_free_figures() -> Non
 @pytest.mark.closed_loop
 def test_an_unannounced_latency_degrades_gracefully() -> None:
     """Configured 0, real 60 +- 12 ms: the controllers compensate only the state's age; still stable."""
-    _, res = run_latency_sweep(["step_dry"], ["hcc", "lqr"], [60], compensate_ms=0, seeds=1, workers=2)
+    _, res = run_sweep(plan_sweep(["step_dry"], ["hcc", "lqr"], [60], compensate_ms=0, seeds=1), workers=2)
     for c in ("hcc", "lqr"):
         e = _entry(res, "60", "step_dry", c)
         print(f"\nunannounced 60 ms, {c}: RMSE {e['lateral_rmse_cm']:.2f} cm, overshoot {e['overshoot_pct']:.1f} %")
@@ -52,7 +52,7 @@ def test_an_unannounced_latency_degrades_gracefully() -> None:
 
 @pytest.mark.closed_loop
 def test_every_controller_stays_stable_at_150_ms() -> None:
-    _, res = run_latency_sweep(["step_dry", "line_wet"], CONTROLLERS, [150], seeds=1, workers=2)
+    _, res = run_sweep(plan_sweep(["step_dry", "line_wet"], CONTROLLERS, [150], seeds=1), workers=2)
     for sc in ("step_dry", "line_wet"):
         for c in CONTROLLERS:
             e = _entry(res, "150", sc, c)

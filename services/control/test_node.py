@@ -149,30 +149,24 @@ def test_the_delay_compensated_is_the_configured_one_or_a_fresh_echo_measurement
             stamp_ns=stamp_ns, source="canbridge", dead_time_s=0.07, fit=fit, excitation_rad=0.5, window_s=4.0
         )
 
-    node.on_command_latency(latency(t, fit=0.5))  # a poor fit is not trusted
-    node.on_state(state(t + 10 * MS))
-    node.tick(t + 10 * MS)
-    assert cascade.delay.command_delay_s == pytest.approx(0.04)
-    node.on_command_latency(latency(t + 10 * MS))
-    node.on_state(state(t + 20 * MS))
-    node.tick(t + 20 * MS)
-    assert cascade.delay.command_delay_s == pytest.approx(0.07)
+    def delay_after(echo: m.CommandLatency | None, now_ns: int) -> float:
+        """The delay compensated at the tick at ``now_ns`` (a fresh state), after ``echo`` arrived."""
+        if echo is not None:
+            node.on_command_latency(echo)
+        node.on_state(state(now_ns))
+        node.tick(now_ns)
+        return cascade.delay.command_delay_s  # type: ignore[union-attr]
+
+    assert delay_after(latency(t, fit=0.5), t + 10 * MS) == pytest.approx(0.04), "a poor fit is not trusted"
+    assert delay_after(latency(t + 10 * MS), t + 20 * MS) == pytest.approx(0.07)
     figures = node.latency.take()
     assert figures["command_delay_used_ms"] == pytest.approx(70.0) and figures["command_delay_measured"] == 1.0
     assert figures["state_age_ms_max"] == pytest.approx(14.0)
     later = t + 20 * MS + 4_000 * MS  # the measurement is 4 s old: back to the configured figure
-    node.on_state(state(later))
-    node.tick(later)
-    assert cascade.delay.command_delay_s == pytest.approx(0.04)
+    assert delay_after(None, later) == pytest.approx(0.04)
     # a hostile sample stamped 1000 s ahead is not used, and the next real one replaces it
-    node.on_command_latency(latency(later + 1_000_000 * MS))
-    node.on_state(state(later + 10 * MS))
-    node.tick(later + 10 * MS)
-    assert cascade.delay.command_delay_s == pytest.approx(0.04)
-    node.on_command_latency(latency(later + 10 * MS))
-    node.on_state(state(later + 20 * MS))
-    node.tick(later + 20 * MS)
-    assert cascade.delay.command_delay_s == pytest.approx(0.07)
+    assert delay_after(latency(later + 1_000_000 * MS), later + 10 * MS) == pytest.approx(0.04)
+    assert delay_after(latency(later + 10 * MS), later + 20 * MS) == pytest.approx(0.07)
 
 
 def test_by_default_the_echo_is_reported_not_compensated(scenario) -> None:  # type: ignore[no-untyped-def]

@@ -7,7 +7,7 @@ by default, or a fixed jitter clipped to each L. The controllers compensate eith
 (``compensate_ms``; 0: an unannounced latency, only the state's measured age is compensated).
 
 * :func:`plan_sweep` checks the request and holds the levels (:class:`LatencySweep`);
-* :func:`run_latency_sweep` runs :func:`~uarr.services.experiment.paper.run_matrix` once per latency and
+* :func:`run_sweep` (of a planned sweep) runs :func:`~uarr.services.experiment.paper.run_matrix` once per latency,
   returns the logs per latency and :func:`latency_results`, which reduces each latency's logs with
   :func:`~uarr.services.experiment.paper.results` (the same figures as ``uarr experiment paper|run``);
 * :func:`write_latency_report` writes ``results.json``, ``report.md`` and ``latency.png``.
@@ -236,31 +236,6 @@ def run_sweep(
             )
         logs_by[lv.key] = logs
     return logs_by, latency_results(logs_by, sweep)
-
-
-def run_latency_sweep(
-    scenarios: Sequence[str | Scenario] = DEFAULT_SCENARIOS,
-    controllers: Sequence[str] = DEFAULT_CONTROLLERS,
-    latencies_ms: Sequence[float] = DEFAULT_LATENCIES_MS,
-    *,
-    jitter_ms: float | None = None,
-    compensate_ms: float | None = None,
-    seeds: int = 1,
-    actuator: str | None = None,
-    workers: int = 2,
-    progress: Callable[[int], object] | None = None,
-) -> tuple[dict[str, list[RunLog]], dict[str, Any]]:
-    """:func:`plan_sweep` then :func:`run_sweep`: the logs per latency key and the results dict."""
-    sweep = plan_sweep(
-        scenarios,
-        controllers,
-        latencies_ms,
-        jitter_ms=jitter_ms,
-        compensate_ms=compensate_ms,
-        seeds=seeds,
-        actuator=actuator,
-    )
-    return run_sweep(sweep, workers=workers, progress=progress)
 
 
 def latency_results(logs_by_latency: Mapping[str, Sequence[RunLog]], sweep: LatencySweep) -> dict[str, Any]:
@@ -572,7 +547,6 @@ __all__ = [
     "ms_key",
     "plan_sweep",
     "render_latency_markdown",
-    "run_latency_sweep",
     "run_sweep",
     "sweep_levels",
     "write_latency_report",

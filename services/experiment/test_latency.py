@@ -20,7 +20,7 @@ from uarr.services.experiment.latency import (
     latency_results,
     plan_sweep,
     render_latency_markdown,
-    run_latency_sweep,
+    run_sweep,
     sweep_levels,
     write_latency_report,
 )
@@ -44,7 +44,7 @@ Sweep = tuple[dict[str, list[RunLog]], dict[str, Any], list[Path], Path]
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory: pytest.TempPathFactory) -> Sweep:
     done: list[int] = []
-    logs, res = run_latency_sweep([_short_step()], CONTROLLERS, LATENCIES, seeds=1, workers=2, progress=done.append)
+    logs, res = run_sweep(plan_sweep([_short_step()], CONTROLLERS, LATENCIES, seeds=1), workers=2, progress=done.append)
     assert done == [1] * 4, "progress: 1 per finished run, over all latencies"
     out = tmp_path_factory.mktemp("latency")
     return logs, res, write_latency_report(res, out), out
@@ -118,7 +118,7 @@ def test_latency_reaches_the_plant(sweep: Sweep) -> None:
 
 def test_fixed_compensation_reaches_the_controller(sweep: Sweep) -> None:
     logs, _, _, _ = sweep
-    fixed, fres = run_latency_sweep([_short_step()], ["lqr"], [150], compensate_ms=0, workers=1)
+    fixed, fres = run_sweep(plan_sweep([_short_step()], ["lqr"], [150], compensate_ms=0), workers=1)
     assert fres["meta"]["compensation"]["mode"] == "fixed" and fres["meta"]["compensation"]["compensate_ms"] == 0
     assert fres["latency_ms"]["150"]["meta"]["command_delay_ms"] == 0 and fixed["150"][0].meta["command_delay_ms"] == 0
     announced = next(g for g in logs["150"] if g.controller == "lqr")

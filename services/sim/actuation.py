@@ -46,7 +46,3 @@ class CommandDelay(Generic[C]):
             sent, _act, self.acting = q.popleft()
             self.acting_delay_s = t_s - sent
         return self.acting
-
-    @property
-    def pending(self) -> int:
-        return len(self._queue)
