@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -147,6 +148,20 @@ DATA: dict[str, Any] = {
 }
 
 
+Handoff = Callable[[str, bytes, int], None]  # (key, payload, recv_ns) -> the loop
+
+
+def fault_layer(service: str) -> Any:
+    """The receive-side fault injection of tests and benchmarks (:mod:`uarr.shared.faultlayer`), or None: it
+    exists only while ``UARR_FAULTS`` is set, so a deployed service never carries it."""
+    spec = os.environ.get("UARR_FAULTS", "")
+    if not spec:
+        return None
+    from uarr.shared.faultlayer import FaultLayer
+
+    return FaultLayer.from_spec(spec, service=service)
+
+
 class Bus:
     """One service's zenoh session, bound to the asyncio loop that created it."""
 
@@ -157,6 +172,29 @@ class Bus:
         self.errors = ErrorCounters(service)
         self.rates = RateMeter()
         self._decl: list[Any] = []
+        self.faults = fault_layer(service)
+
+    def _handoff(self, handler: Handoff) -> Callable[[zenoh.Sample], None]:
+        """The zenoh callback (zenoh's thread): copy the sample, hand it to the loop, return. With a fault
+        layer, the sample goes through it first (it may delay, drop, duplicate, reorder or alter it)."""
+        loop = self.loop
+
+        def to_loop(key: str, data: bytes, recv: int) -> None:
+            with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
+                loop.call_soon_threadsafe(handler, key, data, recv)
+
+        faults = self.faults
+        if faults is not None:
+
+            def faulty(sample: zenoh.Sample) -> None:
+                faults.on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns(), to_loop)
+
+            return faulty
+
+        def callback(sample: zenoh.Sample) -> None:
+            to_loop(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
+
+        return callback
 
     def publisher(self, key: str, type_: type[M], *, realtime: bool = False) -> TypedPublisher[M]:
         opts = REALTIME if realtime else DATA
@@ -168,7 +206,6 @@ class Bus:
         """``handler(msg, key, recv_ns)`` runs on the loop for every valid sample; bad ones are counted."""
         dec = Decoder(type_)
         label = name or key
-        loop = self.loop
 
         def on_loop(key_s: str, payload: bytes, recv_ns: int) -> None:
             try:
@@ -183,26 +220,11 @@ class Bus:
                 self.errors.count(f"{label}:handler", f"{type(err).__name__}: {err}")
                 log.exception("%s: handler of %s failed", self.service, label)
 
-        def callback(sample: zenoh.Sample) -> None:  # zenoh thread: copy, hand over, return
-            recv = time.monotonic_ns()
-            data = sample.payload.to_bytes()
-            k = str(sample.key_expr)
-            with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
-                loop.call_soon_threadsafe(on_loop, k, data, recv)
-
-        self._decl.append(self.session.declare_subscriber(key, callback))
+        self._decl.append(self.session.declare_subscriber(key, self._handoff(on_loop)))
 
     def subscribe_raw(self, key: str, handler: Callable[[str, bytes, int], None]) -> None:
         """``handler(key, payload, recv_ns)`` on the loop for every sample, undecoded (recorder)."""
-        loop = self.loop
-
-        def callback(sample: zenoh.Sample) -> None:
-            recv = time.monotonic_ns()
-            data = sample.payload.to_bytes()
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(handler, str(sample.key_expr), data, recv)
-
-        self._decl.append(self.session.declare_subscriber(key, callback))
+        self._decl.append(self.session.declare_subscriber(key, self._handoff(handler)))
 
     def latest(self, key: str, type_: type[M], *, name: str = "") -> Latest[M]:
         ch: Latest[M] = Latest()
