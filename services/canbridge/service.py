@@ -1,7 +1,8 @@
 """CAN bridge service: the controller's command topics -> E2E-protected motor frames; motor feedback frames
 -> zenoh. The last software between the controller and 22 t, so it fails safe:
 
-- **Gate** (:mod:`.gate`): stale (> 150 ms), non-increasing, NaN or out-of-range commands never reach a
+- **Gate** (:mod:`uarr.shared.gate`, the same one the simulator's topic actuators use): commands not from
+  ``control``, stale (> 150 ms), future-stamped, non-increasing, NaN or out-of-range ones never reach a
   frame; when valid commands stop, speed 0 and the steering held, latched until ``canbridge/rearm`` (a
   mission-style call with a reason, logged).
 - **Own timer**: ``STEER_CMD`` every 10 ms, ``DRIVE_CMD`` every 20 ms, ``BRIDGE_HB`` every 100 ms, each
@@ -38,9 +39,9 @@ import msgspec
 
 from uarr.services.canbridge import frames as fr
 from uarr.services.canbridge.echo import EchoDelay, EchoEstimate
-from uarr.services.canbridge.gate import Command, Gate, GateConfig, Targets, Verdict
 from uarr.shared import messages as m
 from uarr.shared.codec import DecodeError, Decoder, encode
+from uarr.shared.gate import Command, Gate, GateConfig, Targets, Verdict, command_of
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.runtime import Context, serve
 from uarr.shared.service_cli import load_config, parse_service_args
@@ -409,11 +410,11 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
 
     def on_steering(msg: m.SteeringCommand, _k: str, _r: int) -> None:
         ctx.seen("cmd/steering")
-        bridge.on_command(Command("steering", msg.steer_wheel_rad, msg.stamp_ns, msg.seq, msg.enable))
+        bridge.on_command(command_of(msg))
 
     def on_speed(msg: m.SpeedCommand, _k: str, _r: int) -> None:
         ctx.seen("cmd/speed")
-        bridge.on_command(Command("speed", msg.speed_mps, msg.stamp_ns, msg.seq, msg.enable))
+        bridge.on_command(command_of(msg))
 
     bus.subscribe(keys.cmd_steering, m.SteeringCommand, on_steering, name="cmd/steering")
     bus.subscribe(keys.cmd_speed, m.SpeedCommand, on_speed, name="cmd/speed")

@@ -18,9 +18,9 @@ import cantools
 import pytest
 
 from uarr.services.canbridge import frames as fr
-from uarr.services.canbridge.gate import Command
 from uarr.services.canbridge.service import Bridge, BridgeConfig, drive, open_writer
 from uarr.services.sim.bus_motors import MotorNode, Tamper
+from uarr.shared.gate import Command
 
 _channels = itertools.count()
 
@@ -89,8 +89,8 @@ class Feeder:
     def send(self, *, steer_rad: float, speed_mps: float, age_s: float = 0.0, seq: int | None = None) -> None:
         now = time.monotonic_ns() - int(age_s * 1e9)
         s = self.seq if seq is None else seq
-        self.bridge.on_command(Command("steering", steer_rad, now, s))
-        self.bridge.on_command(Command("speed", speed_mps, now, s))
+        self.bridge.on_command(Command("steering", steer_rad, now, s, "control"))
+        self.bridge.on_command(Command("speed", speed_mps, now, s, "control"))
         if seq is None:
             self.seq += 1
 

@@ -7,16 +7,17 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uarr.services.canbridge.gate import Command, Gate, GateConfig
+from uarr.shared.gate import Command, Gate, GateConfig
 
 MS = 1_000_000
+SRC = "control"
 
 
 def armed_gate(now_ns: int = 1000 * MS) -> Gate:
     g = Gate()
     g.rearm("test", now_ns=now_ns)
-    g.offer(Command("steering", 2.0, now_ns, 0), now_ns=now_ns)
-    g.offer(Command("speed", 1.0, now_ns, 0), now_ns=now_ns)
+    g.offer(Command("steering", 2.0, now_ns, 0, SRC), now_ns=now_ns)
+    g.offer(Command("speed", 1.0, now_ns, 0, SRC), now_ns=now_ns)
     t = g.targets(now_ns=now_ns)
     assert t.latched == "" and t.speed_mps == 1.0 and t.steer_rad == 2.0
     return g
@@ -25,8 +26,8 @@ def armed_gate(now_ns: int = 1000 * MS) -> Gate:
 def test_starts_latched_and_moves_nothing() -> None:
     g = Gate()
     now = 5 * MS
-    g.offer(Command("speed", 1.0, now, 0), now_ns=now)
-    g.offer(Command("steering", 3.0, now, 0), now_ns=now)
+    g.offer(Command("speed", 1.0, now, 0, SRC), now_ns=now)
+    g.offer(Command("steering", 3.0, now, 0, SRC), now_ns=now)
     t = g.targets(now_ns=now)
     assert t.latched == "not armed" and t.speed_mps == 0.0 and not t.steer_enable
 
@@ -35,20 +36,20 @@ def test_rejections() -> None:
     g = armed_gate()
     now = 1010 * MS
     cases = [
-        (Command("speed", math.nan, now, 5), "nan"),
-        (Command("speed", math.inf, now, 5), "nan"),
-        (Command("speed", 4.5, now, 5), "range"),
-        (Command("steering", -46.0, now, 5), "range"),
-        (Command("speed", 1.5, now - 151 * MS, 5), "stale"),
-        (Command("speed", 1.5, now + 50 * MS, 5), "future"),
-        (Command("speed", 1.5, now, 0), "seq"),  # duplicate
+        (Command("speed", math.nan, now, 5, SRC), "nan"),
+        (Command("speed", math.inf, now, 5, SRC), "nan"),
+        (Command("speed", 4.5, now, 5, SRC), "range"),
+        (Command("steering", -46.0, now, 5, SRC), "range"),
+        (Command("speed", 1.5, now - 151 * MS, 5, SRC), "stale"),
+        (Command("speed", 1.5, now + 50 * MS, 5, SRC), "future"),
+        (Command("speed", 1.5, now, 0, SRC), "seq"),  # duplicate
     ]
     for cmd, reason in cases:
         v = g.offer(cmd, now_ns=now)
         assert not v.accepted and v.reason == reason, (cmd, v)
     assert g.targets(now_ns=now).speed_mps == 1.0, "no rejected value reached the targets"
-    assert g.offer(Command("speed", 1.5, now - 149 * MS, 1), now_ns=now).accepted, "149 ms is still fresh"
-    assert not g.offer(Command("speed", 1.6, now, 1), now_ns=now).accepted, "reordered (same seq)"
+    assert g.offer(Command("speed", 1.5, now - 149 * MS, 1, SRC), now_ns=now).accepted, "149 ms is still fresh"
+    assert not g.offer(Command("speed", 1.6, now, 1, SRC), now_ns=now).accepted, "reordered (same seq)"
 
 
 def test_silence_latches_speed_zero_and_holds_the_steering() -> None:
@@ -59,8 +60,8 @@ def test_silence_latches_speed_zero_and_holds_the_steering() -> None:
     assert t.latched.startswith("command silence") and t.speed_mps == 0.0
     assert t.steer_rad == 1.8 and t.steer_enable, "held where it is, not re-centred"
     # latched: fresh commands alone do not un-latch
-    g.offer(Command("steering", 5.0, 1110 * MS, 1), now_ns=1110 * MS)
-    g.offer(Command("speed", 2.0, 1110 * MS, 1), now_ns=1110 * MS)
+    g.offer(Command("steering", 5.0, 1110 * MS, 1, SRC), now_ns=1110 * MS)
+    g.offer(Command("speed", 2.0, 1110 * MS, 1, SRC), now_ns=1110 * MS)
     assert g.targets(now_ns=1110 * MS).speed_mps == 0.0
     kinds = [e.kind for e in g.take_events()]
     assert kinds == ["rearm", "armed", "latched"]
@@ -73,9 +74,9 @@ def test_rearm_needs_a_reason_and_fresh_commands() -> None:
     assert g.rearm("operator checked the site", now_ns=1200 * MS).kind == "rearm"
     assert g.targets(now_ns=1210 * MS).speed_mps == 0.0, "arming: still safe until fresh commands"
     # a restarted controller counts from 0 again: accepted after the re-arm
-    g.offer(Command("steering", 0.5, 1220 * MS, 0), now_ns=1220 * MS)
+    g.offer(Command("steering", 0.5, 1220 * MS, 0, SRC), now_ns=1220 * MS)
     assert g.targets(now_ns=1221 * MS).latched != "", "one channel is not enough"
-    g.offer(Command("speed", 0.7, 1222 * MS, 0), now_ns=1222 * MS)
+    g.offer(Command("speed", 0.7, 1222 * MS, 0, SRC), now_ns=1222 * MS)
     t = g.targets(now_ns=1223 * MS)
     assert t.latched == "" and t.speed_mps == 0.7 and t.steer_rad == 0.5
 
@@ -89,8 +90,8 @@ def test_rearm_times_out_without_commands() -> None:
 def test_a_held_command_expires_at_its_age_limit() -> None:
     """Received late but within 150 ms: it expires when its age passes 150 ms, even before the silence."""
     g = armed_gate(1000 * MS)
-    g.offer(Command("speed", 1.2, 1000 * MS, 1), now_ns=1140 * MS)
-    g.offer(Command("steering", 2.0, 1140 * MS, 1), now_ns=1140 * MS)
+    g.offer(Command("speed", 1.2, 1000 * MS, 1, SRC), now_ns=1140 * MS)
+    g.offer(Command("steering", 2.0, 1140 * MS, 1, SRC), now_ns=1140 * MS)
     assert g.targets(now_ns=1149 * MS).speed_mps == 1.2
     assert g.targets(now_ns=1151 * MS).speed_mps == 0.0
 
@@ -114,7 +115,7 @@ def test_no_target_ever_carries_a_rejected_command(ops) -> None:  # type: ignore
     accepted_values = {2.0, 1.0}
     for kind, value, offset_ms, seq, step_ms in ops:
         now += step_ms * MS
-        v = g.offer(Command(kind, value, now + offset_ms * MS, seq), now_ns=now)
+        v = g.offer(Command(kind, value, now + offset_ms * MS, seq, SRC), now_ns=now)
         if v.accepted:
             accepted_values.add(value)
         t = g.targets(now_ns=now)
@@ -122,3 +123,41 @@ def test_no_target_ever_carries_a_rejected_command(ops) -> None:  # type: ignore
         assert abs(t.speed_mps) <= 4.0 and abs(t.steer_rad) <= 45.0
         assert t.speed_mps == 0.0 or t.speed_mps in accepted_values
         assert t.steer_rad in accepted_values or t.latched
+
+
+def test_a_command_from_another_source_is_never_executed() -> None:
+    g = armed_gate(1000 * MS)
+    v = g.offer(Command("speed", 3.0, 1005 * MS, 7, "replay"), now_ns=1005 * MS)
+    assert (v.accepted, v.reason) == (False, "source")
+    assert g.targets(now_ns=1005 * MS).speed_mps == 1.0, "the last command from control stays in force"
+    assert g.offer(Command("speed", 1.5, 1006 * MS, 1, SRC), now_ns=1006 * MS).accepted, "its seq did not count"
+
+
+def test_command_of_carries_the_message_source() -> None:
+    from uarr.shared.gate import command_of
+    from uarr.shared.messages import SpeedCommand, SteeringCommand
+
+    c = command_of(SteeringCommand(stamp_ns=5, source="intruder", seq=3, steer_wheel_rad=1.0, input_stamp_ns=0))
+    assert (c.kind, c.value, c.stamp_ns, c.seq, c.source) == ("steering", 1.0, 5, 3, "intruder")
+    c = command_of(SpeedCommand(stamp_ns=6, source="control", seq=4, speed_mps=0.5, enable=False, input_stamp_ns=0))
+    assert (c.kind, c.value, c.source, c.enable) == ("speed", 0.5, "control", False)
+
+
+def test_auto_arm_clears_a_silence_latch_only() -> None:
+    g = Gate(GateConfig(auto_arm=True))
+    t0 = 1000 * MS
+    assert g.targets(now_ns=t0).latched == "not armed"
+    g.offer(Command("steering", 2.0, t0, 0, SRC), now_ns=t0)
+    assert g.targets(now_ns=t0).latched, "one channel is not enough"
+    g.offer(Command("speed", 1.0, t0, 0, SRC), now_ns=t0)
+    assert g.targets(now_ns=t0).latched == "" and g.targets(now_ns=t0).speed_mps == 1.0
+    assert g.targets(now_ns=t0 + 150 * MS).latched.startswith("command silence")
+    # the old commands do not re-arm it: only ones received after the latch
+    assert g.targets(now_ns=t0 + 160 * MS).speed_mps == 0.0
+    g.offer(Command("steering", 2.0, t0 + 170 * MS, 1, SRC), now_ns=t0 + 170 * MS)
+    g.offer(Command("speed", 0.5, t0 + 170 * MS, 1, SRC), now_ns=t0 + 170 * MS)
+    assert g.targets(now_ns=t0 + 170 * MS).speed_mps == 0.5
+    g.latch("motor fault", now_ns=t0 + 180 * MS)
+    g.offer(Command("steering", 2.0, t0 + 190 * MS, 2, SRC), now_ns=t0 + 190 * MS)
+    g.offer(Command("speed", 0.5, t0 + 190 * MS, 2, SRC), now_ns=t0 + 190 * MS)
+    assert g.targets(now_ns=t0 + 190 * MS).latched == "motor fault", "a fault latch needs an explicit re-arm"

@@ -1,8 +1,13 @@
-"""The command gate: the last check between the controller's commands and the motors. Pure: values and
-nanosecond stamps in, verdicts, targets and events out; the bridge's shell owns the clock and the bus.
+"""The command gate: the last check between the controller's commands and the actuators, one for both paths
+to them — the CAN bridge's (frames to the motor controllers) and the simulator's topic actuators (profile
+``sim``). Pure: values and nanosecond stamps in, verdicts, targets and events out; the shell owns the clock.
 
-- A command is **rejected** (never forwarded) if it is NaN/Inf, out of range, older than ``max_age_s``
-  (150 ms) or stamped in the future, or if its sequence number does not increase (duplicate, reordered).
+- A command is **rejected** (never forwarded) if it is not from the configured ``source`` (``control``),
+  NaN/Inf, out of range, older than ``max_age_s`` (150 ms) or stamped more than ``max_future_s`` (20 ms)
+  ahead of the gate's clock, or if its sequence number does not increase (duplicate, reordered). The
+  source is the message's own ``source`` field: it catches a second controller, a replay or a test tool
+  publishing on the live keys; a process that impersonates control is kept out by zenoh's access control
+  (deploy/zenoh), not here.
 - When valid commands stop (on either channel: none accepted for ``silence_s``, or the newest one older
   than ``max_age_s``), the gate **latches** the safe stop: speed target 0 and the steering held where it
   is (the measured angle at the latch, else the last target; never re-centred). The bridge's own faults
@@ -11,6 +16,9 @@ nanosecond stamps in, verdicts, targets and events out; the bridge's shell owns 
   numbers (a restarted controller counts from 0 again) and then waits for fresh commands on both
   channels; until they come (or ``arming_timeout_s`` passes, which latches again) the targets stay safe.
 - The gate starts latched ("not armed"): nothing moves before an operator re-arms it.
+- ``auto_arm`` (the simulator's topic actuators, which stand in for motor controllers with a watchdog): a
+  latch for command silence (or "not armed") clears by itself once fresh commands arrive on both channels
+  again. Any other latch still needs :meth:`Gate.rearm`. The CAN bridge never auto-arms.
 
 Every latch, re-arm and refusal is an :class:`Event` (failures as data); the shell logs them.
 """
@@ -21,9 +29,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from uarr.shared.messages import SpeedCommand, SteeringCommand
+
 Kind = Literal["steering", "speed"]
 KINDS: tuple[Kind, Kind] = ("steering", "speed")
-Reason = Literal["ok", "nan", "range", "stale", "future", "seq"]
+Reason = Literal["ok", "source", "nan", "range", "stale", "future", "seq"]
+SILENCE = "command silence"
+NOT_ARMED = "not armed"
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,18 +46,28 @@ class GateConfig:
     arming_timeout_s: float = 0.5  # re-armed but no fresh commands on both channels -> latch again
     steer_limit_rad: float = 45.0  # |steering-wheel angle target| (DBC range: 100)
     speed_limit_mps: float = 4.0  # |speed target| (DBC range: 20)
+    source: str = "control"  # the only publisher whose commands are executed
+    auto_arm: bool = False  # a silence latch clears when fresh commands resume (simulated motors only)
 
 
 @dataclass(frozen=True, slots=True)
 class Command:
     """One command as the gate sees it: a target ``value`` (steering-wheel rad, or speed m/s), its stamp on
-    the stack's clock, and the publisher's sequence number."""
+    the stack's clock, the publisher's id (the message's ``source``) and its sequence number."""
 
     kind: Kind
     value: float
     stamp_ns: int
     seq: int
+    source: str
     enable: bool = True
+
+
+def command_of(msg: SteeringCommand | SpeedCommand) -> Command:
+    """The gate's view of a command message."""
+    if isinstance(msg, SteeringCommand):
+        return Command("steering", msg.steer_wheel_rad, msg.stamp_ns, msg.seq, msg.source, msg.enable)
+    return Command("speed", msg.speed_mps, msg.stamp_ns, msg.seq, msg.source, msg.enable)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +104,8 @@ class _Accepted:
 @dataclass
 class Gate:
     config: GateConfig = field(default_factory=GateConfig)
-    latched: str = "not armed"
+    latched: str = NOT_ARMED
+    latched_at_ns: int = 0
     arming_since_ns: int | None = None  # re-armed at, waiting for fresh commands
     hold_rad: float | None = None
     events: list[Event] = field(default_factory=list)
@@ -103,6 +126,8 @@ class Gate:
 
     def _check(self, cmd: Command, *, now_ns: int) -> Verdict:
         c = self.config
+        if cmd.source != c.source:
+            return Verdict(False, "source", f"from {cmd.source[:64]!r}, not {c.source!r}")
         if not math.isfinite(cmd.value):
             return Verdict(False, "nan", f"{cmd.value}")
         limit = c.steer_limit_rad if cmd.kind == "steering" else c.speed_limit_mps
@@ -131,6 +156,7 @@ class Gate:
             return
         self.arming_since_ns = None
         self.latched = reason
+        self.latched_at_ns = now_ns
         if actual_steer_rad is not None and math.isfinite(actual_steer_rad):
             self.hold_rad = actual_steer_rad
         elif (s := self._latest.get("steering")) is not None:
@@ -151,8 +177,21 @@ class Gate:
         self.events.append(ev)
         return ev
 
+    def latest(self, kind: Kind) -> Command | None:
+        """The newest accepted command of a channel (lockstep: the simulator applies the one of its tick)."""
+        a = self._latest.get(kind)
+        return a.cmd if a is not None else None
+
     def targets(self, *, now_ns: int, actual_steer_rad: float | None = None) -> Targets:
         """The targets of the frames sent at ``now_ns`` (checks silence and arming first)."""
+        if (
+            self.config.auto_arm
+            and self.arming_since_ns is None
+            and self.latched.startswith((SILENCE, NOT_ARMED))
+            and all(self._fresh(k, now_ns=now_ns, since_ns=self.latched_at_ns) for k in KINDS)
+        ):
+            self.latched = ""
+            self.events.append(Event(now_ns, "armed", "commands resumed on both channels"))
         if self.arming_since_ns is not None:
             if all(self._fresh(k, now_ns=now_ns, since_ns=self.arming_since_ns) for k in KINDS):
                 self.arming_since_ns = None
@@ -163,7 +202,7 @@ class Gate:
         if not self.latched:
             stale = [k for k in KINDS if not self._fresh(k, now_ns=now_ns)]
             if stale:
-                self.latch(f"command silence: {', '.join(stale)}", now_ns=now_ns, actual_steer_rad=actual_steer_rad)
+                self.latch(f"{SILENCE}: {', '.join(stale)}", now_ns=now_ns, actual_steer_rad=actual_steer_rad)
         if self.latched:
             hold = self.hold_rad if self.hold_rad is not None else actual_steer_rad
             return Targets(
