@@ -3,8 +3,12 @@
 Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) and the truth on
 ``sim/truth``. The plant's actuator inputs (steering-wheel angle command, drive speed target) come from:
 
-- ``actuators = "topics"`` (profile ``sim``): the latest ``cmd/steering`` and ``cmd/speed``. A command
-  older than the motor watchdog (250 ms, CiA 402 0x6007 style) stops the drive and holds the steering.
+- ``actuators = "topics"`` (profile ``sim``): ``cmd/steering`` and ``cmd/speed`` through the same command
+  gate as the CAN bridge's (:mod:`uarr.shared.gate`): only commands from ``control``, fresh, not stamped in
+  the future, with increasing sequence numbers are executed; refusals are counted in health. Without a
+  valid command for the motor watchdog (250 ms, CiA 402 0x6007 style) the drive stops and the steering is
+  held (degraded ``actuators``); the simulated motors resume, and the flag clears, once valid commands
+  arrive on both channels again. Lockstep applies the accepted command made for each tick.
 - ``actuators = "can"`` (profile ``sim-can``): the simulated steering and drive motor controllers, hosted
   here and on the CAN bus (python-can interface ``can_interface``, default ``uarr_zenoh`` over the
   service's zenoh endpoint), commanded by the CAN bridge's frames: the loop is control -> ``cmd/*`` ->
@@ -41,6 +45,7 @@ from uarr.services.sim.core import Command, SimCore, SimulationError
 from uarr.shared.bus import DEFAULT_ENDPOINT, Latest
 from uarr.shared.clock import SimTime
 from uarr.shared.codec import reading_to_message, to_ns
+from uarr.shared.gate import Gate, GateConfig, command_of
 from uarr.shared.legs import RunMonitor
 from uarr.shared.lockstep import Barrier
 from uarr.shared.messages import Clock, Done, Message, SpeedCommand, SteeringCommand, Truth
@@ -84,6 +89,7 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     actuators: str = "topics"  # "topics": cmd/steering, cmd/speed; "can": the motor controllers on the CAN bus
     can_interface: str = "uarr_zenoh"  # python-can interface of the motors' bus (actuators = "can")
     can_channel: str = "sim"
+    command_source: str = "control"  # actuators = "topics": the only publisher whose commands are executed
 
 
 async def run(cfg: SimConfig, ctx: Context, *, endpoint: str = DEFAULT_ENDPOINT) -> int:
@@ -116,13 +122,19 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     truth_pub = bus.publisher(keys.truth, Truth)
     clock_pub = bus.publisher(keys.clock, Clock)
     done_pub = bus.publisher(keys.done(ctx.name), Done)
-    steer_in: Latest[SteeringCommand] = Latest()
+    steer_in: Latest[SteeringCommand] = Latest()  # the newest command the gate accepted
     speed_in: Latest[SpeedCommand] = Latest()
     barrier = Barrier(cfg.barrier, ["cmd/steering", "cmd/speed"])
     barrier_event = asyncio.Event()
+    watchdog_s = cfg.motor_watchdog_s
+    gate = Gate(GateConfig(max_age_s=watchdog_s, silence_s=watchdog_s, source=cfg.command_source, auto_arm=True))
 
     def on_cmd(ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
         def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
+            v = gate.offer(command_of(msg), now_ns=ctx.clock.now_ns())
+            if not v.accepted:  # never executed, and never counted as the barrier's command either
+                ctx.count(f"{rel}:{v.reason}", v.detail)
+                return
             ch.put(msg, recv)
             barrier.on_sample(rel, msg.seq)
             barrier_event.set()
@@ -199,16 +211,15 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
             steer = st.steer_wheel_rad if st is not None and st.tick == tick else held.steer_wheel_rad
             speed = sp.speed_mps if sp is not None and sp.tick == tick else held.speed_mps
         else:
-            fresh = cfg.motor_watchdog_s * 1e9
-            steer = st.steer_wheel_rad if st is not None and now_ns - st.stamp_ns <= fresh else held.steer_wheel_rad
-            if sp is not None and now_ns - sp.stamp_ns <= fresh:
-                speed = sp.speed_mps
-            elif sp is not None or now_ns - t0_ns > fresh:  # commanded once and then silent: watchdog stop
-                if held.speed_mps != 0.0:
-                    ctx.degraded["watchdog"] = "no speed command for 250 ms: drive stopped"
-                speed = 0.0
+            t = gate.targets(now_ns=now_ns, actual_steer_rad=float(sim.x[IPX["steer_wheel_rad"]]))
+            for ev in gate.take_events():
+                (log.info if ev.kind == "armed" else log.warning)("actuators %s: %s", ev.kind, ev.reason)
+            if t.latched:
+                ctx.degraded["actuators"] = f"drive stopped, steering held: {t.latched}"
             else:
-                speed = held.speed_mps
+                ctx.degraded.pop("actuators", None)
+            steer = t.steer_rad if t.steer_enable else held.steer_wheel_rad
+            speed = t.speed_mps if t.speed_enable else 0.0
         held = Command(steer, speed)
         return held
 
