@@ -19,6 +19,7 @@ returned as an :class:`Undecodable` entry (failures as data) unless ``strict``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import struct
@@ -185,12 +186,23 @@ class RecordingWriter:
         self._writer.add_metadata(name, dict(data))
 
     def close(self) -> None:
+        """Write the summary and footer; the stream (if owned) is closed even when that fails (full disk)."""
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()  # type: ignore[no-untyped-call]
+        try:
+            self._writer.finish()  # type: ignore[no-untyped-call]
+        finally:
+            if self._own:
+                self._stream.close()
+
+    def abort(self) -> None:
+        """Give up a recording whose stream failed (full disk): close it without a summary, never raise. The
+        file stays readable up to its last complete chunk (:func:`read_messages` with ``recover``)."""
+        self._closed = True
         if self._own:
-            self._stream.close()
+            with contextlib.suppress(OSError, ValueError):
+                self._stream.close()  # a buffered stream flushes what it holds: on a full disk that fails too
 
     def __enter__(self) -> RecordingWriter:
         return self

@@ -1,7 +1,9 @@
 """Recorder service: every sample on ``uarr/<vehicle>/**`` (or the configured keys) with its receive and
 source stamps into MCAP (:mod:`.record`): chunked, compressed, flushed every second (a ``kill -9`` loses at
-most the last second), rotated by size or age. A full disk stops recording with a clear error in health
-and the log; the rest of the stack runs on."""
+most the last second), rotated by size or age. A bad sample (undecodable, the wrong type for its key, a key
+not in the stack's table) is dropped and counted; a failed write (full disk) is reported in health
+(degraded, samples lost) and the log, and recording resumes into a new file once the disk has room; the rest
+of the stack runs on."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from pathlib import Path
 
 import msgspec
 
-from uarr.services.recorder.record import Recorder, RecorderConfig
+from uarr.services.recorder.record import WRITE_FAILED, Recorder, RecorderConfig
 from uarr.shared.runtime import Context, serve
 from uarr.shared.service_cli import load_config, parse_service_args
 
@@ -28,6 +30,7 @@ class RecorderServiceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_un
     flush_s: float = 1.0
     max_bytes: int = 512 * 1024 * 1024
     max_s: float = 3600.0
+    retry_s: float = 1.0  # after a failed write (full disk): try a new file this often
     lockstep: bool = False
     scenario: str = ""  # session metadata: the scenario (its file is stored too), controller, profile
     controller: str = ""
@@ -57,20 +60,47 @@ DRAIN_MAX_S = 0.8  # ... or after this long at most (the launcher's stop budget 
 
 async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
     rec = Recorder(
-        RecorderConfig(cfg.directory, prefix=cfg.prefix, flush_s=cfg.flush_s, max_bytes=cfg.max_bytes, max_s=cfg.max_s),
+        RecorderConfig(
+            cfg.directory,
+            prefix=cfg.prefix,
+            flush_s=cfg.flush_s,
+            max_bytes=cfg.max_bytes,
+            max_s=cfg.max_s,
+            retry_s=cfg.retry_s,
+        ),
         metadata=session_metadata(cfg, ctx.keys.vehicle),
     )
-    reported = [""]
-
     received = [0]
+    failing = [""]  # the failure last reported ("" while recording)
 
     def on_sample(key: str, payload: bytes, recv_ns: int) -> None:
         received[0] += 1
-        rec.write(key, payload, recv_ns=recv_ns, now_s=time.monotonic())
-        if rec.stopped and not reported[0]:
-            reported[0] = rec.stopped
-            log.error("recording stopped: %s (the stack runs on; %d samples recorded)", rec.stopped, rec.recorded)
-            ctx.degraded["recording"] = f"stopped: {rec.stopped}"
+        try:
+            rec.write(key, payload, recv_ns=recv_ns, now_s=time.monotonic())
+        except Exception as err:  # a recorder bug must not end recording: count it, keep going
+            ctx.count("recorder:handler", f"{type(err).__name__}: {err}")
+
+    def report() -> None:
+        """Health and the log follow the core: each new drop counter logged once, a failure and a resume."""
+        for name, detail in rec.new_drops():
+            if name != WRITE_FAILED:
+                log.warning("dropped %s: %s (further ones are counted in health)", name, detail)
+        ctx.errors.update({f"dropped:{k}": v for k, v in rec.dropped.items()})
+        lost = rec.dropped.get(WRITE_FAILED, 0)
+        if rec.failed:
+            if not failing[0]:
+                log.error(
+                    "recording failed: %s (the stack runs on; retrying every %.1f s; %d samples lost so far)",
+                    rec.failed,
+                    cfg.retry_s,
+                    lost,
+                )
+            ctx.degraded["recording"] = f"{rec.failed}; {lost} samples lost, retrying"
+        elif failing[0]:
+            log.warning("recording resumed into %s (%d samples lost)", rec.files[-1] if rec.files else "-", lost)
+            ctx.degraded.pop("recording", None)
+        failing[0] = rec.failed
+        ctx.note = f"{rec.recorded} samples in {len(rec.files)} file(s)" + (f"; {rec.failed}" if rec.failed else "")
 
     for k in cfg.keys:
         ctx.bus.subscribe_raw(ctx.keys.key(k), on_sample)
@@ -80,10 +110,7 @@ async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(ctx.stop.wait(), timeout=min(cfg.flush_s, 0.25))
             rec.tick(time.monotonic())
-            ctx.errors.update({f"dropped:{k}": v for k, v in rec.dropped.items()})
-            ctx.note = f"{rec.recorded} samples in {len(rec.files)} file(s)" + (
-                f"; {rec.stopped}" if rec.stopped else ""
-            )
+            report()
     finally:
         # Samples zenoh handed to the loop before the stop are still queued behind it (a lockstep run ends
         # faster than the recorder writes): write them until the queue has been quiet for a moment.
@@ -94,6 +121,7 @@ async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
             if received[0] == before:
                 break
         rec.close()
+        report()
         log.info("recorded %d samples into %s", rec.recorded, ", ".join(str(f) for f in rec.files))
     return 0
 
