@@ -19,7 +19,8 @@ The spec (``UARR_FAULTS``) is JSON text, or ``@/path/file.json``: a list of rule
   latest), ``duplicate`` (probability; ``copies`` extra copies), ``delay_s`` + uniform ``jitter_s``;
 - the active window: ``start_s`` / ``duration_s`` (null: open-ended) after the epoch: the layer's creation,
   or ``epoch_ns`` (``CLOCK_MONOTONIC``, shared by every process on the host), or the integer ns written in
-  ``epoch_file`` (read until it appears, at most every 20 ms: no window is open before).
+  ``epoch_file`` (read until it appears, at most every 20 ms: no window is open before); a rule with its
+  own ``trigger_file`` takes its epoch from that file the same way (a benchmark opens one row's faults).
 
 Zenoh's thread is never blocked: an immediate delivery is the bus's own hand-off; a delayed one goes to one
 scheduler thread (a heap under a condition). Every random draw comes from a per-rule generator seeded with
@@ -69,6 +70,7 @@ class FaultRule(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     jitter_s: float = 0.0
     start_s: float = 0.0
     duration_s: float | None = None
+    trigger_file: str = ""  # the window's epoch: the integer ns written in this file (a benchmark's row trigger)
 
     def __post_init__(self) -> None:
         for name in ("loss", "corrupt", "reorder", "duplicate"):
@@ -165,6 +167,8 @@ class _RuleState:
     burst_left: dict[str, int] = field(default_factory=dict)
     held: dict[str, tuple[_Item, int]] = field(default_factory=dict)  # key -> (item, hold deadline ns)
     counts: dict[str, int] = field(default_factory=dict)
+    epoch_ns: int | None = None  # from the rule's trigger_file
+    checked_ns: int = -EPOCH_POLL_NS
 
     def matches(self, rel: str) -> bool:
         return any(p.match(rel) for p in self.patterns)
@@ -257,15 +261,22 @@ class FaultLayer:
         with self._lock:
             return [dict(r.counts) for r in self._rules]
 
-    def _epoch(self, now_ns: int) -> int | None:
+    def _epoch(self, st: _RuleState, now_ns: int) -> int | None:
+        if st.rule.trigger_file:
+            if st.epoch_ns is None and now_ns - st.checked_ns >= EPOCH_POLL_NS:
+                st.checked_ns = now_ns
+                with contextlib.suppress(OSError, ValueError):
+                    st.epoch_ns = int(Path(st.rule.trigger_file).read_text().strip())
+            return st.epoch_ns
         if self.epoch_ns is None and now_ns - self._epoch_checked_ns >= EPOCH_POLL_NS:
             self._epoch_checked_ns = now_ns
             with contextlib.suppress(OSError, ValueError):
                 self.epoch_ns = int(Path(self._epoch_file).read_text().strip())
         return self.epoch_ns
 
-    def _active(self, rule: FaultRule, now_ns: int) -> bool:
-        epoch = self._epoch(now_ns)
+    def _active(self, st: _RuleState, now_ns: int) -> bool:
+        rule = st.rule
+        epoch = self._epoch(st, now_ns)
         if epoch is None:
             return False
         t_s = (now_ns - epoch) * 1e-9
@@ -278,7 +289,7 @@ class FaultLayer:
         with self._lock:
             items = [_Item(payload)]
             for st in self._rules:
-                if items and st.matches(rel) and self._active(st.rule, now):
+                if items and st.matches(rel) and self._active(st, now):
                     items = self._apply(st, rel, items, now, key, deliver)
             for it in items:
                 if it.delay_ns <= 0:

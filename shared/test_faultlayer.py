@@ -189,3 +189,15 @@ def test_the_spec_is_json_or_a_file_and_bad_rules_are_refused(tmp_path: Path) ->
     with pytest.raises(ValueError, match="UARR_FAULTS"):
         parse_spec('[{"lost": 0.5}]')
     assert layer([{"services": ["control"], "loss": 1.0}], service="sensing").rules == ()
+
+
+def test_a_rule_with_its_own_trigger_file_opens_when_that_file_is_written(tmp_path: Path) -> None:
+    clock = FakeClock()
+    f = tmp_path / "row-1"
+    fl = layer([{"loss": 1.0, "duration_s": 1.0, "trigger_file": str(f)}, {"skew_ns": 1}], clock=clock)
+    assert len(run(fl, 3)) == 3
+    f.write_text(str(clock.ns))
+    clock.ns += 30_000_000
+    assert run(fl, 3) == []
+    clock.ns += 1_000_000_000
+    assert [decode_any(p).stamp_ns for _, p, _ in run(fl, 1)] == [1001]
