@@ -275,7 +275,11 @@ async def up(opt: UpOptions) -> int:
     log.info("zenoh endpoint %s (peer; outside clients join in client mode), vehicle %s", opt.endpoint, opt.vehicle)
 
     def start(c: Child) -> None:
-        c.proc = subprocess.Popen(c.argv, preexec_fn=functools.partial(_prepare_child, c.nice, rt if c.realtime else 0))
+        # its own process group: on stop the launcher signals the group, so whatever the child started (the rerun
+        # viewer's server binary) goes with it; PR_SET_PDEATHSIG covers the launcher's own death
+        c.proc = subprocess.Popen(
+            c.argv, preexec_fn=functools.partial(_prepare_child, c.nice, rt if c.realtime else 0), process_group=0
+        )
         log.info("started %s (pid %d, %s)", c.name, c.proc.pid, scheduling_of(c.proc.pid))
 
     for c in children:
@@ -393,17 +397,32 @@ async def _stop_all(children: Sequence[Child], *, grace_s: float) -> None:
     await _stop(last, grace_s=grace_s * 0.4)
 
 
+def _signal_group(p: subprocess.Popen[bytes], sig: signal.Signals) -> None:
+    """``sig`` to the child's process group (it leads one: ``start``), or to the child if it has none."""
+    try:
+        os.killpg(p.pid, sig)
+    except ProcessLookupError:  # the group is empty (the child and all it started have ended)
+        pass
+    except PermissionError:  # not a group we lead (a child started otherwise): the child alone
+        with contextlib.suppress(ProcessLookupError):
+            p.send_signal(sig)
+
+
 async def _stop(children: Sequence[Child], *, grace_s: float) -> None:
-    live = [c.proc for c in children if c.proc is not None and c.proc.poll() is None]
-    for p in live:
-        p.send_signal(signal.SIGTERM)
+    """SIGTERM to each child's process group, SIGKILL to the groups after ``grace_s``: a child and whatever it
+    started (the rerun server) end together."""
+    procs = [c.proc for c in children if c.proc is not None]
+    live = [p for p in procs if p.poll() is None]
+    for p in procs:
+        _signal_group(p, signal.SIGTERM)
     deadline = time.monotonic() + grace_s
     while any(p.poll() is None for p in live) and time.monotonic() < deadline:
         await asyncio.sleep(0.02)
     for p in live:
         if p.poll() is None:
             log.warning("pid %d did not stop in %.1f s: killed", p.pid, grace_s)
-            p.kill()
+    for p in procs:
+        _signal_group(p, signal.SIGKILL)  # the stragglers, and anything a child left behind in its group
     for p in live:
         p.wait()
 

@@ -25,8 +25,10 @@ downsampled, the trail is a ring, and the live server drops its oldest data past
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import logging
+import os
 import shutil
 import signal
 import subprocess
@@ -259,16 +261,42 @@ class RerunBridge:
             self.rec.log("/world/trail", rr.LineStrips3D([pts3], colors=[(30, 160, 60)], radii=0.05))
 
 
+def rerun_binary() -> str:
+    """The rerun viewer's own executable. Not the ``rerun`` console script on the PATH: that is a Python wrapper
+    (``rerun_cli.__main__``) that runs the binary as *its* child, so a signal to the wrapper, or the wrapper's
+    death, leaves the server running with its ports taken. ``RERUN_CLI_PATH`` overrides, as for the wrapper."""
+    override = os.environ.get("RERUN_CLI_PATH")
+    if override:
+        return override
+    with contextlib.suppress(ImportError):
+        import rerun_cli  # type: ignore[import-untyped]
+
+        exe = Path(rerun_cli.__file__).with_name("rerun")
+        if exe.exists():
+            return str(exe)
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+
+
 def serve_web(*, grpc_port: int, web_port: int, memory_limit: str) -> subprocess.Popen[bytes]:
-    """A rerun web viewer with its gRPC proxy, both bound to 127.0.0.1 (the SDK binds 0.0.0.0)."""
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port), "--web-viewer-port", str(web_port),
-           "--server-memory-limit", memory_limit]  # fmt: skip
+    """A rerun web viewer with its gRPC proxy, both bound to 127.0.0.1 (the SDK binds 0.0.0.0): the binary
+    itself as our child, dying with us (``PR_SET_PDEATHSIG``, even on SIGKILL), in our process group (the
+    launcher stops a viewer's whole group)."""
+    cmd = [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
+           "--web-viewer-port", str(web_port), "--server-memory-limit", memory_limit]  # fmt: skip
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=_die_with_parent)
 
 
+def stop_server(server: subprocess.Popen[bytes], *, grace_s: float = 3.0) -> None:
+    """SIGTERM, then SIGKILL after ``grace_s``; reaped either way."""
+    server.terminate()
+    try:
+        server.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        server.kill()
+        server.wait()
+
+
 def _die_with_parent() -> None:  # the server goes when the bridge goes, even on SIGKILL (Linux)
-    import contextlib
     import ctypes
 
     with contextlib.suppress(OSError):
@@ -358,8 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rec.flush(timeout_sec=10.0)
     rec.disconnect()
     if server is not None:
-        server.terminate()
-        server.wait(timeout=5.0)
+        stop_server(server)
     log.info("logged %d messages; dropped %d (queue full), skipped %d (downsampling)", bridge.logged, feed.dropped,
              feed.skipped)  # fmt: skip
     return 0
