@@ -11,7 +11,8 @@ service's entry point (``python -m MODULE``) with its config, and does nothing e
   reason ``scenario <name> start`` (logged by both);
 - ``--lockstep`` with the CAN bridge in the profile is refused at plan time (the bridge and the motor
   watchdogs run on the monotonic clock);
-- a service that dies ends the run (exit 1, naming it) or is restarted, by the topology's policy;
+- a service that dies ends the run (its exit code, 128 + N if signal N killed it; 1 if it exited 0; logged
+  at ERROR naming it and how it ended) or is restarted, by the topology's policy;
 - SIGINT / SIGTERM: every service gets SIGTERM, then SIGKILL after ``grace_s``; children also die with the
   launcher (``PR_SET_PDEATHSIG``), so no orphans are left.
 """
@@ -298,14 +299,15 @@ async def up(opt: UpOptions) -> int:
             for c in children:
                 if c.proc is None:
                     continue
-                code = c.proc.poll()
-                if code is None:
+                returncode = c.proc.poll()
+                if returncode is None:
                     continue
+                code, how = exit_status(returncode)
                 if not c.essential:
-                    log.warning("%s ended (exit %d): the stack goes on without it", c.name, code)
+                    log.warning("%s ended (%s): the stack goes on without it", c.name, how)
                     c.proc = None
                     continue
-                if c.name == "sim" and opt.scenario is not None:
+                if c.name == "sim" and opt.scenario is not None and returncode >= 0:
                     log.info(
                         "simulator ended: %s (exit %d) after %.1f s",
                         SIM_EXIT.get(code, "?"),
@@ -316,10 +318,10 @@ async def up(opt: UpOptions) -> int:
                     break
                 if c.restart == "on-failure" and code != 0 and c.restarts < c.max_restarts:
                     c.restarts += 1
-                    log.warning("%s died (exit %d): restart %d/%d", c.name, code, c.restarts, c.max_restarts)
+                    log.warning("%s died (%s): restart %d/%d", c.name, how, c.restarts, c.max_restarts)
                     start(c)
                     continue
-                log.error("%s died (exit %d): stopping the stack", c.name, code)
+                log.error("%s died (%s): stopping the stack", c.name, how)
                 rc = 1 if code == 0 else code
                 break
             with contextlib.suppress(TimeoutError):
@@ -334,6 +336,20 @@ async def up(opt: UpOptions) -> int:
                      f" degraded {list(h.degraded)}" if h.degraded else "")  # fmt: skip
         bus.close()
     return rc
+
+
+def exit_status(returncode: int) -> tuple[int, str]:
+    """A child's ``Popen.returncode`` as the launcher's exit code and words for the log: a child killed by
+    signal N (``returncode`` -N) gives 128 + N, as a shell does (not -N, which ``exit`` would mangle to
+    256 - N)."""
+    if returncode >= 0:
+        return returncode, f"exit {returncode}"
+    signum = -returncode
+    try:
+        name = signal.Signals(signum).name
+    except ValueError:
+        name = f"signal {signum}"
+    return 128 + signum, f"killed by {name}, exit {128 + signum}"
 
 
 async def rearm_when_up(

@@ -172,3 +172,33 @@ def test_rt_priority_runs_the_hub_and_the_control_path_under_sched_fifo_and_the_
         assert seen[f"uarr.services.{s}.service"][:2] == (os.SCHED_FIFO, 7), (s, seen)
     assert seen["uarr.services.recorder.service"][:2] == (os.SCHED_OTHER, 0), seen
     assert seen["uarr.viewer.web.app"] == (os.SCHED_OTHER, 0, VIEWER_NICE), seen
+
+
+def test_exit_status_of_a_child_killed_by_a_signal_is_128_plus_the_signal() -> None:
+    from uarr.deploy.launcher import exit_status
+
+    assert exit_status(0) == (0, "exit 0") and exit_status(3) == (3, "exit 3")
+    assert exit_status(-signal.SIGKILL) == (137, "killed by SIGKILL, exit 137")
+    assert exit_status(-signal.SIGSEGV)[0] == 139
+
+
+@pytest.mark.parametrize("victim", ["sim", "control"])
+def test_a_service_killed_by_a_signal_gives_128_plus_signal_logged_as_an_error(victim: str) -> None:
+    """Issue 16: a killed service gave launcher exit 247 (-9 mangled), and the simulator's death was logged at
+    INFO as if the scenario had ended."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(["--realtime", "--scenario", "step_dry"], endpoint=endpoint)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        wait_up(watch)
+        pid = next(k for k in children_of(proc.pid) if f"{victim}.service" in Path(f"/proc/{k}/cmdline").read_text())
+        os.kill(pid, signal.SIGKILL)
+        proc.wait(timeout=15)
+        rc, out = stop_stack(proc)
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 128 + signal.SIGKILL, out[-2000:]
+    assert f"ERROR {victim} died (killed by SIGKILL, exit 137): stopping the stack" in out, out[-2000:]
