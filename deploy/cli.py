@@ -434,6 +434,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_mission(args: argparse.Namespace) -> int:
+    import zenoh
+
     from uarr.deploy.harness import Watch
     from uarr.shared.messages import AreaPoint, MissionRequest, PathPoint
     from uarr.shared.paths import polyline
@@ -462,9 +464,13 @@ def _cmd_mission(args: argparse.Namespace) -> int:
         reason=args.reason or "", controller=args.controller or "", area=area, target_passes=target_passes,
     )  # fmt: skip
     w = Watch(args.endpoint, vehicle=args.vehicle)
-    w.open(timeout_s=5.0)
     try:
+        w.open(timeout_s=5.0)
         reply = w.mission(args.action, req)
+    except (zenoh.ZError, TimeoutError) as err:  # no vehicle there, or it does not answer: one line, no traceback
+        why = str(err).split("  at ", 1)[0].strip()  # zenoh appends its source location
+        print(f"uarr: error: mission {args.action}: {args.vehicle} on {args.endpoint}: {why}", file=sys.stderr)
+        return 1
     finally:
         w.close()
     print(f"{args.action}: {'ok' if reply.ok else 'refused'} — {reply.message} (mode {reply.mode})")

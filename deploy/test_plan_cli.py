@@ -111,17 +111,31 @@ def test_load_path_of_a_plain_csv_sends_no_area(tmp_path: Path, monkeypatch: pyt
         ("x;y\n0;0\n", "expected the header"),
         ("# target_passes: 4\nx_m,y_m\n0,0\n4,0\n", "area_xy_m: missing"),
         ("x_m,y_m\n0,0\n", "needs at least 2 distinct points"),
+        # issue 16: every malformed file is one line naming the file and the line, exit 2, never a traceback
+        ("x_m\n0\n4\n", "line 1: expected the header 'x_m,y_m' or 'x_m,y_m,direction'"),  # a missing column
+        ("x_m,y_m\n0,0\n4\n", "line 3: expected 2 columns (x_m,y_m), got 1"),
+        ("x_m,y_m\n0,0\n4,zero\n", "line 3: y_m is not a number: 'zero'"),
+        ("x_m,y_m\n0,0\n4,nan\n", "line 3: y_m is not finite"),
+        ("x_m,y_m\n0,0\n1e300,0\n", "line 3: x_m is outside the site's range"),
+        ("x_m,y_m,direction\n0,0,forward\n4,0,1\n", "line 2: direction must be 1 or -1, got 'forward'"),
+        ("", "no header line"),  # an empty file
+        ("# only a comment\n\n", "no header line"),
+        (b"x_m,y_m\n\xff\xfe0,0\n", "not a UTF-8 text file"),
     ],
 )
 def test_load_path_of_a_malformed_csv_is_one_line_and_no_call(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], text: str, message: str
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    text: str | bytes,
+    message: str,
 ) -> None:
     fake = _fake(monkeypatch)
     f = tmp_path / "bad.csv"
-    f.write_text(text)
+    f.write_bytes(text if isinstance(text, bytes) else text.encode())
     assert main(["mission", "load_path", "--path", str(f)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("uarr: error: mission load_path: ") and message in err and "\n" not in err
+    assert err.startswith(f"uarr: error: mission load_path: {f}") and message in err and "\n" not in err, err
     assert fake.requests == []
 
 
@@ -129,3 +143,20 @@ def test_load_path_of_a_missing_file(tmp_path: Path, capsys: pytest.CaptureFixtu
     _fake(monkeypatch)
     assert main(["mission", "load_path", "--path", str(tmp_path / "none.csv")]) == 2
     assert "No such file" in capsys.readouterr().err
+
+
+def test_load_path_of_a_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: Any) -> None:
+    _fake(monkeypatch)
+    assert main(["mission", "load_path", "--path", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "Is a directory" in err and "\n" not in err
+
+
+def test_a_mission_call_with_no_vehicle_there_is_one_line_not_a_traceback(capsys: pytest.CaptureFixture[str]) -> None:
+    """No vehicle on the endpoint: one line naming it, exit 1 (the call was not made)."""
+    from uarr.deploy.harness import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    assert main(["mission", "arm", "--endpoint", endpoint]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"uarr: error: mission arm: roller1 on {endpoint}: ") and "\n" not in err, err

@@ -868,6 +868,7 @@ def shuttle(
 # ---------------------------------------------------------------------------------------------
 
 _HEADERS = (["x_m", "y_m"], ["x_m", "y_m", "direction"])
+SITE_LIMIT_M = 1.0e7  # |x_m|, |y_m| of a vertex: the range a path point has on the wire (shared/messages.py Pos)
 
 
 def read_vertices_csv(file: str | os.PathLike[str]) -> tuple[FloatArray, DirectionArray]:
@@ -897,7 +898,10 @@ def read_vertices_csv(file: str | os.PathLike[str]) -> tuple[FloatArray, Directi
     """
     name = os.fspath(file)
     with open(file, newline="", encoding="utf-8-sig") as fh:
-        lines = fh.read().splitlines()
+        try:
+            lines = fh.read().splitlines()
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{name}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     header: list[str] | None = None
     xs: list[float] = []
     ys: list[float] = []
@@ -906,8 +910,11 @@ def read_vertices_csv(file: str | os.PathLike[str]) -> tuple[FloatArray, Directi
         text = raw.strip()
         if not text or text.startswith("#"):
             continue
-        fields = [f.strip() for f in next(csv.reader([text]))]
         where = f"{name} line {lineno}"
+        try:
+            fields = [f.strip() for f in next(csv.reader([text]))]
+        except csv.Error as exc:
+            raise ValueError(f"{where}: not a CSV line ({exc}): {text!r}") from None
         if header is None:
             if fields not in _HEADERS:
                 raise ValueError(f"{where}: expected the header 'x_m,y_m' or 'x_m,y_m,direction', got {text!r}")
@@ -925,6 +932,8 @@ def read_vertices_csv(file: str | os.PathLike[str]) -> tuple[FloatArray, Directi
                 raise ValueError(f"{where}: {col} is not a number: {value!r}") from None
             if not math.isfinite(v):
                 raise ValueError(f"{where}: {col} is not finite: {value!r}")
+            if abs(v) > SITE_LIMIT_M:
+                raise ValueError(f"{where}: {col} is outside the site's range of ±{SITE_LIMIT_M:.0e} m: {value!r}")
             values.append(v)
         xs.append(values[0])
         ys.append(values[1])
