@@ -22,6 +22,7 @@ from typing import Any, Generic, TypeVar
 import msgspec
 import zenoh
 
+from uarr.shared.admission import Admission
 from uarr.shared.codec import DecodeError, Decoder, encode
 from uarr.shared.messages import Message
 
@@ -125,9 +126,18 @@ class TypedPublisher(Generic[M]):
         self.seq = 0
 
     def put(self, msg: M) -> None:
+        """Publish ``msg``. After :meth:`Bus.close` (a service stopping) it is dropped: samples zenoh handed to
+        the loop before the close are still handled after it, and their outputs have nowhere to go."""
         if not isinstance(msg, self.type):
             raise TypeError(f"expected {self.type.__name__}, got {type(msg).__name__}")
-        self._pub.put(encode(msg))
+        try:
+            self._pub.put(encode(msg))
+        except zenoh.ZError:
+            try:
+                _ = self._pub.key_expr  # raises too once the publisher (or its session) is gone
+            except zenoh.ZError:
+                return
+            raise
         self.seq += 1
 
     def next_seq(self) -> int:
@@ -146,6 +156,12 @@ DATA: dict[str, Any] = {
     "congestion_control": zenoh.CongestionControl.BLOCK,
     "express": True,
 }
+
+
+def _relative(key: str) -> str:
+    """``uarr/<vehicle>/sensors/imu`` -> ``sensors/imu`` (the topic table's keys)."""
+    parts = key.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == "uarr" else key
 
 
 Handoff = Callable[[str, bytes, int], None]  # (key, payload, recv_ns) -> the loop
@@ -173,6 +189,7 @@ class Bus:
         self.rates = RateMeter()
         self._decl: list[Any] = []
         self.faults = fault_layer(service)
+        self.clock_ns: Callable[[], int] = time.monotonic_ns  # the service's clock (serve sets it: lockstep time)
 
     def _handoff(self, handler: Handoff) -> Callable[[zenoh.Sample], None]:
         """The zenoh callback (zenoh's thread): copy the sample, hand it to the loop, return. With a fault
@@ -202,10 +219,21 @@ class Bus:
         self._decl.append(pub)
         return TypedPublisher(pub, type_=type_)
 
-    def subscribe(self, key: str, type_: type[M], handler: Callable[[M, str, int], None], *, name: str = "") -> None:
-        """``handler(msg, key, recv_ns)`` runs on the loop for every valid sample; bad ones are counted."""
+    def subscribe(
+        self,
+        key: str,
+        type_: type[M],
+        handler: Callable[[M, str, int], None],
+        *,
+        name: str = "",
+        admission: Admission | None = None,
+    ) -> None:
+        """``handler(msg, key, recv_ns)`` runs on the loop for every valid sample that the key's admission
+        rule admits (:mod:`uarr.shared.admission`: source, not stamped ahead, in order; the topic table's by
+        default); bad and refused ones are counted per ``name`` and reason."""
         dec = Decoder(type_)
         label = name or key
+        adm = admission if admission is not None else Admission.for_key(_relative(key))
 
         def on_loop(key_s: str, payload: bytes, recv_ns: int) -> None:
             try:
@@ -213,12 +241,19 @@ class Bus:
             except DecodeError as err:
                 self.errors.count(f"{label}:{err.kind}", str(err))
                 return
+            rel = _relative(key_s)
+            refused = adm.check(rel, msg, now_ns=self.clock_ns())
+            if refused is not None:
+                self.errors.count(f"{label}:{refused.reason}", refused.detail)
+                return
             self.rates.mark(label, recv_ns * 1e-9)
             try:
                 handler(msg, key_s, recv_ns)
             except Exception as err:  # a handler bug must not kill the loop: count it, keep serving
                 self.errors.count(f"{label}:handler", f"{type(err).__name__}: {err}")
                 log.exception("%s: handler of %s failed", self.service, label)
+                return
+            adm.commit(rel, msg)  # only a processed sample moves the key's last stamp on
 
         self._decl.append(self.session.declare_subscriber(key, self._handoff(on_loop)))
 
@@ -231,8 +266,9 @@ class Bus:
         self.subscribe(key, type_, lambda m, _k, t: ch.put(m, t), name=name)
         return ch
 
-    def queryable(self, key: str, handler: Callable[[bytes], bytes]) -> None:
-        """``handler(payload) -> reply payload`` runs on the loop; the reply goes back on the query's key."""
+    def queryable(self, key: str, handler: Callable[[bytes, str], bytes]) -> None:
+        """``handler(payload, query_key) -> reply payload`` runs on the loop; the reply goes back on the query's
+        key (a wildcard queryable, e.g. ``mission/*``, answers every key under it: none goes unanswered)."""
         loop = self.loop
 
         def callback(query: zenoh.Query) -> None:
@@ -240,7 +276,7 @@ class Bus:
 
             def answer() -> None:
                 try:
-                    out = handler(payload)
+                    out = handler(payload, str(query.key_expr))
                     query.reply(query.key_expr, out)
                 except Exception as err:
                     self.errors.count(f"{key}:handler", f"{type(err).__name__}: {err}")
@@ -259,6 +295,8 @@ class Bus:
         self._decl.append(self.session.liveliness().declare_token(key))
 
     def close(self) -> None:
+        """Undeclare everything, then close the session. Samples already handed to the loop are still handled
+        after this; what their handlers publish is dropped (:meth:`TypedPublisher.put`), not raised."""
         for d in reversed(self._decl):
             with contextlib.suppress(Exception):
                 d.undeclare()

@@ -32,7 +32,10 @@ SteerWheel = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]  # steering-whe
 Pressure = Annotated[float, msgspec.Meta(ge=-1.0e8, le=1.0e8)]  # [Pa]
 Torque = Annotated[float, msgspec.Meta(ge=-1.0e7, le=1.0e7)]  # [N m]
 Adhesion = Annotated[float, msgspec.Meta(ge=0.0, le=2.0)]
-Stamp = Annotated[int, msgspec.Meta(ge=0)]
+# [ns] on the stack's clock; bounded (~127 years) so that no stamp overflows the int64 and float arithmetic of
+# its consumers (a 2**64 - 1 stamp once raised OverflowError in sensing)
+STAMP_MAX_NS = 4_000_000_000_000_000_000
+Stamp = Annotated[int, msgspec.Meta(ge=0, le=STAMP_MAX_NS)]
 Seq = Annotated[int, msgspec.Meta(ge=0)]
 Tick = Annotated[int, msgspec.Meta(ge=-1)]  # lockstep tick, -1 in real time
 ServiceId = Annotated[str, msgspec.Meta(min_length=1, max_length=64)]

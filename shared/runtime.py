@@ -131,13 +131,18 @@ class Context:
 Main = Callable[[Context], Coroutine[Any, Any, int]]
 
 
-async def _health_loop(ctx: Context, period_s: float) -> None:
+async def _health_loop(ctx: Context, period_s: float, *, watch_s: float = 0.05) -> None:
+    """Health every ``period_s``, and at once (within ``watch_s``) when a degraded flag is raised or cleared:
+    a fault must be visible to the operator within 200 ms, not at the next second."""
     pub = ctx.bus.publisher(ctx.keys.health(ctx.name), Health)
+    loop = asyncio.get_running_loop()
     try:
         while not ctx.stop.is_set():
             pub.put(ctx.health())
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(ctx.stop.wait(), timeout=period_s)
+            flags, due = set(ctx.degraded), loop.time() + period_s
+            while not ctx.stop.is_set() and loop.time() < due and set(ctx.degraded) == flags:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(ctx.stop.wait(), timeout=min(watch_s, max(due - loop.time(), 0.0)))
     finally:
         pub.put(ctx.health())  # the last word: final counters
 
@@ -151,6 +156,7 @@ async def serve_async(
     b = Bus(session, service=name, loop=loop)
     clock: Clock = own_clock or (SimTime() if lockstep else WallClock())
     ctx = Context(name=name, keys=Keys(bus.vehicle), bus=b, clock=clock, stop=asyncio.Event(), lockstep=lockstep)
+    b.clock_ns = clock.now_ns  # admission: "stamped ahead" is against the service's own clock
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, ctx.stop.set)
     if lockstep and own_clock is None and isinstance(clock, SimTime):

@@ -29,6 +29,8 @@ class Topic:
     note: str = ""
     kind: str = "pub"  # "pub" | "queryable" | "liveliness"
     profiles: tuple[str, ...] = PROFILES  # the topology profiles in which it is published / served
+    # the service ids whose samples subscribers admit (shared/admission.py): () = any, "*" = the key's last chunk
+    sources: tuple[str, ...] = ()
 
     def pattern(self) -> re.Pattern[str]:
         """The relative keys it stands for: ``*`` and ``<name>`` are one chunk each."""
@@ -46,6 +48,7 @@ TOPICS: tuple[Topic, ...] = (
         "all services",
         "simulated time; absent in real time",
         profiles=("sim",),  # lockstep only; sim-can runs in real time
+        sources=("sim",),
     ),
     Topic(
         "clock/done/*",
@@ -55,14 +58,38 @@ TOPICS: tuple[Topic, ...] = (
         "sim, control",
         "lockstep barrier: the service's outputs for the tick are out",
         profiles=("sim",),
+        sources=("*",),
     ),
-    Topic("sim/truth", m.Truth, "100 Hz", "sim", "recorder, viewers", "ground truth (simulator only)", profiles=SIM),
-    Topic("sensors/ins", m.Ins, "50 Hz", "sim (vehicle: INS driver)", "sensing"),
-    Topic("sensors/imu", m.Imu, "100 Hz", "sim (vehicle: IMU driver)", "sensing"),
-    Topic("sensors/wheels", m.Wheels, "50 Hz", "sim (vehicle: encoders)", "sensing"),
-    Topic("sensors/articulation", m.ArticulationAngle, "100 Hz", "sim (vehicle: joint encoder)", "sensing"),
-    Topic("sensors/steering", m.SteeringSensor, "100 Hz", "sim (vehicle: canbridge)", "sensing"),
-    Topic("state", m.State, "100 Hz", "sensing", "control, viewers, recorder"),
+    Topic(
+        "sim/truth",
+        m.Truth,
+        "100 Hz",
+        "sim",
+        "recorder, viewers",
+        "ground truth (simulator only)",
+        profiles=SIM,
+        sources=("sim",),
+    ),
+    Topic("sensors/ins", m.Ins, "50 Hz", "sim (vehicle: INS driver)", "sensing", sources=("sim",)),
+    Topic("sensors/imu", m.Imu, "100 Hz", "sim (vehicle: IMU driver)", "sensing", sources=("sim",)),
+    Topic("sensors/wheels", m.Wheels, "50 Hz", "sim (vehicle: encoders)", "sensing", sources=("sim",)),
+    Topic(
+        "sensors/articulation",
+        m.ArticulationAngle,
+        "100 Hz",
+        "sim (vehicle: joint encoder)",
+        "sensing",
+        sources=("sim",),
+    ),
+    Topic(
+        "sensors/steering",
+        m.SteeringSensor,
+        "100 Hz",
+        "sim (vehicle: canbridge)",
+        "sensing",
+        sources=("sim", "canbridge"),
+    ),
+    Topic("state", m.State, "100 Hz", "sensing", "control, viewers, recorder", sources=("sensing",)),
     Topic(
         "sensing/observer_input",
         m.ObserverInput,
@@ -70,14 +97,31 @@ TOPICS: tuple[Topic, ...] = (
         "sensing",
         "estimator",
         "aligned accelerations a_fx, a_fy, yaw acceleration + state at the IMU stamp",
+        sources=("sensing",),
     ),
-    Topic("mu", m.MuEstimate, "100 Hz", "estimator", "control, viewers"),
-    Topic("control/torque", m.TorqueCommand, "100 Hz", "control", "viewers, recorder"),
-    Topic("control/plan", m.Plan, "10 Hz", "control", "viewers"),
-    Topic("control/status", m.ControlStatus, "10 Hz", "control", "viewers, launcher"),
-    Topic("cmd/steering", m.SteeringCommand, "100 Hz", "control", "sim / canbridge", "real-time priority, express"),
-    Topic("cmd/speed", m.SpeedCommand, "100 Hz", "control", "sim / canbridge", "real-time priority, express"),
-    Topic("mission/state", m.MissionState, "1 Hz + on change", "control", "viewers, launcher"),
+    Topic("mu", m.MuEstimate, "100 Hz", "estimator", "control, viewers", sources=("estimator",)),
+    Topic("control/torque", m.TorqueCommand, "100 Hz", "control", "viewers, recorder", sources=("control",)),
+    Topic("control/plan", m.Plan, "10 Hz", "control", "viewers", sources=("control",)),
+    Topic("control/status", m.ControlStatus, "10 Hz", "control", "viewers, launcher", sources=("control",)),
+    Topic(
+        "cmd/steering",
+        m.SteeringCommand,
+        "100 Hz",
+        "control",
+        "sim / canbridge",
+        "real-time priority, express",
+        sources=("control",),
+    ),
+    Topic(
+        "cmd/speed",
+        m.SpeedCommand,
+        "100 Hz",
+        "control",
+        "sim / canbridge",
+        "real-time priority, express",
+        sources=("control",),
+    ),
+    Topic("mission/state", m.MissionState, "1 Hz + on change", "control", "viewers, launcher", sources=("control",)),
     Topic(
         "mission/path",
         m.MissionPath,
@@ -85,6 +129,7 @@ TOPICS: tuple[Topic, ...] = (
         "control",
         "viewers, recorder",
         "the path being followed (mission load_path or the scenario's), vertices every 0.25 m",
+        sources=("control",),
     ),
     Topic(
         "mission/<action>",
@@ -112,6 +157,7 @@ TOPICS: tuple[Topic, ...] = (
         "sensing, viewers, recorder",
         "decoded motor feedback frames with their E2E verdict and fault bits",
         profiles=CAN,
+        sources=("canbridge",),
     ),
     Topic(
         "canbridge/latency",
@@ -121,6 +167,7 @@ TOPICS: tuple[Topic, ...] = (
         "control, recorder",
         "the command path's dead time from the steering motor's echo; control compensates it when fresh",
         profiles=CAN,
+        sources=("canbridge",),
     ),
     Topic(
         "canbridge/rearm",
@@ -132,7 +179,7 @@ TOPICS: tuple[Topic, ...] = (
         kind="queryable",
         profiles=CAN,
     ),
-    Topic("health/*", m.Health, "1 Hz", "every service", "launcher, viewers"),
+    Topic("health/*", m.Health, "1 Hz", "every service", "launcher, viewers", sources=("*",)),
     Topic(
         "alive/*",
         m.Health,
@@ -262,6 +309,14 @@ SENSOR_TYPES: dict[str, type[m.Message]] = {
     "articulation": m.ArticulationAngle,
     "steering": m.SteeringSensor,
 }
+
+
+def topic_of(rel_key: str) -> Topic | None:
+    """The topic a relative key (or a subscription's key expression, e.g. ``health/*``) belongs to."""
+    for t in TOPICS:
+        if t.key == rel_key or t.pattern().match(rel_key):
+            return t
+    return None
 
 
 def published_in(profile: str) -> tuple[Topic, ...]:

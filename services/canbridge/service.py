@@ -420,7 +420,7 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
     bus.subscribe(keys.cmd_speed, m.SpeedCommand, on_speed, name="cmd/speed")
     request_decoder = Decoder(m.MissionRequest)
 
-    def on_rearm(payload: bytes) -> bytes:
+    def on_rearm(payload: bytes, _key: str) -> bytes:
         try:
             req = request_decoder.decode(payload)
         except DecodeError as err:

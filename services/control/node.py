@@ -31,6 +31,7 @@ from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path, polyline
 from uarr.shared.scenarios import Scenario
 from uarr.shared.state import VehicleState
+from uarr.shared.topics import MISSION_ACTIONS
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,6 +124,7 @@ class ControlNode:
         self._path_points: tuple[Path | None, tuple[m.PathPoint, ...]] = (None, ())  # mission_path's cache
         self.mode: m.Mode = "idle"
         self.latched = ""
+        self.gate_latched: str | None = None  # the CAN bridge's gate ("" armed), None: no bridge heard
         self.state: m.State | None = None
         self.mu: m.MuEstimate | None = None
         self.measured_delay: m.CommandLatency | None = None
@@ -169,6 +171,18 @@ class ControlNode:
     def on_mu(self, msg: m.MuEstimate) -> None:
         if self.mu is None or msg.stamp_ns > self.mu.stamp_ns:
             self.mu = msg
+
+    def on_gate(self, latched: str) -> bool:
+        """The CAN bridge's command gate, from its health: ``""`` armed, else why it latched. A latch after
+        the gate was seen armed, while the mission is under way, stops the mission (latched, as a ``stop``):
+        the roller is standing behind the gate, so the mission must not go on reporting ``running``. True
+        when it stopped the mission now."""
+        was, self.gate_latched = self.gate_latched, latched
+        if latched and was == "" and self.mode in ("armed", "running", "paused"):
+            self.mode = "stopped"
+            self.latched = f"CAN command gate latched: {latched} (re-arm canbridge/rearm, then clear_stop)"
+            return True
+        return False
 
     # -------------------------------------------------------------------------------------- mission
     def mission(self, action: str, req: m.MissionRequest, *, now_ns: int) -> m.MissionReply:
@@ -239,7 +253,7 @@ class ControlNode:
                 self.controller = req.controller
                 self._build()
                 return True, f"controller {self.controller}"
-        return False, f"unknown action {action!r}"
+        return False, f"unknown action {action!r}; expected one of {', '.join(MISSION_ACTIONS)}"
 
     def _build(self) -> None:
         if self.path is None:

@@ -28,7 +28,6 @@ from uarr.shared.model.params import default_params, load_params
 from uarr.shared.runtime import Context, serve
 from uarr.shared.scenarios import build_path, load_scenario
 from uarr.shared.service_cli import load_config, parse_service_args
-from uarr.shared.topics import MISSION_ACTIONS
 
 log = logging.getLogger("uarr.control")
 
@@ -129,35 +128,38 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
     if not ctx.lockstep:  # the CAN bridge's echo measurement (real time only: the bridge runs on the clock)
         bus.subscribe(keys.command_latency, m.CommandLatency, on_command_latency, name="canbridge/latency")
 
+    def on_bridge_health(msg: m.Health, _k: str, _r: int) -> None:
+        ctx.seen("canbridge")
+        latched = next((d.split(": ", 1)[1] for d in msg.degraded if d.startswith("latched: ")), "")
+        if node.on_gate(latched):
+            log.error("mission stopped: the CAN bridge's command gate latched (%s)", latched)
+            publish_mission_state(ctx.clock.now_ns())
+
+    if not ctx.lockstep:  # the CAN bridge's gate (real time only): a latch while running stops the mission
+        bus.subscribe(keys.health("canbridge"), m.Health, on_bridge_health, name="health/canbridge")
+
     request_decoder = Decoder(m.MissionRequest)
 
-    def mission_handler(action: str):  # type: ignore[no-untyped-def]
-        def handle(payload: bytes) -> bytes:
-            now = ctx.clock.now_ns()
-            try:
-                req = request_decoder.decode(payload) if payload else m.MissionRequest(stamp_ns=now, source="anon")
-            except DecodeError as err:
-                ctx.count(f"mission/{action}:{err.kind}", str(err))
-                reply = m.MissionReply(
-                    stamp_ns=now,
-                    source=ctx.name,
-                    ok=False,
-                    action=action,
-                    mode=node.mode,
-                    message=f"bad request: {err}",
-                )  # type: ignore[arg-type]
-                log.warning("mission %s from ?: rejected: %s", action, err)
-                return encode(reply)
-            reply = node.mission(action, req, now_ns=now)
-            log.info("mission %s from %s: %s (%s) -> mode %s", action, req.source, "ok" if reply.ok else "refused",
-                     reply.message, reply.mode)  # fmt: skip
-            publish_mission_state(now)
+    def on_mission(payload: bytes, query_key: str) -> bytes:
+        now = ctx.clock.now_ns()
+        action = keys.relative(query_key).removeprefix("mission/")[:64]
+        try:
+            req = request_decoder.decode(payload) if payload else m.MissionRequest(stamp_ns=now, source="anon")
+        except DecodeError as err:
+            ctx.count(f"mission/{action}:{err.kind}", str(err))
+            reply = m.MissionReply(
+                stamp_ns=now, source=ctx.name, ok=False, action=action, mode=node.mode, message=f"bad request: {err}"
+            )  # type: ignore[arg-type]
+            log.warning("mission %s from ?: rejected: %s", action, err)
             return encode(reply)
+        reply = node.mission(action, req, now_ns=now)
+        log.info("mission %s from %s: %s (%s) -> mode %s", action, req.source, "ok" if reply.ok else "refused",
+                 reply.message, reply.mode)  # fmt: skip
+        publish_mission_state(now)
+        return encode(reply)
 
-        return handle
-
-    for action in MISSION_ACTIONS:
-        bus.queryable(keys.mission(action), mission_handler(action))
+    # one queryable for every action: an unknown one is answered too (refused, naming the known ones)
+    bus.queryable(keys.key("mission/*"), on_mission)
 
     def run_tick(now_ns: int, tick: int) -> None:
         t0 = time.perf_counter()

@@ -179,3 +179,24 @@ def test_by_default_the_echo_is_reported_not_compensated(scenario) -> None:  # t
     node.tick(t)
     assert node._cascade is not None and node._cascade.delay is not None
     assert node._cascade.delay.command_delay_s == pytest.approx(scenario.actuation.command_latency_s)
+
+
+def test_a_latched_can_gate_stops_the_mission_it_was_running(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)
+    assert not node.on_gate("not armed"), "the gate starts latched: that is no reason to stop a mission"
+    assert node.mode == "running"
+    assert not node.on_gate("")  # re-armed by the launcher
+    assert node.on_gate("command silence: steering, speed"), "a latch after it was armed stops the mission"
+    st = node.mission_state(0)
+    assert st.mode == "stopped" and "command silence" in st.latched_stop and "rearm" in st.latched_stop
+    assert not node.on_gate("command silence: steering, speed"), "the same latch, reported again: nothing new"
+    req = m.MissionRequest(stamp_ns=0, source="op")
+    assert not node.mission("start", req, now_ns=0).ok, "a stop latched by the gate is cleared like any stop"
+    assert node.mission("clear_stop", m.MissionRequest(stamp_ns=0, source="op", reason="gate re-armed"), now_ns=0).ok
+    assert node.mode == "idle"
+
+
+def test_an_unknown_action_is_refused_naming_the_known_ones(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)
+    r = node.mission("self_destruct", m.MissionRequest(stamp_ns=0, source="op"), now_ns=7)
+    assert not r.ok and r.action == "self_destruct" and "load_path" in r.message and node.mode == "running"

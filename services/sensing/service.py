@@ -9,6 +9,8 @@ the tick's time, then ``clock/done/sensing``.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from collections.abc import Sequence
 
 import msgspec
@@ -26,6 +28,8 @@ from uarr.shared.topics import SENSOR_TYPES
 class SensingServiceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     lockstep: bool = False
     observer_inputs: bool = True  # derive and publish the observer's accelerations
+    # no admitted sample of a sensor for this long -> degraded "sensor:<name>" (5 periods of the 50 Hz ones)
+    sensor_timeout_s: float = 0.1
 
 
 async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
@@ -34,7 +38,6 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
     signals = Signals() if cfg.observer_inputs else None
     state_pub = bus.publisher(keys.state, State)
     obs_pub = bus.publisher(keys.observer_input, ObserverInput)
-    last_stamp = {name: -1 for name in SENSOR_TYPES}
 
     def publish_observer(tick: int) -> None:
         if signals is None or not sensing.ready:  # samples wait until a state exists (as in the runner)
@@ -49,10 +52,8 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
 
     def on_sensor(name: str):  # type: ignore[no-untyped-def]
         def handler(msg: SensorMessage, _key: str, _recv: int) -> None:
-            if msg.stamp_ns < last_stamp[name]:  # a sample from the past: drop it, never rewind the filters
-                ctx.count(f"sensors/{name}:out_of_order", f"stamp {msg.stamp_ns} < {last_stamp[name]}")
-                return
-            last_stamp[name] = msg.stamp_ns
+            # admitted by the bus (shared/admission.py): from the simulator or the driver, not stamped ahead of
+            # the clock, not older than the last processed one of this sensor (the filters never rewind)
             ctx.seen(name)
             reading = message_to_reading(msg)
             sensing.update(reading)
@@ -68,7 +69,19 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
     for name, typ in SENSOR_TYPES.items():
         bus.subscribe(keys.sensor(name), typ, on_sensor(name), name=f"sensors/{name}")
 
+    def check_sensors() -> None:
+        """Every sensor that went silent (or never spoke) is degraded; the flag clears with its next sample."""
+        now = ctx.clock.now_ns()
+        for name in SENSOR_TYPES:
+            t = ctx.inputs.get(name)
+            age_s = (now - t) * 1e-9 if t is not None else None
+            if age_s is None or age_s > cfg.sensor_timeout_s:
+                ctx.degraded[f"sensor:{name}"] = "no sample yet" if age_s is None else f"no sample for {age_s:.2f} s"
+            else:
+                ctx.degraded.pop(f"sensor:{name}", None)
+
     def run_tick(d: Done) -> dict[str, int]:
+        check_sensors()
         publish_state(d.stamp_ns * 1e-9, d.tick)
         publish_observer(d.tick)
         return {"state": state_pub.seq - 1, "sensing/observer_input": obs_pub.seq - 1}
@@ -76,7 +89,11 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
     if ctx.lockstep:
         ctx.stage(["sim"], [f"sensors/{n}" for n in SENSOR_TYPES], run_tick)
     ctx.ready()
-    await ctx.stop.wait()
+    while not ctx.stop.is_set():
+        if not ctx.lockstep:  # lockstep: checked at every tick
+            check_sensors()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(ctx.stop.wait(), timeout=0.02)
     return 0
 
 
