@@ -6,9 +6,9 @@ Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) a
 - ``actuators = "topics"`` (profile ``sim``): ``cmd/steering`` and ``cmd/speed`` through the same command
   gate as the CAN bridge's (:mod:`uarr.shared.gate`): only commands from ``control``, fresh, not stamped in
   the future, with increasing sequence numbers are executed; refusals are counted in health. Without a
-  valid command for the motor watchdog (250 ms, CiA 402 0x6007 style) the drive stops and the steering is
-  held (degraded ``actuators``); the simulated motors resume, and the flag clears, once valid commands
-  arrive on both channels again. Lockstep applies the accepted command made for each tick.
+  valid command for ``command_silence_s`` (100 ms, the bridge's figure) the drive stops and the steering is
+  held (degraded ``actuators``); unlike the bridge, the simulated actuators resume, and the flag clears,
+  once valid commands arrive on both channels again. Lockstep applies the accepted command of each tick.
 - ``actuators = "can"`` (profile ``sim-can``): the simulated steering and drive motor controllers, hosted
   here and on the CAN bus (python-can interface ``can_interface``, default ``uarr_zenoh`` over the
   service's zenoh endpoint), commanded by the CAN bridge's frames: the loop is control -> ``cmd/*`` ->
@@ -83,7 +83,10 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     barrier: tuple[str, ...] = ("control",)  # lockstep: a tick ends when these are done with it
     stall_timeout_s: float = 30.0  # lockstep: no barrier for this long -> exit 2
     startup_timeout_s: float = 180.0  # lockstep: participants not up (first NMPC build ~20 s)
-    motor_watchdog_s: float = 0.25
+    # actuators = "topics": the command gate's limits, the CAN bridge's own (the simulator stands in for the
+    # bridge and the motors): a command older than this is refused, no valid one for this long stops the drive
+    command_max_age_s: float = 0.15
+    command_silence_s: float = 0.10
     end_on_completion: bool = True
     speed_factor: float = 1.0  # real time: simulated seconds per wall second
     actuators: str = "topics"  # "topics": cmd/steering, cmd/speed; "can": the motor controllers on the CAN bus
@@ -126,8 +129,11 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     speed_in: Latest[SpeedCommand] = Latest()
     barrier = Barrier(cfg.barrier, ["cmd/steering", "cmd/speed"])
     barrier_event = asyncio.Event()
-    watchdog_s = cfg.motor_watchdog_s
-    gate = Gate(GateConfig(max_age_s=watchdog_s, silence_s=watchdog_s, source=cfg.command_source, auto_arm=True))
+    gate = Gate(
+        GateConfig(
+            max_age_s=cfg.command_max_age_s, silence_s=cfg.command_silence_s, source=cfg.command_source, auto_arm=True
+        )
+    )
 
     def on_cmd(ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
         def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
