@@ -163,7 +163,8 @@ class Stack:
         self.hostile = fi.Hostile(self.endpoint)
         self.t_start = now_ns()
         if not self.wait_driving(240.0):
-            raise RuntimeError(f"{self.profile}: the roller never drove:\n" + "".join(self.output[-40:]))
+            tail = "".join(self.output[-60:])
+            raise RuntimeError(f"{self.profile}: the roller did not drive within 240 s of the start; log tail:\n{tail}")
 
     def stop(self) -> int | None:
         rc = None
@@ -221,26 +222,36 @@ class Stack:
             time.sleep(0.1)
         return False
 
+    def call(self, action: str) -> bool:
+        req = m.MissionRequest(stamp_ns=now_ns(), source="faultbench", reason="fault matrix: next row")
+        reply = self.h.call(action, req)
+        return reply is not None and reply.ok
+
     def recover(self) -> str:
-        """Back to driving before the next row: wait, re-arm a latched gate (sim-can), resume the mission;
-        restart the stack if that fails. What it had to do ('' if nothing)."""
+        """Back to driving before the next row: wait; re-arm a latched gate (sim-can) and resume a stopped
+        mission (clear_stop, arm, start), as an operator would; wait for a restarted service; restart the
+        stack if all that fails. What it had to do ('' if nothing)."""
         if self.alive() and self.wait_driving(3.0):
             return ""
-        did = []
-        if self.alive() and self.profile == "sim-can":
-            req = m.MissionRequest(stamp_ns=now_ns(), source="faultbench", reason="fault matrix: next row")
-            for _ in range(3):
-                self.h.call("canbridge/rearm", req)
-                did.append("re-armed")
-                if self.wait_driving(4.0):
-                    return ", ".join(did)
-        if self.alive():
+        did: list[str] = []
+        for _ in range(3):
+            if not self.alive():
+                break
+            if self.profile == "sim-can":
+                did.append("re-armed" if self.call("canbridge/rearm") else "re-arm refused")
             ms = self.o.last("mission/state")
-            if ms is not None and ms[1].mode in ("paused", "armed"):
-                self.h.call("mission/start", m.MissionRequest(stamp_ns=now_ns(), source="faultbench"))
-                did.append("mission start")
-            if self.wait_driving(60.0):  # e.g. a restarted service still loading
-                return ", ".join([*did, "waited"])
+            mode = ms[1].mode if ms is not None else None
+            if mode == "stopped":
+                ok = self.call("mission/clear_stop") and self.call("mission/arm") and self.call("mission/start")
+                did.append("mission resumed" if ok else "mission resume refused")
+            elif mode in ("paused", "armed"):
+                did.append("mission started" if self.call("mission/start") else "mission start refused")
+            if self.wait_driving(8.0):
+                return ", ".join(did)
+            if ms is None:  # no mission state: a restarted control still loading
+                break
+        if self.alive() and self.wait_driving(60.0):
+            return ", ".join([*did, "waited"])
         self.stop()
         self.start()
         return ", ".join([*did, "stack restarted"])
@@ -492,8 +503,8 @@ def stop_row_check(s: Stack, t0: int, *, group: str, budget_ms: float, svc: str,
                    latch: bool, base: dict[str, int]) -> tuple[bool, str, dict[str, Any]]:  # fmt: skip
     """The safe stop after ``t0``: onset within budget (+ the drive's response), steering held, the actuator's
     health reporting it, and in sim-can the mission state showing the latch."""
-    time.sleep(2.5)
-    st = safe_stop(s, t0)
+    time.sleep(4.0)
+    st = safe_stop(s, t0, window_s=4.0)
     lat = health_report(s, svc, t0, lambda h: mentions(h, words, base), within_s=2.5)
     onset = st["onset_ms"]
     ok = onset is not None and onset <= budget_ms + DETECT_MS
@@ -966,7 +977,8 @@ def matrix() -> list[Row]:
 # ------------------------------------------------------------------------------------------------ running
 
 
-def run_group(group: str, rows: list[Row], tmp: Path) -> list[Result]:
+def run_group(group: str, rows: list[Row], tmp: Path, out: list[Result] | None = None) -> list[Result]:
+    """Run ``rows`` on one stack of ``group``, appending to ``out`` as they finish (kept if the group fails)."""
     gdir = tmp / group
     gdir.mkdir()
     for r in rows:  # each row's fault-layer rules open on its own trigger file
@@ -978,7 +990,7 @@ def run_group(group: str, rows: list[Row], tmp: Path) -> list[Result]:
         disk = fi.DiskFull(gdir / "rec", size="2m")
     profile = "sim-can" if group == "sim-can" else "sim"
     s = Stack(profile, gdir, rules, record=group in ("sim", "disk"), record_dir=gdir / "rec" if disk else None)
-    out: list[Result] = []
+    out = [] if out is None else out
     stop_disk = threading.Event()
     if disk is not None:
 
@@ -1048,8 +1060,9 @@ def main() -> int:
             g = [r for r in rows if r.group == group]
             if g:
                 try:
-                    results += run_group(group, g, Path(tmp))
+                    run_group(group, g, Path(tmp), results)
                 except Exception as err:
+                    print(f"group {group} failed: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
                     done = {x.id for x in results}
                     why = f"group error: {type(err).__name__}: {err}"[:400]
                     results += [Result(r.id, group, r.injection, r.required, why, False, {}, 0.0)

@@ -189,10 +189,26 @@ def bench_topology(dst: Path, *, restart: Sequence[str] = ("sensing", "estimator
     return dst
 
 
-def _up(topology: str, args: Sequence[str]) -> int:
+RESTART_DELAY_S = 3.0  # a restarted service starts this much later: its start-up does not compete for the CPU
+
+
+def _up(topology: str, args: Sequence[str], *, restart_delay_s: float = RESTART_DELAY_S) -> int:
+    """``uarr up ARGS`` with ``topology``; a service the launcher restarts sleeps ``restart_delay_s`` first
+    (its start-up's CPU would otherwise delay the survivors while what the death leaves behind is measured)."""
     from uarr.deploy import cli, launcher
 
     launcher.UpOptions = functools.partial(launcher.UpOptions, topology=Path(topology))  # type: ignore[misc]
+    popen, started = subprocess.Popen, set()
+
+    def delayed_restart(argv: Any, *a: Any, **kw: Any) -> Any:
+        key = tuple(argv) if isinstance(argv, list | tuple) else (argv,)
+        if key in started and isinstance(argv, list) and argv[:2] == [sys.executable, "-m"]:
+            code = f"import os,sys,time; time.sleep({restart_delay_s}); os.execv(sys.executable, [sys.executable, *sys.argv[1:]])"  # noqa: E501
+            argv = [sys.executable, "-c", code, *argv[1:]]
+        started.add(key)
+        return popen(argv, *a, **kw)
+
+    subprocess.Popen = delayed_restart  # type: ignore[misc,assignment]
     return cli.main(["up", *args])
 
 
