@@ -7,9 +7,11 @@ A sample is refused (dropped, counted per key and reason in the receiver's healt
 - ``source``: its ``source`` is not one of the key's publishers in :data:`uarr.shared.topics.TOPICS`
   (``sources``; ``*`` = the service named by the key's last chunk, e.g. ``health/control``);
 - ``future``: it is stamped more than ``max_future_s`` (20 ms) ahead of the receiver's clock. Every process
-  of a vehicle stamps on one clock (CLOCK_MONOTONIC; in lockstep the simulated time, at most a tick ahead
-  of a receiver that has not yet seen the tick's ``clock``), so a stamp further ahead is a broken or hostile
-  publisher; before this rule one such sample made sensing drop every later real one as out of order;
+  of a vehicle stamps on one clock (CLOCK_MONOTONIC), so a stamp further ahead is a broken or hostile
+  publisher; before this rule one such sample made sensing drop every later real one as out of order. In
+  lockstep the clock is the simulated time of the newest ``clock`` the receiver has processed, and zenoh
+  orders samples per publisher, not across them: a stage's output for tick k can arrive before the
+  ``clock`` of tick k (seen: three ticks early), so there the tolerance is 1 s of simulated time;
 - ``out_of_order`` / ``duplicate``: its stamp is older than the last admitted sample's on that key, or
   equal with a sequence number that does not increase.
 
@@ -29,6 +31,7 @@ from uarr.shared.topics import Topic, topic_of
 
 Refusal = Literal["source", "future", "out_of_order", "duplicate"]
 MAX_FUTURE_S = 0.02
+LOCKSTEP_MAX_FUTURE_S = 1.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,7 +22,7 @@ from typing import Any, Generic, TypeVar
 import msgspec
 import zenoh
 
-from uarr.shared.admission import Admission
+from uarr.shared.admission import MAX_FUTURE_S, Admission
 from uarr.shared.codec import DecodeError, Decoder, encode
 from uarr.shared.messages import Message
 
@@ -190,6 +190,8 @@ class Bus:
         self._decl: list[Any] = []
         self.faults = fault_layer(service)
         self.clock_ns: Callable[[], int] = time.monotonic_ns  # the service's clock (serve sets it: lockstep time)
+        # admission's "stamped ahead" tolerance (serve sets it: lockstep's is larger, see shared/admission.py)
+        self.max_future_s = MAX_FUTURE_S
 
     def _handoff(self, handler: Handoff) -> Callable[[zenoh.Sample], None]:
         """The zenoh callback (zenoh's thread): copy the sample, hand it to the loop, return. With a fault
@@ -233,7 +235,7 @@ class Bus:
         default); bad and refused ones are counted per ``name`` and reason."""
         dec = Decoder(type_)
         label = name or key
-        adm = admission if admission is not None else Admission.for_key(_relative(key))
+        adm = admission if admission is not None else Admission.for_key(_relative(key), max_future_s=self.max_future_s)
 
         def on_loop(key_s: str, payload: bytes, recv_ns: int) -> None:
             try:

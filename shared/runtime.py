@@ -18,6 +18,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from uarr.shared.admission import LOCKSTEP_MAX_FUTURE_S
 from uarr.shared.bus import Bus, BusConfig, open_session
 from uarr.shared.clock import Clock, SimTime, WallClock
 from uarr.shared.lockstep import Barrier
@@ -157,6 +158,8 @@ async def serve_async(
     clock: Clock = own_clock or (SimTime() if lockstep else WallClock())
     ctx = Context(name=name, keys=Keys(bus.vehicle), bus=b, clock=clock, stop=asyncio.Event(), lockstep=lockstep)
     b.clock_ns = clock.now_ns  # admission: "stamped ahead" is against the service's own clock
+    if lockstep:
+        b.max_future_s = LOCKSTEP_MAX_FUTURE_S
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, ctx.stop.set)
     if lockstep and own_clock is None and isinstance(clock, SimTime):

@@ -18,6 +18,7 @@ import msgspec
 from uarr.services.estimator import wire
 from uarr.services.estimator.signals import Signals
 from uarr.services.sensing.core import Sensing
+from uarr.services.sensing.monitor import MonitorConfig, SensorMonitor
 from uarr.shared.codec import SensorMessage, message_to_reading, state_to_message
 from uarr.shared.messages import Done, Imu, ObserverInput, State
 from uarr.shared.runtime import Context, serve
@@ -28,13 +29,18 @@ from uarr.shared.topics import SENSOR_TYPES
 class SensingServiceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     lockstep: bool = False
     observer_inputs: bool = True  # derive and publish the observer's accelerations
-    # no admitted sample of a sensor for this long -> degraded "sensor:<name>" (5 periods of the 50 Hz ones)
-    sensor_timeout_s: float = 0.1
+    # sensor health (services/sensing/monitor.py): silent or stuck for silent_after_s -> degraded "sensor:<name>";
+    # for withhold_after_s -> no state is published until the sensor is healthy again
+    silent_after_s: float = 0.1
+    withhold_after_s: float = 0.3
 
 
 async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
     keys, bus = ctx.keys, ctx.bus
     sensing = Sensing()
+    monitor = SensorMonitor(MonitorConfig(silent_after_s=cfg.silent_after_s, stuck_after_s=cfg.silent_after_s,
+                                          withhold_after_s=cfg.withhold_after_s))  # fmt: skip
+    withheld: list[str] = [""]  # why the state is withheld now ("" = published)
     signals = Signals() if cfg.observer_inputs else None
     state_pub = bus.publisher(keys.state, State)
     obs_pub = bus.publisher(keys.observer_input, ObserverInput)
@@ -47,7 +53,7 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
             obs_pub.put(wire.to_message(meas, st, source=ctx.name, seq=obs_pub.seq, tick=tick))
 
     def publish_state(t_s: float, tick: int) -> None:
-        if sensing.ready:
+        if sensing.ready and not withheld[0]:
             state_pub.put(state_to_message(sensing.state(t_s), source=ctx.name, seq=state_pub.seq, tick=tick))
 
     def on_sensor(name: str):  # type: ignore[no-untyped-def]
@@ -56,10 +62,16 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
             # the clock, not older than the last processed one of this sensor (the filters never rewind)
             ctx.seen(name)
             reading = message_to_reading(msg)
+            refused = monitor.observe(reading)
+            if refused:  # implausible: never reaches the filters (flagged by check_sensors)
+                ctx.count(f"sensors/{name}:spike", refused)
+                ctx.sample(f"sensors/{name}", msg.seq)
+                return
             sensing.update(reading)
             if signals is not None:
                 signals.update(reading)
             if not ctx.lockstep and isinstance(msg, Imu):
+                check_sensors()
                 publish_state(msg.stamp_s, -1)
                 publish_observer(-1)
             ctx.sample(f"sensors/{name}", msg.seq)
@@ -70,18 +82,23 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
         bus.subscribe(keys.sensor(name), typ, on_sensor(name), name=f"sensors/{name}")
 
     def check_sensors() -> None:
-        """Every sensor that went silent (or never spoke) is degraded; the flag clears with its next sample."""
-        now = ctx.clock.now_ns()
+        """Every faulty sensor is degraded (the flag clears when it is healthy again); a critical one (silent or
+        stuck for withhold_after_s) withholds the state."""
+        faults = monitor.faults(ctx.clock.now_ns() * 1e-9)
         for name in SENSOR_TYPES:
-            t = ctx.inputs.get(name)
-            age_s = (now - t) * 1e-9 if t is not None else None
-            if age_s is None or age_s > cfg.sensor_timeout_s:
-                ctx.degraded[f"sensor:{name}"] = "no sample yet" if age_s is None else f"no sample for {age_s:.2f} s"
+            if name in faults:
+                ctx.degraded[f"sensor:{name}"] = faults[name][0]
             else:
                 ctx.degraded.pop(f"sensor:{name}", None)
+        critical = sorted(n for n, (_, crit) in faults.items() if crit)
+        withheld[0] = f"state withheld: {', '.join(critical)} not healthy" if critical else ""
+        if withheld[0] and sensing.ready:
+            ctx.degraded["state"] = withheld[0]
+        else:
+            ctx.degraded.pop("state", None)
 
     def run_tick(d: Done) -> dict[str, int]:
-        check_sensors()
+        check_sensors()  # lockstep: at every tick (real time: every 20 ms and at every IMU sample)
         publish_state(d.stamp_ns * 1e-9, d.tick)
         publish_observer(d.tick)
         return {"state": state_pub.seq - 1, "sensing/observer_input": obs_pub.seq - 1}

@@ -5,6 +5,7 @@ speaks again."""
 
 from __future__ import annotations
 
+import random
 import signal
 import subprocess
 import sys
@@ -24,13 +25,15 @@ S = 1_000_000_000
 
 
 def sensors(now: int, seq: int) -> dict[str, m.Message]:
+    """One sample of each sensor, with noise as real sensors have (bit-identical repeats are a stuck sensor)."""
     h = {"stamp_ns": now, "source": "sim", "seq": seq}
+    n = [random.gauss(0.0, 1e-3) for _ in range(5)]
     return {
-        "imu": m.Imu(**h, ax_mps2=0.0, ay_mps2=0.0, yaw_rate_radps=0.0),
-        "ins": m.Ins(**h, x_m=1.0, y_m=2.0, yaw_rad=0.0, vx_mps=1.0, vy_mps=0.0),
-        "wheels": m.Wheels(**h, drum_radps=1.3, rear_left_radps=1.3, rear_right_radps=1.3),
-        "articulation": m.ArticulationAngle(**h, delta_rad=0.0),
-        "steering": m.SteeringSensor(**h, steer_wheel_rad=0.0, load_pressure_pa=0.0),
+        "imu": m.Imu(**h, ax_mps2=n[0], ay_mps2=n[1], yaw_rate_radps=n[2]),
+        "ins": m.Ins(**h, x_m=1.0 + n[0], y_m=2.0 + n[1], yaw_rad=n[2], vx_mps=1.0 + n[3], vy_mps=n[4]),
+        "wheels": m.Wheels(**h, drum_radps=1.3 + n[0], rear_left_radps=1.3 + n[1], rear_right_radps=1.3 + n[2]),
+        "articulation": m.ArticulationAngle(**h, delta_rad=n[3]),
+        "steering": m.SteeringSensor(**h, steer_wheel_rad=n[4], load_pressure_pa=1e6 + 1e3 * n[0]),
     }
 
 

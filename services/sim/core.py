@@ -16,6 +16,7 @@ import numpy as np
 
 from uarr.services.sim.actuation import CommandDelay
 from uarr.services.sim.ground import GroundModel
+from uarr.services.sim.sensor_faults import SensorFaults
 from uarr.services.sim.sensors import Delivery, SensorSuite
 from uarr.shared.model.dynamics import (
     IPX,
@@ -93,6 +94,7 @@ class SimCore:
         self._out = Evaluator(self.plant.outputs)  # at the initial state only; step() returns the outputs
         self.ground = GroundModel(scenario.ground, scenario.disturbance, params=self.params, seed=scenario.seed)
         self.sensors = SensorSuite(scenario.sensors, seed=scenario.seed, tick_s=scenario.tick_s)
+        self.sensor_faults = SensorFaults(scenario.sensor_faults)
         self.tick_s = scenario.tick_s
         self.ticks = 0
         self.x = initial_state(scenario)
@@ -139,7 +141,7 @@ class SimCore:
         self.x = x_next.copy()
         self.ticks += 1
         self.truth = Truth(self.t_s, self.x.copy(), y_next.copy(), self._w[0:3].copy(), self._w.copy(), self._contacts)
-        for d in self.sensors.sample(self.t_s, self.x, self.truth.y):
+        for d in self.sensor_faults.apply(self.sensors.sample(self.t_s, self.x, self.truth.y)):
             self._pending.append(d)
         ready: list[Delivery] = []
         while self._pending and self._pending[0].available_s <= self.t_s + 1e-9:

@@ -189,6 +189,23 @@ class Actuation(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
             raise ValueError("command_jitter_s: larger than command_latency_s (a command cannot act before it is sent)")
 
 
+class SensorFault(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A simulated sensor that goes wrong from ``start_s`` for ``duration_s`` (services/sim/sensor_faults.py):
+
+    - ``drop``: no samples at all (a dead driver, a cut cable);
+    - ``stuck``: the values at the fault's start, again and again, with fresh stamps (a hung driver re-sending);
+    - ``frozen``: the very sample at the fault's start again, stamp and all (a driver replaying its buffer);
+    - ``spike``: every ``every``-th sample offset by ``size`` (in its first field's unit: m, m/s^2, rad/s, rad).
+    """
+
+    sensor: Literal["ins", "imu", "wheels", "articulation", "steering"]
+    kind: Literal["drop", "stuck", "frozen", "spike"]
+    start_s: NonNeg
+    duration_s: Pos
+    size: float = 1.0
+    every: Annotated[int, Meta(ge=1)] = 5
+
+
 class OpenLoop(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Scripted inputs for ``uarr sim`` / ``uarr record-drive``: piecewise-linear steering-wheel angle and
     (optionally) drive-speed command vs time; without speed knots the drive runs at the scenario's speed."""
@@ -230,6 +247,7 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     initial: Initial = Initial()
     sensors: SensorSpec = SensorSpec()
     actuation: Actuation = Actuation()
+    sensor_faults: list[SensorFault] = []  # [[sensor_faults]] tables: sensor failures to inject (tests, benchmarks)
     open_loop: OpenLoop = OpenLoop()
     source: str = ""  # file the scenario was read from (set by the loader)
 
