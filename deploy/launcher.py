@@ -41,6 +41,7 @@ from uarr.shared.messages import (
     Message,
     MissionReply,
     MissionRequest,
+    MissionState,
     MotorFeedback,
     SpeedCommand,
     SteeringCommand,
@@ -56,7 +57,9 @@ SIM_EXIT = {
     2: "lockstep stalled",
     3: "time limit reached",
     4: "came to rest past the end of the path",
+    5: "mission stopped (latched: the CAN gate or an operator's stop)",  # the launcher's own, from mission/state
 }
+EXIT_MISSION_STOPPED = 5
 
 
 @dataclass(frozen=True)
@@ -288,6 +291,14 @@ async def up(opt: UpOptions) -> int:
     rearm: asyncio.Task[bool] | None = None
     if opt.scenario is not None and any(c.name == "canbridge" for c in children):
         rearm = asyncio.create_task(rearm_when_up(bus, keys, reason=f"scenario {Path(opt.scenario).stem} start"))
+    stopped: list[MissionState] = []  # under --scenario: a latched stop ends the run (it would not complete)
+
+    def on_mission_state(msg: MissionState, _k: str, _r: int) -> None:
+        if msg.mode == "stopped" and not stopped:
+            stopped.append(msg)
+
+    if opt.scenario is not None:
+        bus.subscribe(keys.mission_state, MissionState, on_mission_state, name="mission/state")
     rc: int | None = None
     t0 = time.monotonic()
     try:
@@ -295,6 +306,10 @@ async def up(opt: UpOptions) -> int:
             if stop.is_set():
                 log.info("stop requested: stopping the stack")
                 rc = 130
+                break
+            if stopped:
+                log.error("mission stopped after %.1f s: %s", time.monotonic() - t0, stopped[0].latched_stop)
+                rc = EXIT_MISSION_STOPPED
                 break
             for c in children:
                 if c.proc is None:
