@@ -202,3 +202,26 @@ def test_a_service_killed_by_a_signal_gives_128_plus_signal_logged_as_an_error(v
             proc.kill()
     assert rc == 128 + signal.SIGKILL, out[-2000:]
     assert f"ERROR {victim} died (killed by SIGKILL, exit 137): stopping the stack" in out, out[-2000:]
+
+
+def test_a_mission_stopped_under_a_scenario_ends_the_run_with_5_and_the_reason() -> None:
+    """A latched stop (the CAN gate's, or an operator's as here) means the scenario cannot complete: the
+    launcher ends the run at once instead of waiting for the time limit."""
+    from uarr.shared.messages import MissionRequest
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(["--scenario", "line_dry", "--realtime"], endpoint=endpoint)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        wait_up(watch)
+        reply = watch.mission("stop", MissionRequest(stamp_ns=0, source="test", reason="person on site"))
+        assert reply.ok and reply.mode == "stopped"
+        proc.wait(timeout=15)
+        rc, out = stop_stack(proc)
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 5, out[-2000:]
+    assert "mission stopped" in out and "person on site" in out

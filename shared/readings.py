@@ -52,4 +52,21 @@ class SteeringReading:
 
 Reading = InsReading | ImuReading | WheelReading | ArticulationReading | SteeringReading
 
-__all__ = ["ArticulationReading", "ImuReading", "InsReading", "Reading", "SteeringReading", "WheelReading"]
+# each reading's sensor, as the topic table names it (``sensors/<name>``)
+SENSOR_OF: dict[type, str] = {
+    InsReading: "ins",
+    ImuReading: "imu",
+    WheelReading: "wheels",
+    ArticulationReading: "articulation",
+    SteeringReading: "steering",
+}
+
+__all__ = [
+    "SENSOR_OF",
+    "ArticulationReading",
+    "ImuReading",
+    "InsReading",
+    "Reading",
+    "SteeringReading",
+    "WheelReading",
+]

@@ -21,22 +21,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from uarr.shared.readings import (
-    ArticulationReading,
-    ImuReading,
-    InsReading,
-    Reading,
-    SteeringReading,
-    WheelReading,
-)
+from uarr.shared.readings import SENSOR_OF, Reading
 
-SENSOR_OF: dict[type, str] = {
-    InsReading: "ins",
-    ImuReading: "imu",
-    WheelReading: "wheels",
-    ArticulationReading: "articulation",
-    SteeringReading: "steering",
-}
 SENSORS = tuple(SENSOR_OF.values())
 
 # Largest plausible change of a field between two samples: (fixed, per second). Generous: a roller at <= 3 m/s,

@@ -12,23 +12,8 @@ import dataclasses
 from collections.abc import Sequence
 
 from uarr.services.sim.sensors import Delivery
-from uarr.shared.readings import (
-    ArticulationReading,
-    ImuReading,
-    InsReading,
-    Reading,
-    SteeringReading,
-    WheelReading,
-)
+from uarr.shared.readings import SENSOR_OF, Reading
 from uarr.shared.scenarios import SensorFault
-
-SENSOR_OF: dict[type, str] = {
-    InsReading: "ins",
-    ImuReading: "imu",
-    WheelReading: "wheels",
-    ArticulationReading: "articulation",
-    SteeringReading: "steering",
-}
 
 
 class SensorFaults:

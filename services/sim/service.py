@@ -51,7 +51,7 @@ from uarr.shared.lockstep import Barrier
 from uarr.shared.messages import Clock, Done, Message, SpeedCommand, SteeringCommand, Truth
 from uarr.shared.model.dynamics import IPX, IY
 from uarr.shared.model.params import default_params, load_params
-from uarr.shared.readings import ArticulationReading, ImuReading, InsReading, SteeringReading, WheelReading
+from uarr.shared.readings import SENSOR_OF
 from uarr.shared.runtime import Context, serve
 from uarr.shared.scenarios import build_path, load_scenario
 from uarr.shared.service_cli import load_config, parse_service_args
@@ -59,13 +59,6 @@ from uarr.shared.topics import SENSOR_TYPES
 
 log = logging.getLogger("uarr.sim")
 
-SENSOR_OF = {
-    InsReading: "ins",
-    ImuReading: "imu",
-    WheelReading: "wheels",
-    ArticulationReading: "articulation",
-    SteeringReading: "steering",
-}
 
 EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT, EXIT_OVERRAN = 0, 1, 2, 3, 4
 # Real time: further behind the schedule than this, the simulator realigns (half control's 100 ms staleness
