@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import math
 import os
@@ -83,10 +84,10 @@ class Observer:
 
     KEYS = ("sim/truth", "state", "sensors/imu", "control/status", "mission/state", "health/*", "cmd/*")
 
-    def __init__(self, endpoint: str) -> None:
+    def __init__(self, endpoint: str, *, log: dict[str, collections.deque[tuple[int, Any]]] | None = None) -> None:
         self.keys = Keys()
-        self.log: dict[str, collections.deque[tuple[int, Any]]] = collections.defaultdict(
-            lambda: collections.deque(maxlen=60_000)
+        self.log: dict[str, collections.deque[tuple[int, Any]]] = (
+            log if log is not None else collections.defaultdict(lambda: collections.deque(maxlen=60_000))
         )
         self.session = fi.open_client(endpoint)
         self.lock = threading.Lock()
@@ -149,22 +150,32 @@ class Stack:
         sc.write_text(LINE)
         spec = self.tmp / f"faults-{self.profile}.json"
         spec.write_text(json.dumps({"seed": 16, "rules": self.rules}))
-        args = ["--profile", self.profile, "--scenario", str(sc), "--no-viewers", "--endpoint", self.endpoint]
+        # no --scenario: under it a stopped mission (a latched gate) ends the run; the bench drives the mission
+        args = ["--profile", self.profile, "--no-viewers", "--endpoint", self.endpoint]
+        sets = [f'{svc}:scenario="{sc}"' for svc in ("sim", "estimator", "control")]
         if self.record:
             self.record_dir = self.record_dir or self.tmp / f"rec-{self.profile}-{self.n}"
             args += ["--record", str(self.record_dir), "--record-parts", "mcap"]
-        argv = [sys.executable, "-m", "uarr.deploy.faultinject", "up", "--topology", str(topo), "--", *args]
+        argv = [sys.executable, "-m", "uarr.deploy.faultinject", "up", "--topology", str(topo)]
+        argv += [x for item in sets for x in ("--set", item)] + ["--", *args]
         env = {**os.environ, "UARR_FAULTS": f"@{spec}", "PYTHONUNBUFFERED": "1"}
         self.output = []
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         proc = self.proc
         threading.Thread(target=lambda: self.output.extend(proc.stdout or ()), daemon=True).start()
-        self.obs = Observer(self.endpoint)
+        self.obs = Observer(self.endpoint, log=self.obs.log if self.obs is not None else None)  # one history
         self.hostile = fi.Hostile(self.endpoint)
         self.t_start = now_ns()
-        if not self.wait_driving(240.0):
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and self.alive() and not self.up():
+            time.sleep(0.2)
+        for _ in range(6):
+            self.begin_mission()
+            if self.wait_driving(15.0):
+                break
+        else:
             tail = "".join(self.output[-60:])
-            raise RuntimeError(f"{self.profile}: the roller did not drive within 240 s of the start; log tail:\n{tail}")
+            raise RuntimeError(f"{self.profile}: the roller did not drive after the start; log tail:\n{tail}")
 
     def stop(self) -> int | None:
         rc = None
@@ -176,6 +187,8 @@ class Stack:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 rc = self.proc.wait()
+            time.sleep(0.2)
+            (self.tmp / f"uarr-up-{self.n}.log").write_text("".join(self.output))
         for x in (self.hostile, self.obs):  # closed, kept: the rows after the end read what was observed
             if x is not None and not getattr(x, "closed", False):
                 x.close()
@@ -222,10 +235,54 @@ class Stack:
             time.sleep(0.1)
         return False
 
+    def why_not_driving(self) -> str:
+        """What the stack said while it did not drive (for the report)."""
+        st, ms, tr = self.o.last("control/status"), self.o.last("mission/state"), self.o.last("sim/truth")
+        act = self.o.last(f"health/{'canbridge' if self.profile == 'sim-can' else 'sim'}")
+        parts = [f"status {st[1].mode if st else None} {list(st[1].degraded) if st else ''}",
+                 f"mission {ms[1].mode if ms else None} {ms[1].latched_stop if ms else ''!r}",
+                 f"drive {tr[1].x[V]:.2f} m/s" if tr else "no truth"]  # fmt: skip
+        if act is not None:
+            top = sorted(act[1].errors.items(), key=lambda kv: -kv[1])[:4]
+            parts.append(f"{act[1].service}: degraded {list(act[1].degraded)}, errors {dict(top)}")
+        return "not driving: " + "; ".join(parts)
+
     def call(self, action: str) -> bool:
         req = m.MissionRequest(stamp_ns=now_ns(), source="faultbench", reason="fault matrix: next row")
         reply = self.h.call(action, req)
         return reply is not None and reply.ok
+
+    def up(self) -> bool:
+        """Control answers (its mission state) and the state flows."""
+        st = self.o.last("state")
+        return self.o.last("mission/state") is not None and st is not None and now_ns() - st[0] < 100e6
+
+    def commanding(self) -> bool:
+        fresh = [self.o.last(k) for k in ("cmd/steering", "cmd/speed")]
+        return all(x is not None and now_ns() - x[0] < 50e6 and x[1].source == "control" for x in fresh)
+
+    def begin_mission(self) -> list[str]:
+        """As an operator: re-arm the CAN gate, clear a latched stop, load the line if control has no path,
+        arm, start. What it did."""
+        did: list[str] = []
+        ms = self.o.last("mission/state")
+        mode = ms[1].mode if ms is not None else None
+        if mode == "stopped":
+            did.append("clear_stop" if self.call("mission/clear_stop") else "clear_stop refused")
+        if ms is None or not ms[1].path_name or mode == "done":
+            pts = tuple(m.PathPoint(x_m=0.25 * i, y_m=0.0) for i in range(1601))
+            req = m.MissionRequest(stamp_ns=now_ns(), source="faultbench", path=pts, path_name="fault_line")
+            reply = self.h.call("mission/load_path", req)
+            did.append("path loaded" if reply is not None and reply.ok else f"load_path: {reply and reply.message}")
+        if mode != "running":
+            ok = self.call("mission/arm") or mode in ("armed", "paused")
+            did.append("armed+started" if ok and self.call("mission/start") else "start refused")
+        if self.profile == "sim-can":  # as the launcher does: once control's commands flow on both channels
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and not self.commanding():
+                time.sleep(0.02)
+            did.append("re-armed" if self.call("canbridge/rearm") else "re-arm refused")
+        return did
 
     def recover(self) -> str:
         """Back to driving before the next row: wait; re-arm a latched gate (sim-can) and resume a stopped
@@ -237,21 +294,20 @@ class Stack:
         for _ in range(3):
             if not self.alive():
                 break
-            if self.profile == "sim-can":
-                did.append("re-armed" if self.call("canbridge/rearm") else "re-arm refused")
             ms = self.o.last("mission/state")
-            mode = ms[1].mode if ms is not None else None
-            if mode == "stopped":
-                ok = self.call("mission/clear_stop") and self.call("mission/arm") and self.call("mission/start")
-                did.append("mission resumed" if ok else "mission resume refused")
-            elif mode in ("paused", "armed"):
-                did.append("mission started" if self.call("mission/start") else "mission start refused")
+            if ms is None or now_ns() - ms[0] > 2e9:  # no mission state: a restarted control still loading
+                break
+            did += self.begin_mission()
             if self.wait_driving(8.0):
                 return ", ".join(did)
-            if ms is None:  # no mission state: a restarted control still loading
-                break
-        if self.alive() and self.wait_driving(60.0):
-            return ", ".join([*did, "waited"])
+        deadline = time.monotonic() + 60
+        while self.alive() and time.monotonic() < deadline:  # a restarted service loading
+            if self.wait_driving(5.0):
+                return ", ".join([*did, "waited"])
+            ms = self.o.last("mission/state")
+            if ms is not None and now_ns() - ms[0] < 2e9 and ms[1].mode != "running":
+                did += self.begin_mission()
+        did.append(self.why_not_driving())
         self.stop()
         self.start()
         return ", ".join([*did, "stack restarted"])
@@ -261,7 +317,11 @@ class Stack:
 
 
 def truth(s: Stack, t0: int, t1: int | None = None) -> list[tuple[int, m.Truth]]:
-    return s.o.of("sim/truth", t0, t1)
+    """``sim/truth`` by its own stamp (the tick's time on the monotonic clock, as the bench's), not by its
+    receive time: a hub busy with a dead peer's links delays the delivery, not the plant."""
+    got = s.o.of("sim/truth", t0 - 1_000_000_000, None if t1 is None else t1 + 1_000_000_000)
+    return sorted(((x.stamp_ns, x) for _, x in got if x.stamp_ns >= t0 and (t1 is None or x.stamp_ns <= t1)),
+                  key=lambda p: p[0])  # fmt: skip
 
 
 def safe_stop(s: Stack, t0: int, *, window_s: float = 2.5) -> dict[str, Any]:
@@ -612,7 +672,9 @@ def stall_row(svc: str, group: str, stall_s: float = 0.3) -> Row:
         req += "recorder-lossless)"
     else:
         req = "no service dies; the stack recovers by itself (drives again within 3 s); " + (
-            "the simulator reports the overrun in health" if svc == "sim" else "the roller drives on undisturbed"
+            f"the simulator reports the overrun in health within {HEALTH_MS:.0f} ms of its resume"
+            if svc == "sim"
+            else "the roller drives on undisturbed"
         )
 
     def run(s: Stack, row: Row, t0: int) -> tuple[bool, str, dict[str, Any]]:
@@ -656,11 +718,12 @@ def stall_row(svc: str, group: str, stall_s: float = 0.3) -> Row:
             meas = f"drive {vmin:.2f}..{vmax:.2f} m/s, state >= {rate:.0f} Hz; " + ("drove on" if back else "stuck")
             if svc in ("recorder", "estimator"):
                 ok = ok and vmin >= SPEED_MPS - 0.15 and (svc == "estimator" or rate >= 80)
-            if svc == "sim":
-                lat = health_report(s, "sim", t0, lambda h: counted(h, base["sim"]), within_s=2.5)
+            if svc == "sim":  # a stopped process cannot speak: from its resume
+                t_cont = t0 + int(stall_s * 1e9)
+                lat = health_report(s, "sim", t_cont, lambda h: counted(h, base["sim"]), within_s=2.5)
                 figs["health_ms"] = lat
                 ok = ok and lat is not None and lat <= HEALTH_MS
-                meas += f"; sim health reported it after {fmt_ms(lat)}"
+                meas += f"; sim health reported it {fmt_ms(lat)} after its resume"
         dead = same_pids(pids, s)
         figs["dead"] = dead
         return ok and not dead, meas + (f"; died: {dead}" if dead else ""), figs
@@ -714,7 +777,7 @@ def kill_row(svc: str, group: str) -> Row:
                 deadline = time.monotonic() + 90
                 first = None
                 while time.monotonic() < deadline and first is None:
-                    new = [x for _, x in s.o.of("mission/state", t0 + 1_000_000_000) if x.mode != "idle"]
+                    new = [x for _, x in s.o.of("mission/state", t0 + 1_000_000_000)]  # the successor's
                     first = new[0] if new else None
                     time.sleep(0.2)
                 figs["successor_mode"] = first.mode if first else None
@@ -1038,6 +1101,7 @@ def main() -> int:
     ap.add_argument("--list", action="store_true", help="list the rows and exit")
     ap.add_argument("--quick", action="store_true", help="a dozen key rows (~4 min)")
     ap.add_argument("--out", help="write the JSON summary to this file too")
+    ap.add_argument("--keep", help="work in this folder and keep it (each stack's log: <group>/uarr-up-N.log)")
     args = ap.parse_args()
     rows = matrix()
     if args.list:
@@ -1055,7 +1119,9 @@ def main() -> int:
         rows = [r for r in rows if r.quick]
     t0 = time.monotonic()
     results: list[Result] = []
-    with tempfile.TemporaryDirectory(prefix="uarr-faults-") as tmp:
+    if args.keep:
+        Path(args.keep).mkdir(parents=True, exist_ok=False)
+    with contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="uarr-faults-") as tmp:
         for group in ("sim", "sim-can", "disk"):
             g = [r for r in rows if r.group == group]
             if g:

@@ -19,7 +19,7 @@ Command line (the processes the classes start)::
 
     python -m uarr.deploy.faultinject router --listen tcp/127.0.0.1:7450 --connect tcp/127.0.0.1:7447
     python -m uarr.deploy.faultinject viewer --connect tcp/10.254.77.1:7450 --key state   # one line per sample
-    python -m uarr.deploy.faultinject up --topology T.toml -- --scenario step_dry --no-viewers --endpoint E
+    python -m uarr.deploy.faultinject up --topology T.toml --set 'sim:scenario="f.toml"' -- --no-viewers --endpoint E
 """
 
 from __future__ import annotations
@@ -192,12 +192,21 @@ def bench_topology(dst: Path, *, restart: Sequence[str] = ("sensing", "estimator
 RESTART_DELAY_S = 3.0  # a restarted service starts this much later: its start-up does not compete for the CPU
 
 
-def _up(topology: str, args: Sequence[str], *, restart_delay_s: float = RESTART_DELAY_S) -> int:
-    """``uarr up ARGS`` with ``topology``; a service the launcher restarts sleeps ``restart_delay_s`` first
-    (its start-up's CPU would otherwise delay the survivors while what the death leaves behind is measured)."""
+def _up(
+    topology: str, args: Sequence[str], *, extra: Sequence[str] = (), restart_delay_s: float = RESTART_DELAY_S
+) -> int:
+    """``uarr up ARGS`` with ``topology`` and the services' extra ``--set`` items (``SERVICE:FIELD=VALUE``); a
+    service the launcher restarts sleeps ``restart_delay_s`` first (its start-up's CPU would otherwise delay the
+    survivors while what the death leaves behind is measured)."""
     from uarr.deploy import cli, launcher
 
-    launcher.UpOptions = functools.partial(launcher.UpOptions, topology=Path(topology))  # type: ignore[misc]
+    sets: dict[str, tuple[str, ...]] = {}
+    for item in extra:
+        svc, _, kv = item.partition(":")
+        sets[svc] = (*sets.get(svc, ()), kv)
+    launcher.UpOptions = functools.partial(  # type: ignore[misc]
+        launcher.UpOptions, topology=Path(topology), extra=sets
+    )
     popen, started = subprocess.Popen, set()
 
     def delayed_restart(argv: Any, *a: Any, **kw: Any) -> Any:
@@ -386,6 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     v.add_argument("--key", default="state")
     u = sub.add_parser("up", help="uarr up with another topology file")
     u.add_argument("--topology", required=True)
+    u.add_argument("--set", dest="extra", action="append", default=[], help="SERVICE:FIELD=VALUE (repeatable)")
     u.add_argument("rest", nargs=argparse.REMAINDER)
     a = p.parse_args(argv)
     if a.cmd == "router":
@@ -393,7 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.cmd == "viewer":
         return _viewer(a.connect, a.key)
     rest = a.rest[1:] if a.rest[:1] == ["--"] else a.rest
-    return _up(a.topology, rest)
+    return _up(a.topology, rest, extra=a.extra)
 
 
 if __name__ == "__main__":
