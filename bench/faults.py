@@ -1102,8 +1102,12 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="a dozen key rows (~4 min)")
     ap.add_argument("--out", help="write the JSON summary to this file too")
     ap.add_argument("--keep", help="work in this folder and keep it (each stack's log: <group>/uarr-up-N.log)")
+    ap.add_argument("--nice", type=int, default=0, help="niceness increment of the bench and its stacks (root may "
+                    "give a negative one on a shared machine: the figures are real-time ones)")  # fmt: skip
     args = ap.parse_args()
     rows = matrix()
+    if args.nice:
+        os.nice(args.nice)
     if args.list:
         for r in rows:
             print(f"{r.id:28s} [{r.group}{', quick' if r.quick else ''}] {r.injection} -> {r.required}")
