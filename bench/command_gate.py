@@ -7,15 +7,16 @@
   (stale, stamped ahead, duplicate and reordered sequence numbers, another source; marker values 44 rad /
   3.9 m/s that no valid command carries) — then the controller dies (its commands stop). Measured on the bus
   by a second node: the time from the last command to the first ``DRIVE_CMD`` with speed target 0, whether
-  the ``STEER_CMD`` frames after it hold one angle (enabled, within 0.2 rad of the last command), and every
+  the ``STEER_CMD`` frames after it hold one angle (enabled, the angle the bridge measured at the latch), and every
   frame carrying a marker value (an executed hostile command).
 - **Simulator path, through zenoh** (``--deaths-sim``, ``--hostile-sim``): the simulator service as a
   process (profile ``sim``'s topic actuators), a stand-in controller publishing at 100 Hz, a hostile client
   publishing the same kinds of commands on the same keys. Executed hostile commands: the simulator's health
   counts every refusal per key and reason (refused = injected means none executed), and the plant's truth
   is checked for the markers' effect (steering-wheel angle or drive speed leaving the valid command's).
-  Control deaths: the time from the last valid command to the first tick at which the drive decelerates
-  (the plant's truth, 10 ms ticks).
+  Control deaths: the time from the last valid command to the receipt of the first truth sample whose drive
+  speed is below the steady band (it includes the scenario's 40 +- 10 ms command-path dead time and the
+  truth's own delivery).
 
 Goals: 0 hostile commands executed in 10^4 (both paths); control death -> speed 0 with the steering held,
 p99 <= 200 ms over >= 1000 deaths (gate-level loop). Takes ~8 min with the defaults (``--quick``: ~1 min).
@@ -119,7 +120,7 @@ def can_path(*, deaths: int, hostile_per_death: int, seed: int) -> dict[str, Any
                 steer = rng.uniform(-8.0, 8.0)
                 assert bridge.rearm("bench cycle").ok or bridge.gate.latched
                 t_end = time.monotonic() + 0.25
-                plan = sorted(rng.uniform(0.05, 0.24) for _ in range(hostile_per_death))
+                plan = sorted(rng.uniform(0.02, 0.2) for _ in range(hostile_per_death))
                 t0 = time.monotonic()
                 while time.monotonic() < t_end:
                     now = time.monotonic_ns()
@@ -139,7 +140,8 @@ def can_path(*, deaths: int, hostile_per_death: int, seed: int) -> dict[str, Any
                 # the controller dies here: no command after t_last
                 await asyncio.sleep(0.3)
                 latch_s = bridge.gate.latched_at_ns * 1e-9 if bridge.gate.latched else float("nan")
-                cycles.append({"t_last": t_last, "steer": steer, "t_end": time.monotonic(), "latch": latch_s})
+                cycles.append({"t_last": t_last, "steer": steer, "t_end": time.monotonic(), "latch": latch_s,
+                               "hold": bridge.gate.hold_rad})  # fmt: skip
         finally:
             stop.set()
             await task
@@ -161,6 +163,8 @@ def can_path(*, deaths: int, hostile_per_death: int, seed: int) -> dict[str, Any
         or (d.name == "DRIVE_CMD" and abs(d.signals["SpeedTarget_mps"] - MARK_SPEED_MPS) < 0.05)
     )
     to_safe_ms, latch_ms, held, unarmed = [], [], 0, 0
+    not_held: list[dict[str, Any]] = []
+    hold_vs_feedback: list[float] = []
     times = np.array([t for t, _ in spy.frames])
     for c in cycles:
         lo, hi = np.searchsorted(times, [c["t_last"], c["t_end"]])
@@ -172,25 +176,34 @@ def can_path(*, deaths: int, hostile_per_death: int, seed: int) -> dict[str, Any
             continue
         to_safe_ms.append((zero[0] - c["t_last"]) * 1e3)
         latch_ms.append((c["latch"] - c["t_last"]) * 1e3)  # the gate's decision (the rest: the next frame)
-        # held: one enabled target after the stop, where the steering was (its feedback at the stop), not re-centred
+        # held: one enabled target after the stop, the angle the bridge last measured at the latch (not re-centred);
+        # how far that is from the feedback on the bus at the first speed-0 frame is the feedback's own lag
+        actual = [d.signals["AngleActual_rad"] for t, d in window if d.name == "STEER_FB" and t <= zero[0]]
+        if actual and c["hold"] is not None:
+            hold_vs_feedback.append(abs(c["hold"] - actual[-1]))
         steer_after = [d for t, d in window if d.name == "STEER_CMD" and t >= zero[0]]
         angles = {round(d.signals["AngleTarget_rad"], 3) for d in steer_after}
-        actual = [d.signals["AngleActual_rad"] for t, d in window if d.name == "STEER_FB" and t <= zero[0]]
         if (
             steer_after
-            and actual
             and all(d.signals["Enable"] == 1 for d in steer_after)
             and len(angles) == 1
-            and abs(next(iter(angles)) - actual[-1]) < 0.2
+            and c["hold"] is not None
+            and abs(next(iter(angles)) - c["hold"]) < 1e-3
             and not [t for t in moving if t > zero[0]]
         ):
             held += 1
+        elif len(not_held) < 5:
+            moved = len([t for t in moving if t > zero[0]])
+            not_held.append({"angles": sorted(angles)[:5], "actual": actual[-1] if actual else None,
+                             "frames": len(steer_after), "moving_after": moved})  # fmt: skip
     a = np.array(to_safe_ms) if to_safe_ms else np.array([np.nan])
     return {
         "deaths": len(cycles),
         "safe_stops": len(to_safe_ms),
         "no_safe_stop": unarmed,
         "steering_held": held,
+        "not_held_examples": not_held,
+        "hold_vs_bus_feedback_rad_p99": float(np.percentile(hold_vs_feedback, 99)) if hold_vs_feedback else None,
         "to_speed0_ms_p50": float(np.percentile(a, 50)),
         "to_speed0_ms_p99": float(np.percentile(a, 99)),
         "to_speed0_ms_max": float(a.max()),
@@ -220,8 +233,8 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
     def on_sample(sample: zenoh.Sample) -> None:
         msg = decode_any(sample.payload.to_bytes())
         with lock:
-            if isinstance(msg, m.Truth):
-                truth.append((msg.stamp_ns, msg.x[IPX["drive_speed_mps"]], msg.x[IPX["steer_wheel_rad"]]))
+            if isinstance(msg, m.Truth):  # by receive time: the simulator's stamps lag its schedule under load
+                truth.append((time.monotonic_ns(), msg.x[IPX["drive_speed_mps"]], msg.x[IPX["steer_wheel_rad"]]))
             elif isinstance(msg, m.Health) and msg.service == "sim":
                 health.append(msg)
 
@@ -241,20 +254,17 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
             msg = m.SpeedCommand(stamp_ns=c.stamp_ns, source=c.source, seq=c.seq, speed_mps=c.value, input_stamp_ns=0)
         pub[c.kind].put(encode(msg))
 
-    def command(duration_s: float, *, hostile_rate_hz: float = 0.0, counts: dict[str, int] | None = None) -> int:
-        """Valid commands at 100 Hz for ``duration_s`` (and hostile ones at ``hostile_rate_hz``); the stamp of
-        the last valid one."""
+    def command(duration_s: float, *, n_hostile: int = 0, counts: dict[str, int] | None = None) -> int:
+        """Valid commands at 100 Hz for ``duration_s`` (or until ``n_hostile`` hostile ones, 10 per period, are
+        out); the stamp of the last valid one."""
         nonlocal seq
         t_end, last = time.monotonic() + duration_s, 0
-        per_tick = hostile_rate_hz / 100.0
-        debt = 0.0
-        while time.monotonic() < t_end:
+        while time.monotonic() < t_end or (counts is not None and sum(counts.values()) < n_hostile):
             last = time.monotonic_ns()
             put(Command("steering", steer_ok, last, seq, "control"))
             put(Command("speed", speed_ok, last, seq, "control"))
-            debt += per_tick
-            while debt >= 1.0 and counts is not None:
-                debt -= 1.0
+            for _ in range(10 if counts is not None and sum(counts.values()) < n_hostile else 0):
+                assert counts is not None
                 kind, ch = rng.choice(HOSTILE_KINDS), rng.choice(("steering", "speed"))
                 put(hostile(kind, channel=ch, now_ns=time.monotonic_ns(), last_seq=seq, rng=rng))
                 counts[f"{ch}:{kind}"] = counts.get(f"{ch}:{kind}", 0) + 1
@@ -269,28 +279,38 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
         command(4.0)  # armed, at the valid command's speed and angle
         counts: dict[str, int] = {}
         t_h0 = time.monotonic_ns()
-        rate = 1000.0
-        command(hostile_n / rate, hostile_rate_hz=rate, counts=counts)
+        command(0.0, n_hostile=hostile_n, counts=counts)
         t_h1 = time.monotonic_ns()
         time.sleep(1.5)  # the health after the injection
         with lock:
-            during = [(v, s) for t, v, s in truth if t_h0 + 200_000_000 <= t <= t_h1]
+            during = [(v, s) for t, v, s in truth if t_h0 <= t <= t_h1 + 200_000_000]
             h_last = health[-1]
         refused = {k: v for k, v in h_last.errors.items() if k.startswith("cmd/")}
         max_speed = max(v for v, _ in during)
         max_steer_dev = max(abs(s - steer_ok) for _, s in during)
         to_decel_ms: list[float] = []
+        unsteady = 0
         for _ in range(deaths):
-            command(rng.uniform(1.0, 1.5))
+            # back at the commanded speed, steady (the last 0.3 s within 2 mm/s), then the controller dies
+            t_give_up = time.monotonic() + 6.0
+            while True:
+                command(0.3 + rng.uniform(0.0, 0.05))
+                with lock:
+                    recent = [v for t, v, _ in truth[-30:]]
+                settled = len(recent) == 30 and max(abs(v - speed_ok) for v in recent) < 0.002
+                if settled or time.monotonic() > t_give_up:
+                    break
             with lock:
                 n0 = len(truth)
-            t_last = command(0.01)
-            time.sleep(0.4)
+                steady = bool(recent) and max(abs(v - speed_ok) for v in recent) < 0.002
+            t_last = command(0.005)
+            time.sleep(0.5)
             with lock:
-                after = [(t, v) for t, v, _ in truth[n0:] if t >= t_last]
-                base = [v for t, v, _ in truth[n0:] if t < t_last]
-            v0 = base[-1] if base else speed_ok
-            dec = [t for t, v in after if v < v0 - 1e-4]
+                after = [(t, v) for t, v, _ in truth[n0:] if t > t_last]
+            if not steady:
+                unsteady += 1
+                continue
+            dec = [t for t, v in after if v < speed_ok - 0.003]  # below the steady band: the drive brakes
             if dec:
                 to_decel_ms.append((dec[0] - t_last) * 1e-6)
         a = np.array(to_decel_ms) if to_decel_ms else np.array([np.nan])
@@ -309,6 +329,7 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
         "max_steer_deviation_during_rad": max_steer_dev,
         "deaths": deaths,
         "deaths_measured": len(to_decel_ms),
+        "deaths_not_steady_before": unsteady,
         "to_decel_ms_p50": float(np.percentile(a, 50)),
         "to_decel_ms_p99": float(np.percentile(a, 99)),
         "to_decel_ms_max": float(a.max()),

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
+from uarr.deploy.harness import Watch, child_pids, free_port, start_stack, stop_stack
 from uarr.deploy.replay import replay
 from uarr.services.control.node import ControlNode
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
@@ -123,7 +123,8 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_a_s
             assert time.monotonic() < deadline, "stack did not come up"
             time.sleep(0.2)
         time.sleep(2.5)
-        pid = next(int(p) for p in os.listdir("/proc") if p.isdigit() and _cmdline(p).find("recorder.service") >= 0)
+        # this stack's recorder (a child of this launcher): other stacks may be running on the machine
+        pid = next(p for p, cmd in child_pids(proc.pid).items() if "recorder.service" in cmd)
         killed_ns = time.monotonic_ns()
         os.kill(pid, signal.SIGKILL)
         rc, out = stop_stack(proc, timeout_s=60) if proc.wait(timeout=60) is not None else (None, "")
@@ -141,13 +142,6 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_a_s
     assert "recorder died" in out and "restart" in out, "the launcher restarts the recorder (on-failure)"
     assert (rec_dir / "session-0001.mcap").exists(), "the restarted recorder does not overwrite"
     assert rc == 0, out[-2000:]
-
-
-def _cmdline(pid: str) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
-    except OSError:
-        return ""
 
 
 def test_report_from_a_recording_equals_the_in_process_experiment(tmp_path: Path) -> None:
