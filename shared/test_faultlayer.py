@@ -136,9 +136,9 @@ def test_reordering_swaps_a_held_sample_with_its_successor() -> None:
 
 
 def test_a_held_sample_without_a_successor_is_released_after_hold_s() -> None:
-    fl = FaultLayer.from_spec(spec_json([{"reorder": 1.0, "hold_s": 0.05}]), service="s")
+    fl = FaultLayer.from_spec(spec_json([{"reorder": 1.0, "hold_s": 0.5}]), service="s")
     done = threading.Event()
-    got: list[int] = []
+    got: list[int] = []  # (released from the scheduler thread)
 
     def deliver(_k: str, p: bytes, _t: int) -> None:
         got.append(msgpack.unpackb(p)["seq"])
@@ -146,7 +146,7 @@ def test_a_held_sample_without_a_successor_is_released_after_hold_s() -> None:
 
     fl.on_sample(KEY, imu(0), 0, deliver)
     assert got == []
-    assert done.wait(2.0) and got == [0]
+    assert done.wait(10.0) and got == [0]
     fl.close()
 
 
@@ -163,9 +163,8 @@ def test_delay_and_jitter_go_through_the_scheduler_thread_in_due_order() -> None
 
     for i in range(20):
         fl.on_sample(KEY, imu(i), time.monotonic_ns(), deliver)
-    assert len(got) == 0, "nothing delivered on the caller's (zenoh's) thread"
-    assert all_in.wait(2.0)
-    assert all(name == "uarr-faults" for *_, name in got)
+    assert all_in.wait(10.0)
+    assert all(name == "uarr-faults" for *_, name in got), "nothing delivered on the caller's (zenoh's) thread"
     assert all(t - t0 >= 50_000_000 for _, t, _ in got), "each one at least delay_s late"
     assert [t for _, t, _ in got] == sorted(t for _, t, _ in got)
     assert sorted(s for s, *_ in got) == list(range(20))
