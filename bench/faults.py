@@ -139,6 +139,7 @@ class Stack:
     output: list[str] = field(default_factory=list)
     t_start: int = 0
     n: int = 0
+    _reader: threading.Thread = field(default_factory=threading.Thread)
     recorder_cut_ns: int | None = None  # the recorder was killed here: the lossless check ends before
     disk_log: list[tuple[int, int]] = field(default_factory=list)  # (ns, bytes used) of the recorder's disk
 
@@ -162,7 +163,8 @@ class Stack:
         self.output = []
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         proc = self.proc
-        threading.Thread(target=lambda: self.output.extend(proc.stdout or ()), daemon=True).start()
+        self._reader = threading.Thread(target=lambda: self.output.extend(proc.stdout or ()), daemon=True)
+        self._reader.start()
         self.obs = Observer(self.endpoint, log=self.obs.log if self.obs is not None else None)  # one history
         self.hostile = fi.Hostile(self.endpoint)
         self.t_start = now_ns()
@@ -187,7 +189,9 @@ class Stack:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 rc = self.proc.wait()
-            time.sleep(0.2)
+            self._reader.join(timeout=2.0)
+            if self.proc.stdout is not None:
+                self.proc.stdout.close()
             (self.tmp / f"uarr-up-{self.n}.log").write_text("".join(self.output))
         for x in (self.hostile, self.obs):  # closed, kept: the rows after the end read what was observed
             if x is not None and not getattr(x, "closed", False):

@@ -340,6 +340,9 @@ class ViewerProbe:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait()
+        self._reader.join(timeout=2.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
 
 
 def _viewer(connect: str, key: str) -> int:
