@@ -332,10 +332,16 @@ class ControlNode:
         return out
 
     def _mu(self, now_ns: int) -> np.ndarray:
-        if self.controller != "hcc_mu":
-            return np.full(3, NOMINAL_MU)
         est = self.mu
-        if est is None or (now_ns - est.stamp_ns) * 1e-9 > self.config.mu_stale_after_s:
+        stale = est is None or (now_ns - est.stamp_ns) * 1e-9 > self.config.mu_stale_after_s
+        if self.controller != "hcc_mu":
+            # not used here, but a dead estimator must still show: once one was heard, its silence is degraded
+            if est is not None and stale:
+                self.degraded["mu"] = f"adhesion estimate {(now_ns - est.stamp_ns) * 1e-9:.1f} s old (estimator?)"
+            else:
+                self.degraded.pop("mu", None)
+            return np.full(3, NOMINAL_MU)
+        if est is None or stale:
             self.degraded["mu"] = "no fresh adhesion estimate: nominal mu"
             return np.full(3, NOMINAL_MU)
         self.degraded.pop("mu", None)

@@ -200,3 +200,19 @@ def test_an_unknown_action_is_refused_naming_the_known_ones(scenario) -> None:  
     node = running(scenario)
     r = node.mission("self_destruct", m.MissionRequest(stamp_ns=0, source="op"), now_ns=7)
     assert not r.ok and r.action == "self_destruct" and "load_path" in r.message and node.mode == "running"
+
+
+def test_a_silent_estimator_is_degraded_even_when_the_controller_does_not_use_it(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario, "pid")
+    node.on_state(state(1000 * MS))
+    node.tick(1000 * MS)
+    assert "mu" not in node.degraded, "no estimator heard yet (a stack without one): nothing to report"
+    node.on_mu(m.MuEstimate(stamp_ns=1000 * MS, source="estimator", mu=(0.8, 0.8, 0.8), mu_std=(0.1, 0.1, 0.1),
+                            fading=(1.0, 1.0, 1.0), gated=(False,) * 3, observable=(True,) * 3,
+                            reason=("ok",) * 3))  # fmt: skip
+    node.on_state(state(1400 * MS))
+    node.tick(1400 * MS)
+    assert "mu" not in node.degraded
+    node.on_state(state(1600 * MS))
+    node.tick(1600 * MS)
+    assert "estimator" in node.degraded["mu"], node.degraded

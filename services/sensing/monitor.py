@@ -10,9 +10,11 @@
   After ``accept_after`` such samples in a row the sensor has really moved (or was re-zeroed): the sample
   is taken as the new baseline, still flagged.
 
-A sensor silent or stuck for ``withhold_after_s`` (300 ms) is **critical**: the service stops publishing the
-state (a state made of a dead sensor's last value would look fresh), so control stops commanding and the
-gate stops the roller; it resumes once the sensor is healthy again.
+A sensor of the state (``critical``: navigation, IMU, articulation, steering) silent or stuck for
+``withhold_after_s`` (300 ms) is **critical**: the service stops publishing the state (a state made of a
+dead sensor's last value would look fresh), so control stops commanding and the gate stops the roller; it
+resumes once the sensor is healthy again. The wheel encoders feed only the adhesion observer: their faults
+are flagged, never critical.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ class MonitorConfig:
     withhold_after_s: float = 0.3
     spike_hold_s: float = 0.5
     accept_after: int = 5
+    critical: tuple[str, ...] = ("ins", "imu", "articulation", "steering")
 
 
 def _values(r: Reading) -> tuple[float, ...]:
@@ -112,15 +115,16 @@ class SensorMonitor:
         c = self.config
         out: dict[str, tuple[str, bool]] = {}
         for name, t in self._t.items():
+            crit = name in c.critical
             if t.last is None:
-                out[name] = ("no sample yet", True)
+                out[name] = ("no sample yet", crit)
                 continue
             age = now_s - t.last.stamp_s
             if age > c.silent_after_s:
-                out[name] = (f"no sample for {age:.2f} s", age > c.withhold_after_s)
+                out[name] = (f"no sample for {age:.2f} s", crit and age > c.withhold_after_s)
             elif t.same_since_s is not None and t.same_n >= 3 and now_s - t.same_since_s > c.stuck_after_s:
                 stuck_s = now_s - t.same_since_s
-                out[name] = (f"stuck: identical values for {stuck_s:.2f} s", stuck_s > c.withhold_after_s)
+                out[name] = (f"stuck: identical values for {stuck_s:.2f} s", crit and stuck_s > c.withhold_after_s)
             elif now_s - t.spike_s <= c.spike_hold_s:
                 out[name] = (f"spike: {t.spike_detail}", False)
         return out

@@ -84,3 +84,14 @@ def test_a_dead_sensor_becomes_critical_after_300_ms() -> None:
         if t > 0.5 and crit is None and f.get("articulation", ("", False))[1]:
             crit = t
     assert crit is not None and 0.28 <= crit - 1.0 <= 0.35, crit  # 300 ms after its last sample
+
+
+def test_dead_wheel_encoders_are_flagged_but_never_withhold_the_state() -> None:
+    fault = SensorFault(sensor="wheels", kind="drop", start_s=1.0, duration_s=2.0)
+    flagged = False
+    for t, mon, _ in drive([fault], until_s=2.5, scenario="line_dry"):
+        f = mon.faults(t)
+        if t > 0.5 and "wheels" in f:
+            flagged = True
+            assert not f["wheels"][1], "the wheels feed only the observer: never critical"
+    assert flagged
