@@ -1099,6 +1099,28 @@ def run_group(group: str, rows: list[Row], tmp: Path, out: list[Result] | None =
     return out
 
 
+def readme_table(summary: dict[str, Any]) -> str:
+    """The README's fault-matrix table (Markdown), generated from a run's JSON (a test keeps them equal)."""
+    head = [
+        f"{summary['passed']} of {summary['rows']} rows passed in {summary['seconds']} s"
+        + (f"; failed: {', '.join(f'`{i}`' for i in summary['failed'])}" if summary["failed"] else "")
+        + ".",
+        "",
+        "| row | group | pass | required | measured |",
+        "|---|---|---|---|---|",
+    ]
+
+    def cell(text: object) -> str:
+        return str(text).replace("|", "\\|").replace("\n", " ").replace("\r", " ")
+
+    rows = [
+        f"| `{r['id']}` | {r['group']} | {'PASS' if r['passed'] else '**FAIL**'} | {cell(r['required'])} "
+        f"| {cell(r['measured'])} |"
+        for r in summary["results"]
+    ]
+    return "\n".join(head + rows)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", default="", help="comma-separated row ids (see --list)")
