@@ -337,6 +337,24 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
     }
 
 
+def readme_text(out: dict[str, Any]) -> str:
+    """The README's paragraph of a run's figures (generated from its JSON; a test keeps them equal)."""
+    c, s = out["can"], out["sim"]
+    return (
+        f"- CAN path, gate-level loop: {c['deaths']} control deaths -> first speed-0 `DRIVE_CMD` after p50 "
+        f"{c['to_speed0_ms_p50']:.0f} / p99 {c['to_speed0_ms_p99']:.0f} / max {c['to_speed0_ms_max']:.0f} ms (the "
+        f"gate's own decision p99 {c['latch_ms_p99']:.0f} ms); steering held at the measured angle in "
+        f"{c['steering_held']} of {c['deaths']}; {c['hostile_injected']} hostile commands, "
+        f"{c['hostile_accepted_by_gate']} accepted, {c['frames_with_hostile_values']} frames carrying their values.\n"
+        f"- Simulator path, through zenoh: {s['hostile_injected']} hostile commands, {s['hostile_refused_in_health']} "
+        f"refused in its health; drive speed at most {s['max_drive_speed_during_mps']:.3f} m/s (commanded 0.5), "
+        f"steering deviation {s['max_steer_deviation_during_rad']:.3f} rad; {s['deaths_measured']} control deaths "
+        f"-> the drive decelerates after p50 {s['to_decel_ms_p50']:.0f} / p99 {s['to_decel_ms_p99']:.0f} ms "
+        f"(including the 40 +- 10 ms command-path dead time).\n"
+        f"- Goals met: CAN {out['goals_met']['can']}, simulator {out['goals_met']['sim']} ({out['wall_s']:.0f} s)."
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--deaths-can", type=int, default=1000)

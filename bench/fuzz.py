@@ -116,6 +116,16 @@ def fuzz_type(t: type[m.Message], n: int, rng: random.Random) -> dict[str, Any]:
     return {**counts, "first_crash": first_crash}
 
 
+def readme_text(out: dict[str, Any]) -> str:
+    """The README's line of a run's figures (generated from its JSON; a test keeps them equal)."""
+    n = sum(out["accepted"].values())
+    return (
+        f"- Decoders: {out['examples_per_type']} mutated payloads for each of the {out['types']} message types "
+        f"(x2: typed and any): {out['crashes']} crashes, {out['invalid_accepted']} invalid messages accepted; "
+        f"{n} payloads were still valid messages and passed the admission check without an error."
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--examples", type=int, default=100_000, help="payloads per message type")

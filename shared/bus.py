@@ -296,6 +296,18 @@ class Bus:
     def liveliness(self, key: str) -> None:
         self._decl.append(self.session.liveliness().declare_token(key))
 
+    def watch_liveliness(self, key: str, handler: Callable[[str, bool], None]) -> None:
+        """``handler(key, alive)`` on the loop whenever a liveliness token under ``key`` appears (also those
+        already there) or disappears — a process's death shows at once, not at its next missing message."""
+        loop = self.loop
+
+        def callback(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(handler, str(sample.key_expr), alive)
+
+        self._decl.append(self.session.liveliness().declare_subscriber(key, callback, history=True))
+
     def close(self) -> None:
         """Undeclare everything, then close the session. Samples already handed to the loop are still handled
         after this; what their handlers publish is dropped (:meth:`TypedPublisher.put`), not raised."""

@@ -135,8 +135,15 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
             log.error("mission stopped: the CAN bridge's command gate latched (%s)", latched)
             publish_mission_state(ctx.clock.now_ns())
 
+    def on_bridge_alive(_key: str, alive: bool) -> None:
+        # a bridge that dies (its liveliness token goes) closes the command path as a latch does: at once
+        if not alive and node.on_gate("canbridge gone (its liveliness token was dropped)"):
+            log.error("mission stopped: the CAN bridge is gone")
+            publish_mission_state(ctx.clock.now_ns())
+
     if not ctx.lockstep:  # the CAN bridge's gate (real time only): a latch while running stops the mission
         bus.subscribe(keys.health("canbridge"), m.Health, on_bridge_health, name="health/canbridge")
+        bus.watch_liveliness(keys.alive("canbridge"), on_bridge_alive)
 
     request_decoder = Decoder(m.MissionRequest)
 
