@@ -29,12 +29,15 @@ import argparse
 import asyncio
 import json
 import random
+import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -50,6 +53,7 @@ from uarr.shared.bus import BusConfig, zenoh_config
 from uarr.shared.codec import decode_any, encode
 from uarr.shared.gate import Command
 from uarr.shared.model.dynamics import IPX
+from uarr.shared.scenarios import SCENARIO_DIR
 from uarr.shared.topics import Keys
 
 MARK_STEER_RAD, MARK_SPEED_MPS = 44.0, 3.9
@@ -239,9 +243,15 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
                 health.append(msg)
 
     subs = [hub.declare_subscriber(keys.truth, on_sample), hub.declare_subscriber(keys.health("sim"), on_sample)]
+    # line_dry with an hour's time limit (its own would end the simulator in the middle of the deaths)
+    scenario = Path(tempfile.mkdtemp(prefix="uarr-gatebench-")) / "line_dry_hour.toml"
+    body = (SCENARIO_DIR / "line_dry.toml").read_text()
+    scenario.write_text(re.sub(r'^name = ".*"$', 'name = "line_dry_hour"\ntime_limit_s = 3600.0', body, count=1,
+                               flags=re.M))  # fmt: skip
     cmd = [sys.executable, "-m", "uarr.services.sim.service", "--connect", endpoint, "--set", "participants=[]",
-           "--set", 'scenario="line_dry"', "--set", "end_on_completion=false", "--set", "speed_factor=1.0"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
+           "--set", f'scenario="{scenario}"', "--set", "end_on_completion=false"]  # fmt: skip
+    log_path = scenario.with_suffix(".log")
+    proc = subprocess.Popen(cmd, stderr=log_path.open("w"))  # its log: why, if it does not stay up
     pub = {"steering": hub.declare_publisher(keys.cmd_steering), "speed": hub.declare_publisher(keys.cmd_speed)}
     seq = 0
     steer_ok, speed_ok = 2.0, 0.5
@@ -334,6 +344,7 @@ def sim_path(*, deaths: int, hostile_n: int, seed: int) -> dict[str, Any]:
         "to_decel_ms_p99": float(np.percentile(a, 99)),
         "to_decel_ms_max": float(a.max()),
         "sim_alive": alive,
+        "sim_log": str(log_path),
     }
 
 
@@ -364,11 +375,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=16)
     ap.add_argument("--quick", action="store_true", help="100 CAN deaths, 20 simulator deaths, 2000 hostile")
     ap.add_argument("--out", default="", help="also write the JSON here")
+    ap.add_argument("--only", choices=("sim",), help="measure only the simulator path (the CAN figures from --out)")
     a = ap.parse_args(argv)
     if a.quick:
         a.deaths_can, a.deaths_sim, a.hostile_sim = 100, 20, 2000
     t0 = time.monotonic()
-    can_res = can_path(deaths=a.deaths_can, hostile_per_death=a.hostile_per_death, seed=a.seed)
+    if a.only == "sim" and a.out:  # keep the CAN path's figures of the file, measure the simulator's again
+        with open(a.out) as f:
+            can_res = json.load(f)["can"]
+    else:
+        can_res = can_path(deaths=a.deaths_can, hostile_per_death=a.hostile_per_death, seed=a.seed)
     print(f"CAN path: {can_res['deaths']} control deaths: speed target 0 after p50 {can_res['to_speed0_ms_p50']:.0f}"
           f" / p99 {can_res['to_speed0_ms_p99']:.0f} / max {can_res['to_speed0_ms_max']:.0f} ms; steering held in "
           f"{can_res['steering_held']}; {can_res['hostile_injected']} hostile commands, "

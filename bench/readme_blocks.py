@@ -1,0 +1,64 @@
+"""Regenerate the README's benchmark blocks from ``bench/results/*.json`` (the generated text between the
+``<!-- NAME:begin ... -->`` / ``<!-- NAME:end -->`` markers; ``tests/test_bench_figures.py`` checks them).
+
+Usage: python bench/readme_blocks.py
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+from types import ModuleType
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCKS = {  # marker -> (bench script, its results file, renderer)
+    "faults": ("faults.py", "faults.json", "readme_table"),
+    "command_gate": ("command_gate.py", "command_gate.json", "readme_text"),
+    "fuzz": ("fuzz.py", "fuzz.json", "readme_text"),
+}
+
+
+def bench_module(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(f"uarr_bench_{name[:-3]}", ROOT / "bench" / name)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def load(results: str) -> dict:  # type: ignore[type-arg]
+    text = (ROOT / "bench" / "results" / results).read_text().strip()
+    try:
+        return json.loads(text)  # type: ignore[no-any-return]
+    except json.JSONDecodeError:
+        return json.loads(text.splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def render(marker: str) -> str:
+    script, results, renderer = BLOCKS[marker]
+    return getattr(bench_module(script), renderer)(load(results))  # type: ignore[no-any-return]
+
+
+def pattern(marker: str) -> re.Pattern[str]:
+    return re.compile(rf"(<!-- {marker}:begin[^>]*-->\n)(.*?)(<!-- {marker}:end -->)", re.S)
+
+
+def main() -> int:
+    path = ROOT / "README.md"
+    text = path.read_text()
+    for marker in BLOCKS:
+        body = render(marker)
+        text, n = pattern(marker).subn(lambda m, b=body: m.group(1) + b + "\n" + m.group(3), text)
+        if n != 1:
+            print(f"README: no {marker} block", file=sys.stderr)
+            return 1
+    path.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
