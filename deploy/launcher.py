@@ -34,8 +34,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from uarr.shared.admission import LOCKSTEP_MAX_FUTURE_S
 from uarr.shared.bus import DEFAULT_ENDPOINT, Bus, BusConfig, open_session
+from uarr.shared.clock import SimTime
 from uarr.shared.codec import decode_any, encode
+from uarr.shared.messages import Clock as ClockMsg
 from uarr.shared.messages import (
     Health,
     Message,
@@ -274,6 +277,11 @@ async def up(opt: UpOptions) -> int:
     session = open_session(hub_cfg)
     bus = Bus(session, service="launcher", loop=loop)
     keys = Keys(opt.vehicle)
+    if opt.lockstep:  # the services stamp simulated time: admission judges "ahead" and "older" on that clock
+        sim_time = SimTime()
+        bus.clock_ns, bus.max_future_s = sim_time.now_ns, LOCKSTEP_MAX_FUTURE_S
+        bus.subscribe(keys.clock, ClockMsg, lambda c, _k, _r: sim_time.advance(tick=c.tick, stamp_ns=c.stamp_ns),
+                      name="clock")  # fmt: skip
     health: dict[str, Health] = {}
     bus.subscribe(keys.health("*"), Health, lambda h, _k, _r: health.__setitem__(h.service, h), name="health")
     log.info("zenoh endpoint %s (peer; outside clients join in client mode), vehicle %s", opt.endpoint, opt.vehicle)

@@ -55,7 +55,7 @@ def session_metadata(cfg: RecorderServiceConfig, vehicle: str) -> dict[str, dict
 
 
 DRAIN_QUIET_S = 0.05  # on stop: the queue counts as drained after this long without a sample
-DRAIN_MAX_S = 0.8  # ... or after this long at most (the launcher's stop budget is 2 s)
+DRAIN_MAX_S = 0.4  # ... or after this long at most (the launcher gives the recorder 0.6 s of its 1.5 s grace)
 
 
 async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
