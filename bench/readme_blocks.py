@@ -18,6 +18,7 @@ BLOCKS = {  # marker -> (bench script, its results file, renderer)
     "faults": ("faults.py", "faults.json", "readme_table"),
     "command_gate": ("command_gate.py", "command_gate.json", "readme_text"),
     "fuzz": ("fuzz.py", "fuzz.json", "readme_text"),
+    "soak": ("soak.py", "soak.json", "readme_text"),
 }
 
 

@@ -524,6 +524,23 @@ def recorder_losses(rec_dir: Path, watcher: Watcher, hostile: set[tuple[str, Any
 # ---------------------------------------------------------------------------------------------------- run
 
 
+def readme_text(out: dict[str, Any]) -> str:
+    """The README's lines of a soak's figures (generated from its JSON; a test keeps them equal)."""
+    growth = ", ".join(f"{k} {v:.1f}" for k, v in sorted(out["rss_growth_pct"].items()))
+    state = out["recorder_per_key"].get("state", {})
+    why = out["stopped_early"] or f"exit {out['exit_code']}"
+    ended = "completed" if out["completed"] else f"stopped early ({why})"
+    return (
+        f"- Soak: {out['sim_s']:.0f} s simulated of the {out['scenario']['estimate_s']:.0f} s plan "
+        f"({out['scenario']['path_m']:.0f} m, {out['scenario']['turn_backs']} turn-backs) in {out['wall_s']:.0f} s, "
+        f"{ended}; {out['hostile_samples_put']} hostile samples, {sum(out['faults_injected'].values())} fault "
+        f"events; {out['exceptions']} exceptions, {len(out['service_deaths'])} service deaths; recorder lost "
+        f"{out['recorder_lost']} ({state.get('seen', 0)} state samples watched).\n"
+        f"- RSS growth after a {out['warmup_sim_s']:.0f} s warm-up [%]: {growth} (goal < 5: "
+        f"{'met' if out['max_rss_growth_pct'] < 5 else 'not met'})."
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sim-hours", type=float, default=1.0, help="simulated driving time [h] (default 1)")

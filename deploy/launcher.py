@@ -301,9 +301,12 @@ async def up(opt: UpOptions) -> int:
         rearm = asyncio.create_task(rearm_when_up(bus, keys, reason=f"scenario {Path(opt.scenario).stem} start"))
     stopped: list[MissionState] = []  # under --scenario: a latched stop ends the run (it would not complete)
 
+    stopped_at = [0.0]
+
     def on_mission_state(msg: MissionState, _k: str, _r: int) -> None:
         if msg.mode == "stopped" and not stopped:
             stopped.append(msg)
+            stopped_at[0] = time.monotonic()
 
     if opt.scenario is not None:
         bus.subscribe(keys.mission_state, MissionState, on_mission_state, name="mission/state")
@@ -314,10 +317,6 @@ async def up(opt: UpOptions) -> int:
             if stop.is_set():
                 log.info("stop requested: stopping the stack")
                 rc = 130
-                break
-            if stopped:
-                log.error("mission stopped after %.1f s: %s", time.monotonic() - t0, stopped[0].latched_stop)
-                rc = EXIT_MISSION_STOPPED
                 break
             for c in children:
                 if c.proc is None:
@@ -346,6 +345,12 @@ async def up(opt: UpOptions) -> int:
                     continue
                 log.error("%s died (%s): stopping the stack", c.name, how)
                 rc = 1 if code == 0 else code
+                break
+            # a stop that the simulator's own end explains is not one: at the end of a scenario the simulator stops
+            # its sensors before it exits, so the gate may latch on the silence first; its exit code wins for 1 s
+            if rc is None and stopped and time.monotonic() - stopped_at[0] > 1.0:
+                log.error("mission stopped after %.1f s: %s", time.monotonic() - t0, stopped[0].latched_stop)
+                rc = EXIT_MISSION_STOPPED
                 break
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=0.1)

@@ -5,6 +5,7 @@ were handled after :meth:`Bus.close`, and their outputs put on publishers alread
 from __future__ import annotations
 
 import asyncio
+import math
 import signal
 import subprocess
 import sys
@@ -58,11 +59,13 @@ def test_sensing_stopped_with_sigterm_under_a_stream_of_samples_logs_no_tracebac
         while not stop.is_set():
             now = time.monotonic_ns()
             head = {"stamp_ns": now, "source": "sim", "seq": i}
+            e = 1e-4 * math.sin(i)  # noise, as every real sensor has (bit-identical repeats read as stuck)
             for key, msg in (
-                ("ins", m.Ins(**head, x_m=0.0, y_m=0.0, yaw_rad=0.0, vx_mps=1.0, vy_mps=0.0)),
-                ("wheels", m.Wheels(**head, drum_radps=1.0, rear_left_radps=1.0, rear_right_radps=1.0)),
-                ("articulation", m.ArticulationAngle(**head, delta_rad=0.0)),
-                ("imu", m.Imu(**head, ax_mps2=0.0, ay_mps2=0.0, yaw_rate_radps=0.0)),
+                ("ins", m.Ins(**head, x_m=e, y_m=e, yaw_rad=e, vx_mps=1.0 + e, vy_mps=e)),
+                ("wheels", m.Wheels(**head, drum_radps=1.0 + e, rear_left_radps=1.0 + e, rear_right_radps=1.0 + e)),
+                ("articulation", m.ArticulationAngle(**head, delta_rad=e)),
+                ("imu", m.Imu(**head, ax_mps2=e, ay_mps2=e, yaw_rate_radps=e)),
+                ("steering", m.SteeringSensor(**head, steer_wheel_rad=e, load_pressure_pa=1e6 + e)),
             ):
                 hub.put(K.sensor(key), encode(msg))
             i += 1
