@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -48,6 +49,34 @@ def wait_up(watch: Watch, timeout_s: float = 120.0) -> None:
     raise TimeoutError(f"stack not up: {watch.alive()}")
 
 
+def run_up(args: list[str], act: Callable[[Watch, subprocess.Popen[str]], None]) -> tuple[int, str, list[int]]:
+    """``uarr up ARGS`` until it ends by itself after ``act(watch, proc)`` (run once the services are up):
+    (exit code, output, the launcher's children)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(args, endpoint=endpoint)
+    watch = Watch(endpoint)
+    try:
+        watch.open()
+        wait_up(watch)
+        kids = children_of(proc.pid)
+        act(watch, proc)
+        proc.wait(timeout=15)
+        rc, out = stop_stack(proc)
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    return rc, out, kids
+
+
+def kill_service(name: str) -> Callable[[Watch, subprocess.Popen[str]], None]:
+    def act(_watch: Watch, proc: subprocess.Popen[str]) -> None:
+        pid = next(k for k in children_of(proc.pid) if f"{name}.service" in Path(f"/proc/{k}/cmdline").read_text())
+        os.kill(pid, signal.SIGKILL)
+
+    return act
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_everything_quickly_without_orphans(sig: signal.Signals) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -72,21 +101,7 @@ def test_signal_stops_everything_quickly_without_orphans(sig: signal.Signals) ->
 
 
 def test_a_dying_service_ends_the_run_non_zero_and_is_named() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_stack(["--realtime"], endpoint=endpoint)
-    watch = Watch(endpoint)
-    try:
-        watch.open()
-        wait_up(watch)
-        kids = children_of(proc.pid)
-        victim = next(k for k in kids if "control.service" in Path(f"/proc/{k}/cmdline").read_text())
-        os.kill(victim, signal.SIGKILL)
-        proc.wait(timeout=15)
-        rc, out = stop_stack(proc)
-    finally:
-        watch.close()
-        if proc.poll() is None:
-            proc.kill()
+    rc, out, kids = run_up(["--realtime"], kill_service("control"))
     assert rc not in (0, None), out[-2000:]
     assert "control died" in out
     assert not [k for k in kids if alive(k)]
@@ -186,20 +201,7 @@ def test_exit_status_of_a_child_killed_by_a_signal_is_128_plus_the_signal() -> N
 def test_a_service_killed_by_a_signal_gives_128_plus_signal_logged_as_an_error(victim: str) -> None:
     """Issue 16: a killed service gave launcher exit 247 (-9 mangled), and the simulator's death was logged at
     INFO as if the scenario had ended."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_stack(["--realtime", "--scenario", "step_dry"], endpoint=endpoint)
-    watch = Watch(endpoint)
-    try:
-        watch.open()
-        wait_up(watch)
-        pid = next(k for k in children_of(proc.pid) if f"{victim}.service" in Path(f"/proc/{k}/cmdline").read_text())
-        os.kill(pid, signal.SIGKILL)
-        proc.wait(timeout=15)
-        rc, out = stop_stack(proc)
-    finally:
-        watch.close()
-        if proc.poll() is None:
-            proc.kill()
+    rc, out, _ = run_up(["--realtime", "--scenario", "step_dry"], kill_service(victim))
     assert rc == 128 + signal.SIGKILL, out[-2000:]
     assert f"ERROR {victim} died (killed by SIGKILL, exit 137): stopping the stack" in out, out[-2000:]
 
@@ -209,19 +211,10 @@ def test_a_mission_stopped_under_a_scenario_ends_the_run_with_5_and_the_reason()
     launcher ends the run at once instead of waiting for the time limit."""
     from uarr.shared.messages import MissionRequest
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_stack(["--scenario", "line_dry", "--realtime"], endpoint=endpoint)
-    watch = Watch(endpoint)
-    try:
-        watch.open()
-        wait_up(watch)
+    def stop(watch: Watch, _proc: subprocess.Popen[str]) -> None:
         reply = watch.mission("stop", MissionRequest(stamp_ns=0, source="test", reason="person on site"))
         assert reply.ok and reply.mode == "stopped"
-        proc.wait(timeout=15)
-        rc, out = stop_stack(proc)
-    finally:
-        watch.close()
-        if proc.poll() is None:
-            proc.kill()
+
+    rc, out, _ = run_up(["--scenario", "line_dry", "--realtime"], stop)
     assert rc == 5, out[-2000:]
     assert "mission stopped" in out and "person on site" in out
