@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uarr.shared.model.codegen import compiled
 from uarr.shared.model.dynamics import IPX, N_PLANT_X, build_plant, nominal_q, nominal_w
 from uarr.shared.model.evaluator import Evaluator
 from uarr.shared.model.params import VehicleParams
@@ -78,7 +79,7 @@ class DelayCompensator:
         self.tick_s = tick_s
         self._sub_dt = tick_s / config.substeps
         plant = build_plant(params, actuator=actuator, tyre=tyre, dt_s=self._sub_dt, substeps=config.substeps)
-        self._step = Evaluator(plant.step)
+        self._step = Evaluator(compiled(plant.step)[0])  # as the simulator's (shared/model/codegen.py)
         self._q = nominal_q(params)
         self._w = nominal_w()
         self._sent: deque[tuple[float, float, float]] = deque()  # (sent at, steer-wheel cmd, speed cmd)

@@ -28,6 +28,7 @@ back to the previous plan shifted by one period, then to holding the articulatio
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -141,6 +142,68 @@ class NmpcResult:
     qp_iterations: int = 0  # DAQP's iterations in the last QP of this solve (0: no QP, IPOPT)
 
 
+@dataclass(frozen=True)
+class _Functions:
+    """The NMPC's CasADi functions for one (parameters, tuning, tyre, actuator): built once per process."""
+
+    f_step: ca.Function  # one prediction interval
+    rollout: ca.Function  # the horizon's rollout and its input sensitivities
+    compiled: bool
+    sim: ca.Function  # the rollout alone
+    sens_d: ca.Function  # d x_1 / d (lateral disturbances)
+    ab: ca.Function  # A, B of one interval
+
+
+@functools.lru_cache(maxsize=16)
+def _functions(params: VehicleParams, c: NmpcConfig, tyre: TyreForm, actuator: Actuator) -> _Functions:
+    """Building them takes ~0.3 s (jacobians, map-accumulation, the C source for the compiled cache's key):
+    the matrix of experiments and the tests build an NMPC per run, with the same few configurations."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u")
+    p = ca.SX.sym("p", NP)  # mu_f, mu_r1, mu_r2, v_w, lateral disturbance at the drum CG, at the rear axle
+    w = ca.vertcat(p[0:3], ca.DM.ones(3), p[4], p[5], ca.DM.zeros(N_W - 8))
+    q = ca.SX(ca.DM(nominal_q(params)))
+    assert q.numel() == N_Q
+    # The plant's S1 flow-limit emulation (c_f = 6e6 N m s/rad, eigenvalue ~ -600 1/s) is too stiff for
+    # the prediction's 25 ms steps; the planner keeps clear of it instead (rate constraint tightened by
+    # ``rate_margin``), so the prediction never enters the region where the two differ.
+    if actuator == "S1":
+        joint = x[IM] + bumper_torque(x[3], x[7], params)
+        bt = body_terms(x[0:N_X], joint, p[3], w, q, params, tyre=tyre)
+        xdot = ca.vertcat(bt.xdot, (u - x[IM]) / c.torque_lag_s)
+    else:  # S2: the joint is driven kinematically; the hydraulics supply whatever torque that takes
+        accel = (x[IM] - x[7]) / c.rate_lag_s
+        bt = body_terms(x[0:N_X], None, p[3], w, q, params, tyre=tyre, joint_accel_radps2=accel)
+        xdot = ca.vertcat(bt.xdot, (u - x[IM]) / c.rate_cmd_lag_s)
+    f = ca.Function("f", [x, u, p], [xdot])
+    h = c.period_s / c.substeps
+    x_next = _rk4(f, x, u, p, h, c.substeps)
+    a_mat = ca.jacobian(x_next, x)
+    b_mat = ca.jacobian(x_next, u)
+    f_step = ca.Function("F", [x, u, p], [x_next])
+    n = c.horizon
+    # One compiled call per period: the rollout of the horizon and its input sensitivities (single
+    # shooting). The sensitivity S_k = dx_k/dU (NX x n) is carried along the rollout,
+    # S_{k+1} = A_k S_k + B_k e_k^T, so that no per-node matrix product is left to Python.
+    a_mat, b_mat = ca.densify(a_mat), ca.densify(b_mat)
+    s_sym = ca.SX.sym("S", NX, n)
+    e_sym = ca.SX.sym("e", 1, n)  # row k of the identity: u_k enters at node k
+    fs = ca.Function("Fs", [x, s_sym, u, p, e_sym], [x_next, a_mat @ s_sym + b_mat @ e_sym])
+    roll = fs.mapaccum("roll", n, [0, 1], [0, 1])
+    xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP)
+    xk, sk = roll(xm, ca.MX.zeros(NX, n), um, ca.repmat(pm, 1, n), ca.MX(ca.reshape(ca.DM.eye(n), 1, n * n)))
+    rollout = ca.Function("uarr_nmpc_rollout_sens", [xm, um, pm], [xk, sk])
+    rollout, is_compiled = compiled(rollout, flags=NATIVE, enabled=c.compile)  # 25 % faster than -O2
+    xs, us, ps = ca.SX.sym("x0", NX), ca.SX.sym("U", 1, n), ca.SX.sym("P", NP)
+    sim = ca.Function("sim", [xs, us, ps], [f_step.mapaccum("sim", n, [0], [0])(xs, us, ca.repmat(ps, 1, n))])
+    xd, ud, pd = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", NP)
+    x1 = f_step(xd, ud, pd)
+    sens_d = ca.Function("uarr_nmpc_sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))])
+    sens_d = compiled(sens_d, enabled=c.compile)[0]
+    ab = ca.Function("ab", [xd, ud, pd], [ca.densify(ca.jacobian(x1, xd)), ca.densify(ca.jacobian(x1, ud))])
+    return _Functions(f_step=f_step, rollout=rollout, compiled=is_compiled, sim=sim, sens_d=sens_d, ab=ab)
+
+
 @dataclass
 class _Problem:
     """Per-solve data."""
@@ -178,48 +241,13 @@ class Nmpc:
         c = self.config
         if c.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {c.solver!r}")
-        x = ca.SX.sym("x", NX)
-        u = ca.SX.sym("u")
-        p = ca.SX.sym("p", NP)  # mu_f, mu_r1, mu_r2, v_w, lateral disturbance at the drum CG, at the rear axle
-        w = ca.vertcat(p[0:3], ca.DM.ones(3), p[4], p[5], ca.DM.zeros(N_W - 8))
-        q = ca.SX(ca.DM(nominal_q(self.params)))
-        assert q.numel() == N_Q
-        # The plant's S1 flow-limit emulation (c_f = 6e6 N m s/rad, eigenvalue ~ -600 1/s) is too stiff for
-        # the prediction's 25 ms steps; the planner keeps clear of it instead (rate constraint tightened by
-        # ``rate_margin``), so the prediction never enters the region where the two differ.
-        if self.actuator == "S1":
-            joint = x[IM] + bumper_torque(x[3], x[7], self.params)
-            bt = body_terms(x[0:N_X], joint, p[3], w, q, self.params, tyre=self.tyre)
-            xdot = ca.vertcat(bt.xdot, (u - x[IM]) / c.torque_lag_s)
-        else:  # S2: the joint is driven kinematically; the hydraulics supply whatever torque that takes
-            accel = (x[IM] - x[7]) / c.rate_lag_s
-            bt = body_terms(x[0:N_X], None, p[3], w, q, self.params, tyre=self.tyre, joint_accel_radps2=accel)
-            xdot = ca.vertcat(bt.xdot, (u - x[IM]) / c.rate_cmd_lag_s)
-        f = ca.Function("f", [x, u, p], [xdot])
-        h = c.period_s / c.substeps
-        x_next = _rk4(f, x, u, p, h, c.substeps)
-        a_mat = ca.jacobian(x_next, x)
-        b_mat = ca.jacobian(x_next, u)
-        self._f_step = ca.Function("F", [x, u, p], [x_next])
+        fns = _functions(self.params, c, self.tyre, self.actuator)
+        self._f_step = fns.f_step
+        self.compiled = fns.compiled
+        self._rollout = Evaluator(fns.rollout)
         n = c.horizon
-        # One compiled call per period: the rollout of the horizon and its input sensitivities (single
-        # shooting). The sensitivity S_k = dx_k/dU (NX x n) is carried along the rollout,
-        # S_{k+1} = A_k S_k + B_k e_k^T, so that no per-node matrix product is left to Python.
-        a_mat, b_mat = ca.densify(a_mat), ca.densify(b_mat)
-        s_sym = ca.SX.sym("S", NX, n)
-        e_sym = ca.SX.sym("e", 1, n)  # row k of the identity: u_k enters at node k
-        fs = ca.Function("Fs", [x, s_sym, u, p, e_sym], [x_next, a_mat @ s_sym + b_mat @ e_sym])
-        roll = fs.mapaccum("roll", n, [0, 1], [0, 1])
-        xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP)
-        xk, sk = roll(xm, ca.MX.zeros(NX, n), um, ca.repmat(pm, 1, n), ca.MX(ca.reshape(ca.DM.eye(n), 1, n * n)))
-        rollout = ca.Function("uarr_nmpc_rollout_sens", [xm, um, pm], [xk, sk])
-        rollout, self.compiled = compiled(rollout, flags=NATIVE, enabled=c.compile)  # 25 % faster than -O2
-        self._rollout = Evaluator(rollout)
         self._sens = np.zeros((n + 1, n, NX))  # sens[k, j, i] = d x_{k,i} / d u_j of the last linearisation
-        xs, us, ps = ca.SX.sym("x0", NX), ca.SX.sym("U", 1, n), ca.SX.sym("P", NP)
-        self._sim = Evaluator(
-            ca.Function("sim", [xs, us, ps], [self._f_step.mapaccum("sim", n, [0], [0])(xs, us, ca.repmat(ps, 1, n))])
-        )
+        self._sim = Evaluator(fns.sim)
         nv = n + 2  # du (n) and two slacks (rate, yaw)
         nc = 8 * n  # delta; delta' up/down; w1 up/down; torque capacity up/down (nodes 1..n); torque slew
         self._nv, self._nc = nv, nc
@@ -256,13 +284,9 @@ class Nmpc:
         self._last: NmpcResult | None = None
         self._last_p: np.ndarray | None = None
         self.disturbance_n = np.zeros(2)
-        xd, ud, pd = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", NP)
-        x1 = self._f_step(xd, ud, pd)
-        sens_d = ca.Function("uarr_nmpc_sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))])
-        self._sens_d = Evaluator(compiled(sens_d, enabled=c.compile)[0])
+        self._sens_d = Evaluator(fns.sens_d)
         self._step_eval = Evaluator(self._f_step)
-        ab = [ca.densify(ca.jacobian(x1, xd)), ca.densify(ca.jacobian(x1, ud))]
-        self._ab_eval = Evaluator(ca.Function("ab", [xd, ud, pd], ab))
+        self._ab_eval = Evaluator(fns.ab)
 
     # ------------------------------------------------------------------ helpers
     @property

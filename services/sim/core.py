@@ -18,6 +18,7 @@ from uarr.services.sim.actuation import CommandDelay
 from uarr.services.sim.ground import GroundModel
 from uarr.services.sim.sensor_faults import SensorFaults
 from uarr.services.sim.sensors import Delivery, SensorSuite
+from uarr.shared.model.codegen import compiled
 from uarr.shared.model.dynamics import (
     IPX,
     N_PLANT_X,
@@ -90,7 +91,8 @@ class SimCore:
             self.params, actuator=scenario.actuator, tyre=scenario.tyre, dt_s=scenario.dt_s, substeps=scenario.substeps
         )
         self.q = nominal_q(self.params) if q is None else np.asarray(q, dtype=float)
-        self._step = Evaluator(self.plant.step)
+        # compiled (bitwise equal to CasADi's interpreter at -O2, ~3x faster; shared/model/codegen.py)
+        self._step = Evaluator(compiled(self.plant.step)[0])
         self._out = Evaluator(self.plant.outputs)  # at the initial state only; step() returns the outputs
         self.ground = GroundModel(scenario.ground, scenario.disturbance, params=self.params, seed=scenario.seed)
         self.sensors = SensorSuite(scenario.sensors, seed=scenario.seed, tick_s=scenario.tick_s)

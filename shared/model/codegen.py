@@ -46,6 +46,11 @@ def compiler() -> str | None:
     return None
 
 
+# what this process has compiled already, by function object (kept alive here, so an id is never reused):
+# generating the C source to find the disk cache's key costs 20-100 ms, which a run of a few seconds notices
+_LOADED: dict[tuple[int, tuple[str, ...]], tuple[ca.Function, ca.Function]] = {}
+
+
 def compiled(fn: ca.Function, *, flags: tuple[str, ...] = ("-O2",), enabled: bool = True) -> tuple[ca.Function, bool]:
     """``fn`` compiled to a shared library (cached), or ``fn`` itself when compiling is off or impossible.
 
@@ -55,6 +60,17 @@ def compiled(fn: ca.Function, *, flags: tuple[str, ...] = ("-O2",), enabled: boo
     cc = compiler()
     if not enabled or cc is None:
         return fn, False
+    hit = _LOADED.get((id(fn), flags))
+    if hit is not None and hit[0] is fn:
+        return hit[1], True
+    out = _compile(fn, cc, flags)
+    if len(_LOADED) >= 64:  # bounded: a caller that builds a new function per instance must not grow it
+        del _LOADED[next(iter(_LOADED))]
+    _LOADED[(id(fn), flags)] = (fn, out)
+    return out, True
+
+
+def _compile(fn: ca.Function, cc: str, flags: tuple[str, ...]) -> ca.Function:
     name = fn.name()
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / f"{name}.c"
@@ -83,4 +99,4 @@ def compiled(fn: ca.Function, *, flags: tuple[str, ...] = ("-O2",), enabled: boo
             part = target.with_suffix(f".{os.getpid()}.part")
             shutil.copyfile(out, part)
             os.replace(part, target)  # atomic: concurrent builders never load a half-written library
-    return ca.external(name, str(target)), True
+    return ca.external(name, str(target))

@@ -27,6 +27,7 @@ see :data:`W_NAMES`) and ``q`` (the eight parameters of the paper's identificati
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -333,7 +334,13 @@ def build_plant(
     dt_s: float = 2e-3,
     substeps: int = 5,
 ) -> Plant:
-    """Build the plant functions (a few ms; the expression graph is reused by every consumer)."""
+    """The plant functions for these parameters (built once per process and kept: CasADi functions are
+    immutable, and the simulator, the delay compensation and the tests of one process ask for the same few)."""
+    return _build_plant(params, actuator, tyre, float(dt_s), int(substeps))
+
+
+@functools.lru_cache(maxsize=32)
+def _build_plant(params: VehicleParams, actuator: Actuator, tyre: TyreForm, dt_s: float, substeps: int) -> Plant:
     if dt_s <= 0 or substeps < 1:
         raise ValueError(f"dt_s must be > 0 and substeps >= 1, got dt_s={dt_s}, substeps={substeps}")
     xp = ca.SX.sym("x", N_PLANT_X)
