@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import re
-import resource
 import sys
 import tempfile
 import time
@@ -49,21 +48,116 @@ def run(args: list[str], timeout_s: float) -> tuple[int, str, Watch, float]:
     return rc, out, watch, time.monotonic() - t0
 
 
+# (scenario, controller) of the lockstep runs: the paper's step, the estimate-fed HCC on the mu step, the
+# cheapest controller, and compaction (a shuttle lane: forward, turn back, reverse)
+CASES = (("step_dry", "hcc"), ("mu_step", "hcc_mu"), ("step_dry", "lqr"), ("shuttle_dry", "hcc"))
+
+
+class TruthClock:
+    """Arrival times of ``sim/truth`` at an outside client subscribed to that key alone (a watcher of every
+    key would make each publisher send every sample once more)."""
+
+    def __init__(self, endpoint: str) -> None:
+        import zenoh
+
+        from uarr.shared.bus import BusConfig, zenoh_config
+        from uarr.shared.codec import Decoder
+        from uarr.shared.topics import Keys
+
+        self._session = zenoh.open(zenoh_config(BusConfig(mode="client", connect=(endpoint,))))
+        dec = Decoder(m.Truth)
+        self.samples: list[tuple[int, int]] = []  # (arrival ns, stamp ns)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self.samples.append((time.monotonic_ns(), dec.decode(sample.payload.to_bytes()).stamp_ns))
+
+        self._sub = self._session.declare_subscriber(Keys("roller1").truth, on_sample)
+
+    def close(self) -> None:
+        self._sub.undeclare()  # type: ignore[no-untyped-call]
+        self._session.close()  # type: ignore[no-untyped-call]
+
+
+def lockstep_case(
+    tmp: Path, scenario: str, controller: str, *, length_m: float, phases: bool
+) -> dict[str, object] | None:
+    """One lockstep run of the stack and the same (scenario, controller) in the experiment runner, in turn."""
+    from uarr.deploy.harness import short_scenario as shipped_short
+    from uarr.services.experiment.runner import run_closed_loop
+    from uarr.shared.scenarios import load_scenario
+
+    sc = shipped_short(tmp, scenario, length_m=length_m) if scenario != "shuttle_dry" else Path(scenario)
+    prof = Path(tempfile.mkdtemp(prefix="uarr-cpu-", dir=tmp))
+    env = {"UARR_CPU_PROFILE": str(prof), **({"UARR_CPU_PHASES": "1"} if phases else {})}
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_stack(["--scenario", str(sc), "--lockstep", "--controller", controller], endpoint=endpoint, env=env)
+    clock = None
+    deadline = time.monotonic() + 30.0
+    while clock is None:
+        try:
+            clock = TruthClock(endpoint)
+        except Exception:  # the stack's endpoint is not up yet
+            if time.monotonic() > deadline or proc.poll() is not None:
+                break
+            time.sleep(0.1)
+    t0 = time.monotonic()
+    while proc.poll() is None and time.monotonic() - t0 < 900:
+        time.sleep(0.05)
+    rc, out = stop_stack(proc)
+    if clock is not None:
+        clock.close()
+    if rc != 0 or clock is None or len(clock.samples) < 2:
+        print(f"lockstep {scenario}/{controller}: exit {rc}\n{out[-2000:]}", file=sys.stderr)
+        return None
+    tr = clock.samples
+    wall = (tr[-1][0] - tr[0][0]) * 1e-9
+    sim_s = (tr[-1][1] - tr[0][1]) * 1e-9
+    per: dict[str, dict[str, object]] = {}
+    total = zenoh = 0.0
+    for f in sorted(prof.glob("*.json")):
+        r = json.loads(f.read_text())
+        n = max(int(r["ticks"]), 1)
+        row: dict[str, object] = {
+            "ticks": n,
+            "ms_per_tick": r["process_ns"] / n * 1e-6,
+            "main_ms_per_tick": r["main_thread_ns"] / n * 1e-6,
+            "zenoh_ms_per_tick": r["other_threads_ns"] / n * 1e-6,
+        }
+        if "phases_ns" in r:
+            row["phases_ms_per_tick"] = {k: v / n * 1e-6 for k, v in r["phases_ns"].items()}
+        per[r["service"]] = row
+        total += r["process_ns"] / n * 1e-6
+        zenoh += r["other_threads_ns"] / n * 1e-6
+
+    run_closed_loop(load_scenario(sc), controller)  # warm-up: the NMPC's build/load, as the services had theirs
+    t1 = time.perf_counter()
+    log = run_closed_loop(load_scenario(sc), controller)
+    inproc_wall = time.perf_counter() - t1
+    inproc_rtf = float(log.t_s[-1] - log.t_s[0]) / inproc_wall
+    rtf = sim_s / wall
+    return {
+        "rtf": rtf,
+        "sim_s": sim_s,
+        "wall_s": wall,
+        "cpu_ms_per_tick": total,  # every service's process (the launcher's own is not in it)
+        "zenoh_ms_per_tick": zenoh,
+        "per_service": per,
+        "inprocess_rtf": inproc_rtf,  # after a warm-up run
+        "vs_inprocess": rtf / inproc_rtf,
+        "phases": phases,
+    }
+
+
 def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--length-m", type=float, default=15.0, help="metres of step_dry per run")
-    a = ap.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="uarr-bench-"))
-    sc = short_scenario(tmp, a.length_m)
-
+def realtime_figures(sc: Path) -> dict[str, float] | None:
+    """The real-time run's pipeline latency, NMPC period and simulator rate."""
     rc, out, w, _ = run(["--scenario", str(sc), "--realtime"], timeout_s=300)
     if rc != 0:
         print(out[-2000:], file=sys.stderr)
-        return 1
+        return None
     with w._lock:
         imu_arrival = {msg.stamp_ns: t for t, msg in w.samples["sensors/imu"]}
         cmds = list(w.samples["cmd/steering"])
@@ -83,32 +177,7 @@ def main() -> int:
     tt = np.array([t for t, _ in truth]) * 1e-9
     sim_rate = (len(tt) - 1) / (tt[-1] - tt[0]) if len(tt) > 1 else float("nan")
 
-    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    rc2, out2, w2, _ = run(["--scenario", str(sc), "--lockstep"], timeout_s=600)
-    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the launcher and the services it waited for
-    cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-    if rc2 != 0:
-        print(out2[-2000:], file=sys.stderr)
-        return 1
-    with w2._lock:
-        tr = [(t, msg) for t, msg in w2.samples["sim/truth"]]
-    wall = (tr[-1][0] - tr[0][0]) * 1e-9
-    sim_s = (tr[-1][1].stamp_ns - tr[0][1].stamp_ns) * 1e-9
-    rtf = sim_s / wall
-    n_ticks = len(tr)
-
-    # the ceiling: the same scenario and controller in one process (the experiment runner: no messages, no
-    # barrier), timed on the same machine in the same run
-    from uarr.services.experiment.runner import run_closed_loop
-    from uarr.shared.scenarios import load_scenario
-
-    run_closed_loop(load_scenario(sc), "hcc")  # warm-up: the NMPC's build/load, as the services had theirs
-    t0 = time.perf_counter()
-    log = run_closed_loop(load_scenario(sc), "hcc")
-    inproc_wall = time.perf_counter() - t0
-    inproc_rtf = float(log.t_s[-1] - log.t_s[0]) / inproc_wall
-
-    fig = {
+    return {
         "pipeline_median_ms": pct(la, 50),
         "pipeline_p99_ms": pct(la, 99),
         "pipeline_max_ms": float(la.max()) if la.size else float("nan"),
@@ -120,30 +189,63 @@ def main() -> int:
         "nmpc_period_median_s": pct(periods, 50),
         "nmpc_period_p99_s": pct(periods, 99),
         "sim_rate_hz": sim_rate,
-        "lockstep_rtf": rtf,
-        "lockstep_sim_s": sim_s,
-        "lockstep_wall_s": wall,
-        "lockstep_cpu_ms_per_tick": cpu_s / n_ticks * 1e3,  # all processes, start-up included
-        "inprocess_rtf": inproc_rtf,  # after a warm-up run
-        "lockstep_vs_inprocess": rtf / inproc_rtf,
+    }
+
+
+def print_realtime(f: dict[str, object], *, length_m: float) -> None:
+    g = {k: float(v) for k, v in f.items() if isinstance(v, int | float)}
+    print(f"real time, {length_m:.0f} m of step_dry: {g['pipeline_n']:.0f} commands")
+    print("  pipeline (IMU sample -> steering command, no solve in the period):")
+    print(f"    median {g['pipeline_median_ms']:.2f} ms, p99 {g['pipeline_p99_ms']:.2f} ms")
+    print(f"    max {g['pipeline_max_ms']:.2f} ms")
+    print(f"  periods with an NMPC solve: median {g['with_solve_median_ms']:.2f} ms")
+    print(f"    p99 {g['with_solve_p99_ms']:.2f} ms")
+    print(f"  solve median {g['solve_median_ms']:.2f} ms, p99 {g['solve_p99_ms']:.2f} ms")
+    print(f"  NMPC period median {g['nmpc_period_median_s'] * 1e3:.1f} ms, p99 {g['nmpc_period_p99_s'] * 1e3:.1f} ms")
+    print(f"  simulator {g['sim_rate_hz']:.1f} Hz")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--length-m", type=float, default=15.0, help="metres of step_dry per run")
+    ap.add_argument("--phases", action="store_true", help="attribute each service's CPU to its phases (cpuprof)")
+    ap.add_argument("--cases", nargs="*", help="lockstep cases, e.g. step_dry/hcc (default: all)")
+    ap.add_argument("--no-realtime", action="store_true", help="skip the real-time run")
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="uarr-bench-"))
+    sc = short_scenario(tmp, a.length_m)
+
+    rt = {} if a.no_realtime else realtime_figures(sc)
+    if rt is None:
+        return 1
+    cases = [c for c in CASES if a.cases is None or f"{c[0]}/{c[1]}" in a.cases]
+    lock = {}
+    for scenario, controller in cases:
+        res = lockstep_case(tmp, scenario, controller, length_m=a.length_m, phases=a.phases)
+        if res is None:
+            return 1
+        lock[f"{scenario}/{controller}"] = res
+    fig = {
+        **rt,
+        "lockstep": lock,
         "cores": os.cpu_count(),
         "load_avg_1min": os.getloadavg()[0],
     }
     f = fig
-    print(f"real time, {a.length_m:.0f} m of step_dry: {la.size} commands")
-    print("  pipeline (IMU sample -> steering command, no solve in the period):")
-    print(f"    median {f['pipeline_median_ms']:.2f} ms, p99 {f['pipeline_p99_ms']:.2f} ms")
-    print(f"    max {f['pipeline_max_ms']:.2f} ms")
-    print(f"  periods with an NMPC solve: median {f['with_solve_median_ms']:.2f} ms")
-    print(f"    p99 {f['with_solve_p99_ms']:.2f} ms")
-    print(f"  solve median {f['solve_median_ms']:.2f} ms, p99 {f['solve_p99_ms']:.2f} ms")
-    print(f"  NMPC period median {f['nmpc_period_median_s'] * 1e3:.1f} ms, p99 {f['nmpc_period_p99_s'] * 1e3:.1f} ms")
-    print(f"  simulator {sim_rate:.1f} Hz")
-    print(f"lockstep: {sim_s:.1f} s simulated in {wall:.1f} s wall: {rtf:.2f}x real time (goal >= 20x)")
-    print(f"  CPU of all processes {f['lockstep_cpu_ms_per_tick']:.2f} ms per 10 ms tick (start-up included);"
-          f" {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")  # fmt: skip
-    print(f"  in one process (experiment runner, same scenario and controller): {inproc_rtf:.2f}x real time;"
-          f" lockstep across processes reaches {rtf / inproc_rtf:.2f} of it")  # fmt: skip
+    if rt:
+        print_realtime(f, length_m=a.length_m)
+    for name, r in lock.items():
+        assert isinstance(r, dict)
+        print(f"lockstep {name}: {r['sim_s']:.1f} s simulated in {r['wall_s']:.1f} s wall: {r['rtf']:.2f}x real time;"
+              f" in one process (experiment runner) {r['inprocess_rtf']:.2f}x: lockstep reaches"
+              f" {r['vs_inprocess']:.2f} of it")  # fmt: skip
+        print(f"  CPU per 10 ms tick, all services: {r['cpu_ms_per_tick']:.3f} ms"
+              f" (of which zenoh's threads {r['zenoh_ms_per_tick']:.3f} ms)")  # fmt: skip
+        for svc, row in r["per_service"].items():
+            ph = " ".join(f"{k} {v:.3f}" for k, v in row.get("phases_ms_per_tick", {}).items())
+            print(f"    {svc:10s} {row['ms_per_tick']:.3f} ms (main {row['main_ms_per_tick']:.3f}, zenoh"
+                  f" {row['zenoh_ms_per_tick']:.3f}){'  ' + ph if ph else ''}")  # fmt: skip
+    print(f"  {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
     print(json.dumps(fig))
     return 0
 

@@ -1,9 +1,11 @@
 """Zenoh for the services: session defaults (loopback, multicast scouting off), typed publishers and
 subscribers handing samples to the asyncio loop, latest-value channels, decode-error accounting.
 
-Zenoh callbacks run on zenoh's threads: they only copy the payload and hand it to the loop with
-``loop.call_soon_threadsafe`` (the pattern of python-can's ``Notifier``); decoding, validation and every
-other piece of work happen on the loop.
+Zenoh callbacks run on zenoh's threads: they only copy the payload and hand it to the loop (the pattern of
+python-can's ``Notifier``); decoding, validation and every other piece of work happen on the loop. The
+hand-off is one inbox per session, in arrival order, with one loop wake-up per burst: a wake-up
+(``call_soon_threadsafe``: a write to the loop's self-pipe, an epoll return) costs more than decoding a
+sample, and a lockstep tick delivers a burst of 5-10 samples to each service.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import json
 import logging
 import os
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -22,6 +24,7 @@ from typing import Any, Generic, TypeVar
 import msgspec
 import zenoh
 
+from uarr.shared import cpuprof
 from uarr.shared.admission import MAX_FUTURE_S, Admission
 from uarr.shared.codec import DecodeError, Decoder, encode
 from uarr.shared.messages import Message
@@ -130,14 +133,24 @@ class TypedPublisher(Generic[M]):
         the loop before the close are still handled after it, and their outputs have nowhere to go."""
         if not isinstance(msg, self.type):
             raise TypeError(f"expected {self.type.__name__}, got {type(msg).__name__}")
+        ph = cpuprof.PHASES
+        if ph is not None:
+            ph.enter("encode")
+        data = encode(msg)
+        if ph is not None:
+            ph.leave()
+            ph.enter("publish")
         try:
-            self._pub.put(encode(msg))
+            self._pub.put(data)
         except zenoh.ZError:
             try:
                 _ = self._pub.key_expr  # raises too once the publisher (or its session) is gone
             except zenoh.ZError:
                 return
             raise
+        finally:
+            if ph is not None:
+                ph.leave()
         self.seq += 1
 
     def next_seq(self) -> int:
@@ -192,15 +205,40 @@ class Bus:
         self.clock_ns: Callable[[], int] = time.monotonic_ns  # the service's clock (serve sets it: lockstep time)
         # admission's "stamped ahead" tolerance (serve sets it: lockstep's is larger, see shared/admission.py)
         self.max_future_s = MAX_FUTURE_S
+        self._inbox: deque[tuple[Handoff, str, bytes, int]] = deque()  # zenoh's threads -> the loop
+        self._drain_scheduled = False
+
+    def _drain(self) -> None:
+        """On the loop: handle the samples that were in the inbox when it ran (those arriving meanwhile get
+        the next turn of the loop, so a stream never starves its timers), in arrival order."""
+        inbox = self._inbox
+        for _ in range(len(inbox)):
+            handler, key, data, recv = inbox.popleft()
+            try:
+                handler(key, data, recv)
+            except Exception:  # as the loop does for a failing callback: log it, go on with the next
+                log.exception("%s: handling a sample of %s failed", self.service, key)
+        if inbox:
+            self.loop.call_soon(self._drain)
+            return
+        self._drain_scheduled = False
+        if inbox and not self._drain_scheduled:  # a sample arrived between the last pop and the flag
+            self._drain_scheduled = True
+            self.loop.call_soon(self._drain)
 
     def _handoff(self, handler: Handoff) -> Callable[[zenoh.Sample], None]:
-        """The zenoh callback (zenoh's thread): copy the sample, hand it to the loop, return. With a fault
-        layer, the sample goes through it first (it may delay, drop, duplicate, reorder or alter it)."""
+        """The zenoh callback (zenoh's thread): copy the sample, put it in the inbox, wake the loop if no
+        drain is pending, return. With a fault layer, the sample goes through it first (it may delay, drop,
+        duplicate, reorder or alter it)."""
         loop = self.loop
+        inbox = self._inbox
 
         def to_loop(key: str, data: bytes, recv: int) -> None:
-            with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
-                loop.call_soon_threadsafe(handler, key, data, recv)
+            inbox.append((handler, key, data, recv))
+            if not self._drain_scheduled:  # two threads racing here schedule two drains: harmless
+                self._drain_scheduled = True
+                with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
+                    loop.call_soon_threadsafe(self._drain)
 
         faults = self.faults
         if faults is not None:
@@ -238,6 +276,17 @@ class Bus:
         adm = admission if admission is not None else Admission.for_key(_relative(key), max_future_s=self.max_future_s)
 
         def on_loop(key_s: str, payload: bytes, recv_ns: int) -> None:
+            ph = cpuprof.PHASES
+            if ph is None:
+                admit(key_s, payload, recv_ns)
+                return
+            ph.enter("decode")
+            try:
+                admit(key_s, payload, recv_ns)
+            finally:
+                ph.leave()
+
+        def admit(key_s: str, payload: bytes, recv_ns: int) -> None:
             try:
                 msg = dec.decode(payload)
             except DecodeError as err:
@@ -249,12 +298,18 @@ class Bus:
                 self.errors.count(f"{label}:{refused.reason}", refused.detail)
                 return
             self.rates.mark(label, recv_ns * 1e-9)
+            ph = cpuprof.PHASES
+            if ph is not None:
+                ph.enter("compute")
             try:
                 handler(msg, key_s, recv_ns)
             except Exception as err:  # a handler bug must not kill the loop: count it, keep serving
                 self.errors.count(f"{label}:handler", f"{type(err).__name__}: {err}")
                 log.exception("%s: handler of %s failed", self.service, label)
                 return
+            finally:
+                if ph is not None:
+                    ph.leave()
             adm.commit(rel, msg)  # only a processed sample moves the key's last stamp on
 
         self._decl.append(self.session.declare_subscriber(key, self._handoff(on_loop)))

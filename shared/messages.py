@@ -43,14 +43,27 @@ Text = Annotated[str, msgspec.Meta(max_length=4096)]
 Triple = Annotated[tuple[float, float, float], msgspec.Meta()]
 
 
+_SKIP = (int, str, bool, type(None))
+
+
 def _finite(value: Any, name: str) -> None:
     if isinstance(value, float):
         if not math.isfinite(value):
             raise ValueError(f"{name} is not finite ({value})")
     elif isinstance(value, tuple | list):
+        try:  # the common case, numbers only, in one C-level pass; anything else is walked (and named)
+            if all(map(math.isfinite, value)):
+                return
+        except (TypeError, OverflowError):  # a string, a nested message; an int beyond float range
+            pass
         for i, v in enumerate(value):
             _finite(v, f"{name}[{i}]")
     elif isinstance(value, dict):
+        try:
+            if all(map(math.isfinite, value.values())):
+                return
+        except (TypeError, OverflowError):  # a string, a nested message; an int beyond float range
+            pass
         for k, v in value.items():
             _finite(v, f"{name}[{k!r}]")
     elif isinstance(value, Message):
@@ -67,7 +80,9 @@ class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", forbi
 
     def __post_init__(self) -> None:
         for f in self.__struct_fields__:
-            _finite(getattr(self, f), f)
+            v = getattr(self, f)
+            if not isinstance(v, _SKIP):  # a stamp, a name: nothing to check
+                _finite(v, f)
 
     @property
     def stamp_s(self) -> float:

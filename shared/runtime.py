@@ -18,6 +18,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from uarr.shared import cpuprof
 from uarr.shared.admission import LOCKSTEP_MAX_FUTURE_S
 from uarr.shared.bus import Bus, BusConfig, open_session
 from uarr.shared.clock import Clock, SimTime, WallClock
@@ -72,12 +73,25 @@ class Context:
         self._barrier = barrier
 
         def pump() -> None:
-            while (d := barrier.ready()) is not None:
+            ph = cpuprof.PHASES
+            while True:
+                if ph is not None:
+                    ph.enter("barrier")
+                d = barrier.ready()
+                if ph is not None:
+                    ph.leave()
+                if d is None:
+                    return
                 last = run_tick(d)
                 pub.put(Done(stamp_ns=d.stamp_ns, source=self.name, seq=pub.seq, tick=d.tick, last_seq=last))
 
         def on_done(msg: Done, _key: str, _recv: int) -> None:
+            ph = cpuprof.PHASES
+            if ph is not None:
+                ph.enter("barrier")
             barrier.on_done(msg)
+            if ph is not None:
+                ph.leave()
             pump()
 
         self._pump = pump
@@ -88,7 +102,12 @@ class Context:
     def sample(self, key: str, seq: int) -> None:
         """A sample on a consumed key arrived (lockstep bookkeeping; a no-op in real time)."""
         if self._barrier is not None:
+            ph = cpuprof.PHASES
+            if ph is not None:
+                ph.enter("barrier")
             self._barrier.on_sample(key, seq)
+            if ph is not None:
+                ph.leave()
             self._pump()
 
     def ready(self) -> None:
@@ -166,6 +185,7 @@ async def serve_async(
         sim_time = clock
 
         def on_clock(msg: ClockMsg, _key: str, _recv: int) -> None:
+            cpuprof.tick()
             sim_time.advance(tick=msg.tick, stamp_ns=msg.stamp_ns)
             for h in ctx._tick_handlers:
                 h(msg)
@@ -199,7 +219,9 @@ def serve(name: str, main: Main, *, bus: BusConfig, lockstep: bool, own_clock: C
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
     prof_dir = os.environ.get("UARR_PROFILE_DIR")
     if not prof_dir:
-        return asyncio.run(serve_async(name, main, bus=bus, lockstep=lockstep, own_clock=own_clock))
+        rc = asyncio.run(serve_async(name, main, bus=bus, lockstep=lockstep, own_clock=own_clock))
+        cpuprof.write(name)  # with UARR_CPU_PROFILE set: where the CPU went (shared/cpuprof.py)
+        return rc
     import cProfile
 
     with cProfile.Profile() as prof:

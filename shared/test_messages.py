@@ -1,5 +1,6 @@
-"""Messages and their decoders: round trips, plain msgpack readability, and fuzzing of every decoder
-(>= 10^4 examples each): a payload either decodes to a valid message or raises DecodeError, nothing else."""
+"""Messages and their decoders: round trips, plain msgpack readability, and fuzzing of every decoder: a
+payload either decodes to a valid message or raises DecodeError, nothing else. Every run fuzzes each decoder
+with 300 examples; the marked job (``pytest -m fuzz``, which ``.ci/run`` runs) with 10^4 each."""
 
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from uarr.shared import messages as m
 from uarr.shared.codec import DecodeError, Decoder, decode_any, encode
 from uarr.shared.topics import TOPICS, Keys, readme_table
 
-FUZZ_EXAMPLES = int(os.environ.get("UARR_FUZZ_EXAMPLES", "10000"))
+FUZZ_EXAMPLES = int(os.environ.get("UARR_FUZZ_EXAMPLES", "300"))  # every run
+FUZZ_EXAMPLES_LONG = 10_000  # the marked job (``-m fuzz``); bench/fuzz.py goes to 10^5
 
 
 def example(t: type[m.Message]) -> m.Message:
@@ -160,9 +162,19 @@ def _valid(msg: m.Message) -> None:
 
 @pytest.mark.parametrize("t", m.ALL_TYPES, ids=lambda t: t.__name__)
 def test_fuzz_decoder(t: type[m.Message]) -> None:
+    _fuzz(t, FUZZ_EXAMPLES)
+
+
+@pytest.mark.fuzz
+@pytest.mark.parametrize("t", m.ALL_TYPES, ids=lambda t: t.__name__)
+def test_fuzz_decoder_long(t: type[m.Message]) -> None:
+    _fuzz(t, FUZZ_EXAMPLES_LONG)
+
+
+def _fuzz(t: type[m.Message], examples: int) -> None:
     dec = Decoder(t)
 
-    @settings(max_examples=FUZZ_EXAMPLES, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=examples, deadline=None, database=None, suppress_health_check=list(HealthCheck))
     @given(payloads(t))
     def check(payload: bytes) -> None:
         try:

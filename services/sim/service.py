@@ -42,6 +42,7 @@ import msgspec
 
 from uarr.services.sim.bus_motors import PlantBusNode
 from uarr.services.sim.core import Command, SimCore, SimulationError
+from uarr.shared import cpuprof
 from uarr.shared.bus import DEFAULT_ENDPOINT, Latest
 from uarr.shared.clock import SimTime
 from uarr.shared.codec import reading_to_message, to_ns
@@ -235,6 +236,7 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     next_wall = loop.time()
     wall0 = time.perf_counter()
     while not ctx.stop.is_set():
+        cpuprof.tick()
         if cfg.lockstep:
             ok = await _barrier(cfg, barrier, barrier_event, ctx)
             if not ok:
@@ -256,7 +258,8 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
                 t0_ns += round(-delay * 1e9)
             cmd = command(tick, ctx.clock.now_ns())
         try:
-            pending = sim.step(cmd)
+            with cpuprof.phase("compute"):
+                pending = sim.step(cmd)
         except SimulationError as err:
             log.error("simulation error at tick %d: %s", tick, err)
             return EXIT_ERROR
@@ -272,8 +275,10 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
             )
         if isinstance(ctx.clock, SimTime):
             ctx.clock.advance(tick=tick, stamp_ns=tick * tick_ns)
-        publish(tick)
-        ms = monitor.update(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), speed_mps=float(sim.x[IPX["vx_mps"]]))
+        with cpuprof.phase("compute"):  # what it publishes is the publish's (shared/cpuprof.py)
+            publish(tick)
+            x = sim.x
+            ms = monitor.update(float(x[0]), float(x[1]), float(x[2]), speed_mps=float(x[IPX["vx_mps"]]))
         if cfg.end_on_completion and ms.ended:
             wall = time.perf_counter() - wall0
             at_end = "" if math.isnan(monitor.end_error_m) else f", {monitor.end_error_m:+.3f} m from the end"
