@@ -205,6 +205,10 @@ class Bus:
         self.clock_ns: Callable[[], int] = time.monotonic_ns  # the service's clock (serve sets it: lockstep time)
         # admission's "stamped ahead" tolerance (serve sets it: lockstep's is larger, see shared/admission.py)
         self.max_future_s = MAX_FUTURE_S
+        # express: every put leaves at once (real time: the lowest latency). Lockstep (serve sets it False):
+        # zenoh batches a tick's burst of samples into fewer writes, so fewer wake-ups of the receivers'
+        # threads, each of which took the sender's core away on two cores (bench/latency.py: ~10 % faster)
+        self.express = True
         self._inbox: deque[tuple[Handoff, str, bytes, int]] = deque()  # zenoh's threads -> the loop
         self._drain_scheduled = False
 
@@ -255,6 +259,8 @@ class Bus:
 
     def publisher(self, key: str, type_: type[M], *, realtime: bool = False) -> TypedPublisher[M]:
         opts = REALTIME if realtime else DATA
+        if not self.express:
+            opts = {**opts, "express": False}
         pub = self.session.declare_publisher(key, **opts)
         self._decl.append(pub)
         return TypedPublisher(pub, type_=type_)

@@ -34,22 +34,27 @@ class Phases:
     def __init__(self) -> None:
         self.ns: dict[str, int] = defaultdict(int)
         self.calls: dict[str, int] = defaultdict(int)
+        self.wall_ns: dict[str, int] = defaultdict(int)  # wall time per phase (waiting for the CPU, a lock)
+        self._w = time.perf_counter_ns()
         self._stack = ["loop"]
         self._t = time.thread_time_ns()
         self._process0 = time.process_time_ns()
         self._thread0 = self._t
 
     def enter(self, name: str) -> None:
-        now = time.thread_time_ns()
+        now, w = time.thread_time_ns(), time.perf_counter_ns()
         self.ns[self._stack[-1]] += now - self._t
-        self._t = now
+        self.wall_ns[self._stack[-1]] += w - self._w
+        self._t, self._w = now, w
         self._stack.append(name)
         self.calls[name] += 1
 
     def leave(self) -> None:
-        now = time.thread_time_ns()
-        self.ns[self._stack.pop()] += now - self._t
-        self._t = now
+        now, w = time.thread_time_ns(), time.perf_counter_ns()
+        top = self._stack.pop()
+        self.ns[top] += now - self._t
+        self.wall_ns[top] += w - self._w
+        self._t, self._w = now, w
 
     def report(self) -> dict[str, object]:
         now = time.thread_time_ns()
@@ -60,6 +65,7 @@ class Phases:
         return {
             "phases_ns": {k: ns.get(k, 0) for k in PHASE_NAMES},
             "calls": dict(self.calls),
+            "wall_ns": {k: self.wall_ns.get(k, 0) for k in PHASE_NAMES},
             "main_thread_ns": main,
             "other_threads_ns": max(process - main, 0),  # zenoh's threads
             "process_ns": process,

@@ -16,6 +16,9 @@ New fields are appended with defaults (msgspec's schema evolution), so old reade
 from __future__ import annotations
 
 import math
+import operator
+import typing
+from collections.abc import Callable, Iterable
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -43,9 +46,6 @@ Text = Annotated[str, msgspec.Meta(max_length=4096)]
 Triple = Annotated[tuple[float, float, float], msgspec.Meta()]
 
 
-_SKIP = (int, str, bool, type(None))
-
-
 def _finite(value: Any, name: str) -> None:
     if isinstance(value, float):
         if not math.isfinite(value):
@@ -71,6 +71,48 @@ def _finite(value: Any, name: str) -> None:
             _finite(getattr(value, f), f"{name}.{f}")
 
 
+def _plan(cls: type) -> tuple[Callable[[Any], Iterable[Any]] | None, tuple[str, ...]]:
+    """How to check a message type's values for NaN/Inf, once per type (every message is checked when it is
+    built or decoded, ~20 per lockstep tick in each service): its float and float-tuple fields flattened by
+    one getter into one C-level pass; the other fields that can hold floats (optional, nested, maps) walked."""
+    flat: list[str] = []
+    tuples: list[str] = []
+    others: list[str] = []
+    for f in msgspec.structs.fields(cls):
+        t = f.type
+        if typing.get_origin(t) is Annotated:
+            t = typing.get_args(t)[0]
+        if t is float:
+            flat.append(f.name)
+        elif t in (int, str, bool):
+            continue
+        elif typing.get_origin(t) is tuple and all(a is float for a in typing.get_args(t)):
+            tuples.append(f.name)
+        else:
+            others.append(f.name)
+    if not flat and not tuples:
+        return None, tuple(others)
+    get_flat = operator.attrgetter(*flat) if flat else None
+    get_tuples = operator.attrgetter(*tuples) if tuples else None
+    one_flat, one_tuple = len(flat) == 1, len(tuples) == 1
+
+    def numbers(msg: Any) -> Iterable[Any]:
+        vals: list[Any] = []
+        if get_flat is not None:
+            v = get_flat(msg)
+            vals.extend((v,) if one_flat else v)
+        if get_tuples is not None:
+            v = get_tuples(msg)
+            for tup in (v,) if one_tuple else v:
+                vals.extend(tup)
+        return vals
+
+    return numbers, tuple(others)
+
+
+_PLANS: dict[type, tuple[Callable[[Any], Iterable[Any]] | None, tuple[str, ...]]] = {}
+
+
 class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", forbid_unknown_fields=False):
     """Header of every message. Subclasses are tagged ``"<Name>/<version>"``."""
 
@@ -79,10 +121,20 @@ class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", forbi
     seq: Seq = 0
 
     def __post_init__(self) -> None:
-        for f in self.__struct_fields__:
-            v = getattr(self, f)
-            if not isinstance(v, _SKIP):  # a stamp, a name: nothing to check
-                _finite(v, f)
+        plan = _PLANS.get(type(self))
+        if plan is None:
+            plan = _PLANS[type(self)] = _plan(type(self))
+        numbers, others = plan
+        if numbers is not None:
+            try:
+                ok = all(map(math.isfinite, numbers(self)))
+            except (TypeError, OverflowError):  # a field that does not hold what it declares: walk it
+                ok = False
+            if not ok:
+                for f in self.__struct_fields__:
+                    _finite(getattr(self, f), f)
+        for f in others:
+            _finite(getattr(self, f), f)
 
     @property
     def stamp_s(self) -> float:

@@ -50,6 +50,7 @@ class Context:
     _tick_handlers: list[TickHandler] = field(default_factory=list)
     _barrier: Barrier | None = None
     _pump: Callable[[], None] = lambda: None
+    _held: list[tuple[str, int, Callable[[], None]]] = field(default_factory=list)  # lockstep: work per tick
     _health_seq: int = 0
 
     def on_tick(self, handler: TickHandler) -> None:
@@ -66,11 +67,16 @@ class Context:
     ) -> Barrier:
         """Lockstep: run ``run_tick(done_of_upstream)`` for every tick, in order, once the upstream services
         are done with it and their listed samples on ``consumed`` keys are in; then publish this service's
-        ``Done`` with the ``last_seq`` that ``run_tick`` returns. Handlers report samples with
-        ``ctx.sample(key, seq)``."""
+        ``Done`` with the ``last_seq`` that ``run_tick`` returns. Handlers hand their samples' work over with
+        ``ctx.sample(key, seq, work)``: it runs when the sample's tick runs, before ``run_tick``, in arrival
+        order. The service's clock is the tick it runs (the upstream's stamp of it), not the newest
+        ``clock``: a stage runs behind the simulator, and what it does must not depend on how far."""
         barrier = Barrier(upstream, consumed)
         pub = self.bus.publisher(self.keys.done(self.name), Done, realtime=realtime)
         self._barrier = barrier
+
+        held = self._held
+        clock = self.clock
 
         def pump() -> None:
             ph = cpuprof.PHASES
@@ -82,6 +88,16 @@ class Context:
                     ph.leave()
                 if d is None:
                     return
+                limits = barrier.limits
+                keep = []
+                for key, seq, work in held:  # the samples of this tick (or earlier), in arrival order
+                    if seq <= limits.get(key, -1):
+                        work()
+                    else:
+                        keep.append((key, seq, work))
+                held[:] = keep
+                if isinstance(clock, SimTime):
+                    clock.advance(tick=d.tick, stamp_ns=d.stamp_ns)
                 last = run_tick(d)
                 pub.put(Done(stamp_ns=d.stamp_ns, source=self.name, seq=pub.seq, tick=d.tick, last_seq=last))
 
@@ -99,16 +115,26 @@ class Context:
             self.bus.subscribe(self.keys.done(u), Done, on_done, name=f"done/{u}")
         return barrier
 
-    def sample(self, key: str, seq: int) -> None:
-        """A sample on a consumed key arrived (lockstep bookkeeping; a no-op in real time)."""
-        if self._barrier is not None:
-            ph = cpuprof.PHASES
-            if ph is not None:
-                ph.enter("barrier")
-            self._barrier.on_sample(key, seq)
-            if ph is not None:
-                ph.leave()
-            self._pump()
+    def sample(self, key: str, seq: int, work: Callable[[], None] | None = None) -> None:
+        """A sample on a consumed key arrived; ``work`` is what it is for. Real time, or a key no upstream lists:
+        ``work`` runs now. Lockstep: it runs when the tick that lists the sample runs (see :meth:`stage`)."""
+        barrier = self._barrier
+        if barrier is None:
+            if work is not None:
+                work()
+            return
+        ph = cpuprof.PHASES
+        if ph is not None:
+            ph.enter("barrier")
+        barrier.on_sample(key, seq)
+        if ph is not None:
+            ph.leave()
+        if work is not None:
+            if key in barrier.listed:
+                self._held.append((key, seq, work))
+            else:  # no upstream's Done lists the key (control's "mu" when it waits for sensing alone)
+                work()
+        self._pump()
 
     def ready(self) -> None:
         """Subscriptions are declared: announce the service (liveliness token ``alive/<name>``)."""
@@ -179,6 +205,7 @@ async def serve_async(
     b.clock_ns = clock.now_ns  # admission: "stamped ahead" is against the service's own clock
     if lockstep:
         b.max_future_s = LOCKSTEP_MAX_FUTURE_S
+        b.express = False
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, ctx.stop.set)
     if lockstep and own_clock is None and isinstance(clock, SimTime):
@@ -186,7 +213,8 @@ async def serve_async(
 
         def on_clock(msg: ClockMsg, _key: str, _recv: int) -> None:
             cpuprof.tick()
-            sim_time.advance(tick=msg.tick, stamp_ns=msg.stamp_ns)
+            if ctx._barrier is None:  # a stage's clock is the tick it runs (Context.stage)
+                sim_time.advance(tick=msg.tick, stamp_ns=msg.stamp_ns)
             for h in ctx._tick_handlers:
                 h(msg)
 
@@ -218,6 +246,7 @@ def serve(name: str, main: Main, *, bus: BusConfig, lockstep: bool, own_clock: C
     """Run the service; with ``UARR_PROFILE_DIR`` set, under cProfile into ``<dir>/<name>.prof`` (development)."""
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
     prof_dir = os.environ.get("UARR_PROFILE_DIR")
+
     if not prof_dir:
         rc = asyncio.run(serve_async(name, main, bus=bus, lockstep=lockstep, own_clock=own_clock))
         cpuprof.write(name)  # with UARR_CPU_PROFILE set: where the CPU went (shared/cpuprof.py)

@@ -104,19 +104,25 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
 
     last_run = [0.0]
 
-    def on_state(msg: m.State, _k: str, _r: int) -> None:
+    def take_state(msg: m.State) -> None:
         ctx.seen("state")
         node.on_state(msg)
+
+    def take_mu(msg: m.MuEstimate) -> None:
+        ctx.seen("mu")
+        node.on_mu(msg)
+
+    # lockstep: a state or an estimate is taken when its tick runs (the upstreams may be ticks ahead)
+    def on_state(msg: m.State, _k: str, _r: int) -> None:
         if ctx.lockstep:
-            ctx.sample("state", msg.seq)
+            ctx.sample("state", msg.seq, lambda: take_state(msg))
         else:  # real time: a control period per fresh state (sensing publishes at the IMU's 100 Hz)
+            take_state(msg)
             last_run[0] = time.monotonic()
             run_tick(ctx.clock.now_ns(), -1)
 
     def on_mu(msg: m.MuEstimate, _k: str, _r: int) -> None:
-        ctx.seen("mu")
-        node.on_mu(msg)
-        ctx.sample("mu", msg.seq)
+        ctx.sample("mu", msg.seq, lambda: take_mu(msg))
 
     bus.subscribe(keys.state, m.State, on_state, name="state")
     bus.subscribe(keys.mu, m.MuEstimate, on_mu, name="mu")

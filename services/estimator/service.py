@@ -37,6 +37,10 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
     last = -1
 
     def on_input(msg: ObserverInput, _key: str, _recv: int) -> None:
+        # lockstep: processed when its tick runs (sensing may be ticks ahead: shared/lockstep.py)
+        ctx.sample("sensing/observer_input", msg.seq, lambda: work(msg))
+
+    def work(msg: ObserverInput) -> None:
         nonlocal last
         if msg.stamp_ns <= last:
             ctx.count("observer_input:out_of_order", f"stamp {msg.stamp_ns} <= {last}")
@@ -65,7 +69,6 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
         for reason, n in est.counts.items():
             if n:
                 ctx.errors[f"skipped:{reason}"] = n
-        ctx.sample("sensing/observer_input", msg.seq)
 
     bus.subscribe(keys.observer_input, ObserverInput, on_input, name="observer_input")
     if ctx.lockstep:

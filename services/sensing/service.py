@@ -57,15 +57,12 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
             state_pub.put(state_to_message(sensing.state(t_s), source=ctx.name, seq=state_pub.seq, tick=tick))
 
     def on_sensor(name: str):  # type: ignore[no-untyped-def]
-        def handler(msg: SensorMessage, _key: str, _recv: int) -> None:
-            # admitted by the bus (shared/admission.py): from the simulator or the driver, not stamped ahead of
-            # the clock, not older than the last processed one of this sensor (the filters never rewind)
+        def work(msg: SensorMessage) -> None:
             ctx.seen(name)
             reading = message_to_reading(msg)
             refused = monitor.observe(reading)
             if refused:  # implausible: never reaches the filters (flagged by check_sensors)
                 ctx.count(f"sensors/{name}:spike", refused)
-                ctx.sample(f"sensors/{name}", msg.seq)
                 return
             sensing.update(reading)
             if signals is not None:
@@ -74,7 +71,12 @@ async def run(cfg: SensingServiceConfig, ctx: Context) -> int:
                 check_sensors()
                 publish_state(msg.stamp_s, -1)
                 publish_observer(-1)
-            ctx.sample(f"sensors/{name}", msg.seq)
+
+        def handler(msg: SensorMessage, _key: str, _recv: int) -> None:
+            # admitted by the bus (shared/admission.py): from the simulator or the driver, not stamped ahead of
+            # the clock, not older than the last processed one of this sensor (the filters never rewind).
+            # Lockstep: processed when its tick runs (the simulator may be ticks ahead: shared/lockstep.py)
+            ctx.sample(f"sensors/{name}", msg.seq, lambda: work(msg))
 
         return handler
 

@@ -122,13 +122,29 @@ class SimCore:
         rear_axle = 0.5 * (c[1] + c[2])
         return self.ground.environment(c, rear_axle, x[0:2].copy())
 
-    def step(self, cmd: Command) -> list[Delivery]:
-        """Advance one tick; ``cmd`` is handed to the command path now and acts once its dead time has passed
-        (:attr:`delay`); return the sensor readings that became available during the tick."""
+    @property
+    def lead_ticks(self) -> int:
+        """How many ticks a command may be handed over late without changing anything: the command path's
+        shortest dead time in ticks (a command handed at t acts at t + that at the earliest). Lockstep runs
+        the simulator that far ahead of the controller."""
+        a = self.scenario.actuation
+        return max(math.floor((a.command_latency_s - a.command_jitter_s) / self.tick_s + 1e-9), 0)
+
+    def hand(self, t_s: float, cmd: Command) -> None:
+        """``cmd`` enters the command path at ``t_s`` (at most :attr:`lead_ticks` ticks ago, in order)."""
         if not (math.isfinite(cmd.steer_wheel_rad) and math.isfinite(cmd.speed_mps)):
             field = "steer_wheel_rad" if not math.isfinite(cmd.steer_wheel_rad) else "speed_mps"
             raise SimulationError(f"tick {self.ticks}: command field {field} is not finite ({cmd})")
-        self.delay.push(self.t_s, cmd)
+        if t_s < self.t_s - self.lead_ticks * self.tick_s - 1e-9:
+            raise ValueError(f"command of t = {t_s:.3f} s handed at t = {self.t_s:.3f} s: later than its dead time")
+        self.delay.push(t_s, cmd)
+
+    def step(self, cmd: Command | None) -> list[Delivery]:
+        """Advance one tick; ``cmd`` is handed to the command path now (None: it was, with :meth:`hand`) and
+        acts once its dead time has passed (:attr:`delay`); return the sensor readings that became available
+        during the tick."""
+        if cmd is not None:
+            self.hand(self.t_s, cmd)
         acting = self.delay.at(self.t_s)
         u = np.array([acting.steer_wheel_rad, acting.speed_mps], dtype=float)
         bad = np.flatnonzero(~np.isfinite(self.x))

@@ -87,6 +87,10 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     can_interface: str = "uarr_zenoh"  # python-can interface of the motors' bus (actuators = "can")
     can_channel: str = "sim"
     command_source: str = "control"  # actuators = "topics": the only publisher whose commands are executed
+    # lockstep: how many ticks the simulator may run ahead of the barrier services. -1: the command path's
+    # shortest dead time in ticks (SimCore.lead_ticks: a command cannot act sooner, so the run is the same as
+    # in step, only the services work on different ticks at once); 0: in step
+    lead_ticks: int = -1
 
 
 async def run(cfg: SimConfig, ctx: Context, *, endpoint: str = DEFAULT_ENDPOINT) -> int:
@@ -129,6 +133,9 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
         )
     )
 
+    # lockstep: the accepted commands by the tick they were made for (the simulator may be ticks ahead)
+    by_tick: dict[str, dict[int, SteeringCommand | SpeedCommand]] = {"cmd/steering": {}, "cmd/speed": {}}
+
     def on_cmd(ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
         def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
             v = gate.offer(command_of(msg), now_ns=ctx.clock.now_ns())
@@ -136,6 +143,8 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
                 ctx.count(f"{rel}:{v.reason}", v.detail)
                 return
             ch.put(msg, recv)
+            if cfg.lockstep:
+                by_tick[rel][msg.tick] = msg
             barrier.on_sample(rel, msg.seq)
             barrier_event.set()
 
@@ -206,10 +215,11 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
                 ctx.degraded.pop("motors", None)
             ctx.note = f"CAN: {motors.rx_frames} command frames received, {motors.tx_errors} tx errors"
             return held
-        st, sp = steer_in.value, speed_in.value
         if cfg.lockstep:
-            steer = st.steer_wheel_rad if st is not None and st.tick == tick else held.steer_wheel_rad
-            speed = sp.speed_mps if sp is not None and sp.tick == tick else held.speed_mps
+            st = by_tick["cmd/steering"].pop(tick, None)
+            sp = by_tick["cmd/speed"].pop(tick, None)
+            steer = st.steer_wheel_rad if isinstance(st, SteeringCommand) else held.steer_wheel_rad
+            speed = sp.speed_mps if isinstance(sp, SpeedCommand) else held.speed_mps
         else:
             t = gate.targets(now_ns=now_ns, actual_steer_rad=float(sim.x[IPX["steer_wheel_rad"]]))
             for ev in gate.take_events():
@@ -235,14 +245,25 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     loop = asyncio.get_running_loop()
     next_wall = loop.time()
     wall0 = time.perf_counter()
+    lead = sim.lead_ticks if cfg.lead_ticks < 0 else min(cfg.lead_ticks, sim.lead_ticks)
+    handed = -1  # lockstep: the newest tick whose command is in the command path
     while not ctx.stop.is_set():
         cpuprof.tick()
+        cmd: Command | None = None
         if cfg.lockstep:
-            ok = await _barrier(cfg, barrier, barrier_event, ctx)
-            if not ok:
-                log.error("lockstep stalled at tick %d waiting for %s", tick, list(cfg.barrier))
-                return EXIT_STALL
-            cmd = command(tick, 0)
+            while handed < tick - lead:  # the commands that may act at this tick are in, no later ones needed
+                ok = await _barrier(cfg, barrier, barrier_event, ctx)
+                if not ok:
+                    log.error("lockstep stalled at tick %d waiting for %s", handed + 1, list(cfg.barrier))
+                    return EXIT_STALL
+                if ctx.stop.is_set():
+                    break
+                handed += 1
+                try:
+                    sim.hand(handed * sim.tick_s, command(handed, 0))
+                except SimulationError as err:
+                    log.error("simulation error at tick %d: %s", tick, err)
+                    return EXIT_ERROR
         else:
             next_wall += sim.tick_s / cfg.speed_factor
             delay = next_wall - loop.time()

@@ -72,6 +72,26 @@ def test_non_finite_command_is_rejected_by_name() -> None:
         sim.step(Command(0.0, float("inf")))
 
 
+def test_commands_handed_up_to_the_dead_time_late_give_the_same_run() -> None:
+    """Lockstep runs the simulator ``lead_ticks`` ahead of the controller: a command handed that late (at its
+    own tick's time) must change nothing, jitter included; one tick later is refused."""
+    sc = load_scenario("step_dry")  # the default command path: 40 ms +- 10 ms
+    on_time, late = SimCore(sc), SimCore(sc)
+    lead = late.lead_ticks
+    assert lead == 3
+    cmds = [Command(0.4 * math.sin(0.05 * k), 1.0 + 0.2 * math.sin(0.03 * k)) for k in range(300)]
+    handed = -1
+    for k in range(300):
+        on_time.step(cmds[k])
+        while handed < k - lead:
+            handed += 1
+            late.hand(handed * late.tick_s, cmds[handed])
+        late.step(None)
+    np.testing.assert_array_equal(on_time.x, late.x)
+    with pytest.raises(ValueError, match="later than its dead time"):
+        late.hand((late.ticks - lead - 1) * late.tick_s, cmds[0])
+
+
 def test_sensor_rates_latencies_and_noise() -> None:
     sc = load_scenario("line_dry")
     sim = SimCore(sc)
