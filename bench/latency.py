@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -78,15 +79,35 @@ class TruthClock:
         self._session.close()  # type: ignore[no-untyped-call]
 
 
-def lockstep_case(
-    tmp: Path, scenario: str, controller: str, *, length_m: float, phases: bool
-) -> dict[str, object] | None:
-    """One lockstep run of the stack and the same (scenario, controller) in the experiment runner, in turn."""
+def lockstep_case(tmp: Path, scenario: str, controller: str, *, length_m: float) -> dict[str, object] | None:
+    """The stack in lockstep (its speed and CPU per service), again with the CPU attributed to phases (its
+    own speed apart: the accounting costs a little), and the same (scenario, controller) in the experiment
+    runner, in turn."""
     from uarr.deploy.harness import short_scenario as shipped_short
     from uarr.services.experiment.runner import run_closed_loop
     from uarr.shared.scenarios import load_scenario
 
-    sc = shipped_short(tmp, scenario, length_m=length_m) if scenario != "shuttle_dry" else Path(scenario)
+    sc = shipped_short(tmp, scenario, length_m=length_m) if scenario != "shuttle_dry" else scenario
+    plain = lockstep_run(tmp, sc, controller, phases=False)
+    attributed = lockstep_run(tmp, sc, controller, phases=True)
+    if plain is None or attributed is None:
+        return None
+    run_closed_loop(load_scenario(sc), controller)  # warm-up: the NMPC's build/load, as the services had theirs
+    t1 = time.perf_counter()
+    log = run_closed_loop(load_scenario(sc), controller)
+    inproc_wall = time.perf_counter() - t1
+    inproc_rtf = float(log.t_s[-1] - log.t_s[0]) / inproc_wall
+    rtf = float(plain["rtf"])  # type: ignore[arg-type]
+    return {
+        **plain,
+        "inprocess_rtf": inproc_rtf,  # after a warm-up run
+        "vs_inprocess": rtf / inproc_rtf,
+        "attributed": attributed,  # the run with UARR_CPU_PHASES (its rtf, CPU and phases per service)
+    }
+
+
+def lockstep_run(tmp: Path, sc: Path | str, controller: str, *, phases: bool) -> dict[str, object] | None:
+    scenario = Path(sc).stem
     prof = Path(tempfile.mkdtemp(prefix="uarr-cpu-", dir=tmp))
     env = {"UARR_CPU_PROFILE": str(prof), **({"UARR_CPU_PHASES": "1"} if phases else {})}
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -129,22 +150,13 @@ def lockstep_case(
         total += r["process_ns"] / n * 1e-6
         zenoh += r["other_threads_ns"] / n * 1e-6
 
-    run_closed_loop(load_scenario(sc), controller)  # warm-up: the NMPC's build/load, as the services had theirs
-    t1 = time.perf_counter()
-    log = run_closed_loop(load_scenario(sc), controller)
-    inproc_wall = time.perf_counter() - t1
-    inproc_rtf = float(log.t_s[-1] - log.t_s[0]) / inproc_wall
-    rtf = sim_s / wall
     return {
-        "rtf": rtf,
+        "rtf": sim_s / wall,
         "sim_s": sim_s,
         "wall_s": wall,
         "cpu_ms_per_tick": total,  # every service's process (the launcher's own is not in it)
         "zenoh_ms_per_tick": zenoh,
         "per_service": per,
-        "inprocess_rtf": inproc_rtf,  # after a warm-up run
-        "vs_inprocess": rtf / inproc_rtf,
-        "phases": phases,
     }
 
 
@@ -192,6 +204,45 @@ def realtime_figures(sc: Path) -> dict[str, float] | None:
     }
 
 
+SERVICES = ("sim", "sensing", "estimator", "control")
+
+
+def readme_text(fig: dict[str, Any]) -> str:
+    """The README's tables of a run (generated from its JSON; a test keeps them equal)."""
+    lock = fig["lockstep"]
+    lines = [
+        "| lockstep case (15 m; shuttle: the whole lane) | stack × real time | in-process runner × | stack / runner "
+        "| CPU per 10 ms tick, all services (zenoh's threads) | sim | sensing | estimator | control |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in lock.items():
+        per = r["per_service"]
+        cells = " | ".join(f"{per[s]['ms_per_tick']:.2f}" if s in per else "-" for s in SERVICES)
+        lines.append(
+            f"| {name} | **{r['rtf']:.2f}** | {r['inprocess_rtf']:.2f} | {r['vs_inprocess']:.2f} "
+            f"| {r['cpu_ms_per_tick']:.2f} ms ({r['zenoh_ms_per_tick']:.2f}) | {cells} |"
+        )
+    name = next(iter(lock))
+    att = lock[name]["attributed"]
+    lines += [
+        "",
+        f"Where the CPU goes, {name}, ms per tick (the run with the phases accounted: {att['rtf']:.2f}× real time):",
+        "",
+        "| service | decode + admission | compute | encode | publish (zenoh put) | barrier | asyncio loop "
+        "| zenoh's threads | total |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for svc in SERVICES:
+        row = att["per_service"].get(svc)
+        if row is None or "phases_ms_per_tick" not in row:
+            continue
+        ph = row["phases_ms_per_tick"]
+        cells = " | ".join(f"{ph[k]:.3f}" for k in ("decode", "compute", "encode", "publish", "barrier", "loop"))
+        lines.append(f"| {svc} | {cells} | {row['zenoh_ms_per_tick']:.3f} | {row['ms_per_tick']:.3f} |")
+    lines += ["", f"{fig['cores']} cores, load average {fig['load_avg_1min']:.1f} at the end of the run."]
+    return "\n".join(lines)
+
+
 def print_realtime(f: dict[str, object], *, length_m: float) -> None:
     g = {k: float(v) for k, v in f.items() if isinstance(v, int | float)}
     print(f"real time, {length_m:.0f} m of step_dry: {g['pipeline_n']:.0f} commands")
@@ -208,7 +259,7 @@ def print_realtime(f: dict[str, object], *, length_m: float) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--length-m", type=float, default=15.0, help="metres of step_dry per run")
-    ap.add_argument("--phases", action="store_true", help="attribute each service's CPU to its phases (cpuprof)")
+    ap.add_argument("--out", default="", help="also write the JSON here (bench/results/latency.json: the README's)")
     ap.add_argument("--cases", nargs="*", help="lockstep cases, e.g. step_dry/hcc (default: all)")
     ap.add_argument("--no-realtime", action="store_true", help="skip the real-time run")
     a = ap.parse_args()
@@ -221,7 +272,7 @@ def main() -> int:
     cases = [c for c in CASES if a.cases is None or f"{c[0]}/{c[1]}" in a.cases]
     lock = {}
     for scenario, controller in cases:
-        res = lockstep_case(tmp, scenario, controller, length_m=a.length_m, phases=a.phases)
+        res = lockstep_case(tmp, scenario, controller, length_m=a.length_m)
         if res is None:
             return 1
         lock[f"{scenario}/{controller}"] = res
@@ -241,11 +292,14 @@ def main() -> int:
               f" {r['vs_inprocess']:.2f} of it")  # fmt: skip
         print(f"  CPU per 10 ms tick, all services: {r['cpu_ms_per_tick']:.3f} ms"
               f" (of which zenoh's threads {r['zenoh_ms_per_tick']:.3f} ms)")  # fmt: skip
+        att = r["attributed"]
         for svc, row in r["per_service"].items():
-            ph = " ".join(f"{k} {v:.3f}" for k, v in row.get("phases_ms_per_tick", {}).items())
+            ph = " ".join(f"{k} {v:.3f}" for k, v in att["per_service"][svc].get("phases_ms_per_tick", {}).items())
             print(f"    {svc:10s} {row['ms_per_tick']:.3f} ms (main {row['main_ms_per_tick']:.3f}, zenoh"
-                  f" {row['zenoh_ms_per_tick']:.3f}){'  ' + ph if ph else ''}")  # fmt: skip
+                  f" {row['zenoh_ms_per_tick']:.3f}); attributed run: {ph}")  # fmt: skip
     print(f"  {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
+    if a.out:
+        Path(a.out).write_text(json.dumps(fig, indent=1) + "\n")
     print(json.dumps(fig))
     return 0
 

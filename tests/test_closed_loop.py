@@ -46,8 +46,9 @@ def _step(name: str) -> float:
 
 @pytest.fixture(scope="module", params=["S1", "S2"])
 def matrix(request: pytest.FixtureRequest) -> tuple[str, Runs]:
-    logs = run_matrix(PAPER_SCENARIOS, CONTROLLERS, actuator=request.param, seeds=SEEDS, workers=2)
-    logs += run_matrix(PAPER_SCENARIOS, ("hcc_mu",), actuator=request.param, seeds=SEEDS, workers=2)
+    # one pool for the actuator's 48 runs, the slowest (hcc_mu, which runs the observer) first: the two workers
+    # finish together instead of one idling through the tail of a second, smaller matrix
+    logs = run_matrix(PAPER_SCENARIOS, ("hcc_mu", *CONTROLLERS), actuator=request.param, seeds=SEEDS, workers=2)
     runs: Runs = {}
     for log in logs:
         runs.setdefault((log.scenario, log.controller), []).append(log)
