@@ -239,7 +239,16 @@ def readme_text(fig: dict[str, Any]) -> str:
         ph = row["phases_ms_per_tick"]
         cells = " | ".join(f"{ph[k]:.3f}" for k in ("decode", "compute", "encode", "publish", "barrier", "loop"))
         lines.append(f"| {svc} | {cells} | {row['zenoh_ms_per_tick']:.3f} | {row['ms_per_tick']:.3f} |")
-    lines += ["", f"{fig['cores']} cores, load average {fig['load_avg_1min']:.1f} at the end of the run."]
+    fl = fig["transport_floor"]
+    per = fl["per_service"]
+    lines += [
+        "",
+        f"The transport floor in the same run (`bench/lockstep_floor.py`: the four services' messages per tick "
+        f"on the same runtime, no work at all): **{fl['rtf']:.2f}×** real time, {fl['cpu_ms_per_tick']:.2f} ms of "
+        "CPU per tick (" + ", ".join(f"{s} {per[s]['ms_per_tick']:.2f}" for s in SERVICES if s in per) + ").",
+        "",
+        f"{fig['cores']} cores, load average {fig['load_avg_1min']:.1f} at the end of the run.",
+    ]
     return "\n".join(lines)
 
 
@@ -276,9 +285,13 @@ def main() -> int:
         if res is None:
             return 1
         lock[f"{scenario}/{controller}"] = res
+    import lockstep_floor  # bench/ is this script's directory
+
+    floor = lockstep_floor.measure(ticks=1500, lead=3)
     fig = {
         **rt,
         "lockstep": lock,
+        "transport_floor": floor,  # the same message pattern with no work (bench/lockstep_floor.py)
         "cores": os.cpu_count(),
         "load_avg_1min": os.getloadavg()[0],
     }
@@ -297,6 +310,8 @@ def main() -> int:
             ph = " ".join(f"{k} {v:.3f}" for k, v in att["per_service"][svc].get("phases_ms_per_tick", {}).items())
             print(f"    {svc:10s} {row['ms_per_tick']:.3f} ms (main {row['main_ms_per_tick']:.3f}, zenoh"
                   f" {row['zenoh_ms_per_tick']:.3f}); attributed run: {ph}")  # fmt: skip
+    print(f"transport floor (bench/lockstep_floor.py: the four services' messages, no work): {floor['rtf']:.2f}x"
+          f" real time, CPU {floor['cpu_ms_per_tick']:.3f} ms per tick")  # fmt: skip
     print(f"  {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
     if a.out:
         Path(a.out).write_text(json.dumps(fig, indent=1) + "\n")

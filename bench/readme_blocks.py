@@ -19,6 +19,7 @@ BLOCKS = {  # marker -> (bench script, its results file, renderer)
     "command_gate": ("command_gate.py", "command_gate.json", "readme_text"),
     "fuzz": ("fuzz.py", "fuzz.json", "readme_text"),
     "soak": ("soak.py", "soak.json", "readme_text"),
+    "latency": ("latency.py", "latency.json", "readme_text"),
 }
 
 
