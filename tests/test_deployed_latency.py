@@ -20,9 +20,6 @@ import pytest
 
 from uarr.services.experiment.deployed import compare
 
-# real time and processes: alone on the machine under xdist (conftest.py)
-pytestmark = pytest.mark.exclusive
-
 DEV_BOUND_CM, OVERSHOOT_BOUND_CM = 12.0, 10.0  # max drum-path deviation, |overshoot difference|
 
 

@@ -12,9 +12,6 @@ from pathlib import Path
 
 import pytest
 
-# real time and processes: alone on the machine under xdist (conftest.py)
-pytestmark = pytest.mark.exclusive
-
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "faults.py"
 # rows whose requirement is not met yet on this machine, measured (README): the sim-can path takes ~300 ms
 # from losing the commands to the drive's deceleration (the sim profile ~200 ms); not isolated
