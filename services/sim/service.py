@@ -19,8 +19,11 @@ Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) a
 
 - **Real time**: one tick per ``tick_s`` of the monotonic clock; stamps are monotonic ns.
 - **Lockstep**: waits until the participants are up (liveliness), then for every tick k publishes the
-  samples, the truth and ``clock`` (tick k), waits for the barrier services' ``clock/done`` of tick k and
-  applies the commands made for tick k. Simulated stamps (ns from 0). Deterministic, faster than real time.
+  samples, the truth and ``clock`` (tick k), and hands the command path the commands made for tick k once
+  the barrier services' ``clock/done`` of tick k is in. It steps tick j as soon as the commands of tick
+  j - ``lead_ticks`` are in: a command cannot act before the path's shortest dead time, so running that far
+  ahead changes nothing, and the services work on different ticks at once. Simulated stamps (ns from 0).
+  Deterministic, faster than real time.
 
 Exits 0 when the scenario is completed (the drum has covered ``length_m`` of the path, or, without it, the
 roller has come to rest at the end of the path: :class:`uarr.shared.legs.RunMonitor`, as the in-process
