@@ -20,6 +20,7 @@ BLOCKS = {  # marker -> (bench script, its results file, renderer)
     "fuzz": ("fuzz.py", "fuzz.json", "readme_text"),
     "soak": ("soak.py", "soak.json", "readme_text"),
     "latency": ("latency.py", "latency.json", "readme_text"),
+    "suite": ("suite.py", "suite.json", "readme_text"),
 }
 
 

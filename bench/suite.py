@@ -44,6 +44,7 @@ def run(args: list[str]) -> dict[str, Any]:
         "wall_s": wall,
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
         "counts": counts,
+        "failed": re.findall(r"^FAILED (\S+)", p.stdout, flags=re.M),
         "summary": tail,
     }
 
@@ -56,11 +57,13 @@ def readme_text(out: dict[str, Any]) -> str:
         return ", ".join(f"{v} {k}" for k, v in j["counts"].items() if k != "deselected")
 
     met = "met" if r["wall_s"] <= GOAL_S and r["exit_code"] == 0 else "**not met**"
+    failed = mk.get("failed", [])
+    fails = f"; failed: {', '.join(f'`{f}`' for f in failed)}" if failed else ""
     return (
         f"- The README's test command: **{r['wall_s']:.0f} s** ({counts(r)}; CPU {r['cpu_s']:.0f} s; exit "
         f"{r['exit_code']}). Goal ≤ {GOAL_S:.0f} s: {met}.\n"
-        f"- The marked jobs `.ci/run` adds (`-m \"closed_loop or fuzz\"`): {mk['wall_s']:.0f} s ({counts(mk)}; "
-        f"CPU {mk['cpu_s']:.0f} s; exit {mk['exit_code']}).\n"
+        f'- The marked jobs `.ci/run` adds (`-m "closed_loop or fuzz"`): {mk["wall_s"]:.0f} s ({counts(mk)}; '
+        f"CPU {mk['cpu_s']:.0f} s; exit {mk['exit_code']}{fails}).\n"
         f"- {out['cores']} cores, load average {out['load_avg_1min']:.1f} at the start."
     )
 
@@ -74,7 +77,7 @@ def main() -> int:
     for name in a.jobs:
         res = run(JOBS[name])
         out["jobs"][name] = res
-        print(f"{name}: {res['wall_s']:.0f} s wall, {res['cpu_s']:.0f} s CPU, exit {res['exit_code']}: {res['summary']}")
+        print(f"{name}: {res['wall_s']:.0f} s wall, {res['cpu_s']:.0f} s CPU, exit {res['exit_code']}:", res["summary"])
     if a.out:
         Path(a.out).write_text(json.dumps(out, indent=1) + "\n")
     print(json.dumps(out))

@@ -207,7 +207,7 @@ class Bus:
         self.max_future_s = MAX_FUTURE_S
         # express: every put leaves at once (real time: the lowest latency). Lockstep (serve sets it False):
         # zenoh batches a tick's burst of samples into fewer writes, so fewer wake-ups of the receivers'
-        # threads, each of which took the sender's core away on two cores (bench/latency.py: ~10 % faster)
+        # threads, each of which can take the sender's core away on two cores (measured: bench/latency.py)
         self.express = True
         self._inbox: deque[tuple[Handoff, str, bytes, int]] = deque()  # zenoh's threads -> the loop
         self._drain_scheduled = False

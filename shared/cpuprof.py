@@ -10,7 +10,7 @@ to the loop). Phases nest: a publish inside a handler is the publish's, not the 
 
 ``UARR_CPU_PROFILE=<dir>`` alone writes each service's CPU totals at its exit (main thread, other threads:
 no cost while running); with ``UARR_CPU_PHASES=1`` as well, the phases are accounted (a clock read per
-phase change, ~0.5 us). Off unless set: the shells test ``PHASES is not None`` and nothing else is done.
+phase change). Off unless set: the shells test ``PHASES is not None`` and nothing else is done.
 """
 
 from __future__ import annotations

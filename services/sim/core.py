@@ -91,7 +91,7 @@ class SimCore:
             self.params, actuator=scenario.actuator, tyre=scenario.tyre, dt_s=scenario.dt_s, substeps=scenario.substeps
         )
         self.q = nominal_q(self.params) if q is None else np.asarray(q, dtype=float)
-        # compiled (bitwise equal to CasADi's interpreter at -O2, ~3x faster; shared/model/codegen.py)
+        # compiled: bitwise equal to CasADi's interpreter at -O2, and faster (shared/model/codegen.py)
         self._step = Evaluator(compiled(self.plant.step)[0])
         self._out = Evaluator(self.plant.outputs)  # at the initial state only; step() returns the outputs
         self.ground = GroundModel(scenario.ground, scenario.disturbance, params=self.params, seed=scenario.seed)
