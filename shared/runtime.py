@@ -30,6 +30,9 @@ from uarr.shared.topics import Keys
 log = logging.getLogger("uarr.runtime")
 
 TickHandler = Callable[[ClockMsg], None]
+# lockstep: how far a consumed key's sequence number may run ahead of the newest one in (an upstream publishes
+# a few samples of a key per tick and runs at most a few ticks ahead: a gap of a thousand is not one of them)
+SEQ_AHEAD_MAX = 1000
 
 
 @dataclass
@@ -122,6 +125,12 @@ class Context:
         if barrier is None:
             if work is not None:
                 work()
+            return
+        newest = max(barrier.limits.get(key, -1), barrier.received.get(key, -1))
+        if key in barrier.listed and seq > newest + SEQ_AHEAD_MAX:
+            # no upstream publishes that many samples of a key within its lead: a forged or corrupt one. It
+            # must neither release the barrier early (as if the samples before it were in) nor wait forever
+            self.count(f"{key}:seq_ahead", f"seq {seq}, the newest {newest}")
             return
         ph = cpuprof.PHASES
         if ph is not None:

@@ -100,3 +100,24 @@ def test_a_key_no_upstream_lists_is_taken_at_once() -> None:
     taken: list[int] = []
     ctx.sample("mu", 7, lambda: taken.append(7))  # hcc waits for sensing alone: the estimate is not held
     assert taken == [7]
+
+
+def test_a_sample_with_a_sequence_number_far_ahead_neither_releases_the_barrier_nor_waits_forever() -> None:
+    """One forged or corrupt sample (seq 10^9 on a listed key) must not make the stage run a tick before the
+    samples it lists are in, and must not stay held for good: it is dropped and counted."""
+    keys = Keys("roller1")
+    bus = _StubBus()
+    ctx = Context(name="control", keys=keys, bus=bus, clock=SimTime(), stop=asyncio.Event(), lockstep=True)  # type: ignore[arg-type]
+    ran: list[int] = []
+    ctx.stage(["sensing"], ["state"], lambda d: ran.append(d.tick) or {})
+    on_done = bus.handlers[keys.done("sensing")]
+    ctx.sample("state", 0, lambda: None)
+    on_done(_done("sensing", 0, {"state": 0}), "", 0)
+    assert ran == [0]
+    on_done(_done("sensing", 1, {"state": 1}), "", 0)  # tick 1 lists state 1, not in yet
+    ctx.sample("state", 1_000_000_000, lambda: None)
+    assert ran == [0]  # not released by the forged sample
+    assert ctx._held == []
+    assert ctx.errors == {"state:seq_ahead": 1}
+    ctx.sample("state", 1, lambda: None)
+    assert ran == [0, 1]

@@ -138,12 +138,16 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
 
     # lockstep: the accepted commands by the tick they were made for (the simulator may be ticks ahead)
     by_tick: dict[str, dict[int, SteeringCommand | SpeedCommand]] = {"cmd/steering": {}, "cmd/speed": {}}
+    handed = [-1]  # lockstep: the newest tick whose command is in the command path
 
     def on_cmd(ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
         def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
             v = gate.offer(command_of(msg), now_ns=ctx.clock.now_ns())
             if not v.accepted:  # never executed, and never counted as the barrier's command either
                 ctx.count(f"{rel}:{v.reason}", v.detail)
+                return
+            if cfg.lockstep and msg.tick <= handed[0]:  # its tick's command is already in the command path
+                ctx.count(f"{rel}:late", f"tick {msg.tick}, handed up to {handed[0]}")
                 return
             ch.put(msg, recv)
             if cfg.lockstep:
@@ -249,21 +253,20 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
     next_wall = loop.time()
     wall0 = time.perf_counter()
     lead = sim.lead_ticks if cfg.lead_ticks < 0 else min(cfg.lead_ticks, sim.lead_ticks)
-    handed = -1  # lockstep: the newest tick whose command is in the command path
     while not ctx.stop.is_set():
         cpuprof.tick()
         cmd: Command | None = None
         if cfg.lockstep:
-            while handed < tick - lead:  # the commands that may act at this tick are in, no later ones needed
+            while handed[0] < tick - lead:  # the commands that may act at this tick are in, no later ones needed
                 ok = await _barrier(cfg, barrier, barrier_event, ctx)
                 if not ok:
-                    log.error("lockstep stalled at tick %d waiting for %s", handed + 1, list(cfg.barrier))
+                    log.error("lockstep stalled at tick %d waiting for %s", handed[0] + 1, list(cfg.barrier))
                     return EXIT_STALL
                 if ctx.stop.is_set():
                     break
-                handed += 1
+                handed[0] += 1
                 try:
-                    sim.hand(handed * sim.tick_s, command(handed, 0))
+                    sim.hand(handed[0] * sim.tick_s, command(handed[0], 0))
                 except SimulationError as err:
                     log.error("simulation error at tick %d: %s", tick, err)
                     return EXIT_ERROR
