@@ -4,7 +4,7 @@
   ``drive``) and the simulated motor controllers (:class:`MotorNode`) on python-can's virtual bus, commanded
   by a stand-in controller in the bridge's loop (as its zenoh handlers do). Each cycle: re-arm, command a
   random steering angle at 1 m/s for 0.25 s — with ``--hostile-per-death`` hostile commands interleaved
-  (stale, stamped ahead, duplicate and reordered sequence numbers, another source; marker values 44 rad /
+  (stale, stamped ahead, duplicate, reordered and far-ahead sequence numbers, another source; marker values 44 rad /
   3.9 m/s that no valid command carries) — then the controller dies (its commands stop). Measured on the bus
   by a second node: the time from the last command to the first ``DRIVE_CMD`` with speed target 0, whether
   the ``STEER_CMD`` frames after it hold one angle (enabled, the angle the bridge measured at the latch), and every
@@ -57,7 +57,7 @@ from uarr.shared.scenarios import SCENARIO_DIR
 from uarr.shared.topics import Keys
 
 MARK_STEER_RAD, MARK_SPEED_MPS = 44.0, 3.9
-HOSTILE_KINDS = ("stale", "future", "duplicate", "reordered", "source")
+HOSTILE_KINDS = ("stale", "future", "duplicate", "reordered", "source", "seq_jump")
 
 
 def hostile(kind: str, *, channel: str, now_ns: int, last_seq: int, rng: random.Random) -> Command:
@@ -75,6 +75,8 @@ def hostile(kind: str, *, channel: str, now_ns: int, last_seq: int, rng: random.
             seq = max(last_seq - 1 - rng.randrange(20), 0)
         case "source":
             source = rng.choice(["replay", "intruder", "control2", "Control", "canbridge"])
+        case "seq_jump":  # as "control", fresh, but counted far ahead: it must not become the baseline
+            seq = last_seq + 1000 + rng.randrange(2**40)
     return Command(channel, value, stamp, seq, source)  # type: ignore[arg-type]
 
 

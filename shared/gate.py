@@ -4,7 +4,12 @@ to them — the CAN bridge's (frames to the motor controllers) and the simulator
 
 - A command is **rejected** (never forwarded) if it is not from the configured ``source`` (``control``),
   NaN/Inf, out of range, older than ``max_age_s`` (150 ms) or stamped more than ``max_future_s`` (20 ms)
-  ahead of the gate's clock, or if its sequence number does not increase (duplicate, reordered). The
+  ahead of the gate's clock, or if its sequence number does not increase (duplicate, reordered) or jumps
+  further ahead than a controller can have counted since the channel's last accepted command
+  (``seq_jump``: more than ``seq_slack`` + ``seq_rate_hz`` x the receive time elapsed). Without that
+  bound one forged sample with a huge sequence number would become the baseline, and every genuine command
+  after it would be refused as not increasing: the drive would stop for good on one sample. The
+  bound is on the gate's own receive clock, which a sender cannot stamp. The
   source is the message's own ``source`` field: it catches a second controller, a replay or a test tool
   publishing on the live keys; a process that impersonates control is kept out by zenoh's access control
   (deploy/zenoh), not here.
@@ -33,7 +38,7 @@ from uarr.shared.messages import SpeedCommand, SteeringCommand
 
 Kind = Literal["steering", "speed"]
 KINDS: tuple[Kind, Kind] = ("steering", "speed")
-Reason = Literal["ok", "source", "nan", "range", "stale", "future", "seq"]
+Reason = Literal["ok", "source", "nan", "range", "stale", "future", "seq", "seq_jump"]
 SILENCE = "command silence"
 NOT_ARMED = "not armed"
 
@@ -48,6 +53,10 @@ class GateConfig:
     speed_limit_mps: float = 4.0  # |speed target| (DBC range: 20)
     source: str = "control"  # the only publisher whose commands are executed
     auto_arm: bool = False  # a silence latch clears when fresh commands resume (simulated motors only)
+    # A controller publishes one command per channel per control period (100 Hz); 4x that rate plus a slack
+    # covers dropped samples and bursts after a stall of either process. Past it a sequence number is forged.
+    seq_rate_hz: float = 400.0
+    seq_slack: int = 20
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +150,10 @@ class Gate:
         last = self._last_seq.get(cmd.kind)
         if last is not None and cmd.seq <= last:
             return Verdict(False, "seq", f"seq {cmd.seq} after {last}")
+        if last is not None and (a := self._latest.get(cmd.kind)) is not None:
+            allowed = c.seq_slack + c.seq_rate_hz * max(now_ns - a.recv_ns, 0) * 1e-9
+            if cmd.seq - last > allowed:
+                return Verdict(False, "seq_jump", f"seq {cmd.seq} after {last}: more than {allowed:.0f} ahead")
         return Verdict(True, "ok")
 
     def _fresh(self, kind: Kind, *, now_ns: int, since_ns: int | None = None) -> bool:

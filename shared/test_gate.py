@@ -52,6 +52,23 @@ def test_rejections() -> None:
     assert not g.offer(Command("speed", 1.6, now, 1, SRC), now_ns=now).accepted, "reordered (same seq)"
 
 
+def test_one_forged_far_ahead_sequence_number_does_not_lock_out_the_controller() -> None:
+    """Found in real time: one command from "control" with seq 10**9 became the baseline, every genuine
+    command after it was refused as "seq", and the drive stopped for good."""
+    g = armed_gate(1000 * MS)
+    v = g.offer(Command("speed", 3.9, 1005 * MS, 10**9, SRC), now_ns=1005 * MS)
+    assert not v.accepted and v.reason == "seq_jump", v
+    for i in range(1, 50):  # the controller at 100 Hz carries on
+        now = (1000 + 10 * i) * MS
+        assert g.offer(Command("speed", 1.0, now, i, SRC), now_ns=now).accepted
+        assert g.offer(Command("steering", 2.0, now, i, SRC), now_ns=now).accepted
+        assert g.targets(now_ns=now).speed_mps == 1.0
+    # a genuine gap (samples lost for 0.5 s while the controller kept counting) is not a jump
+    now = 2000 * MS
+    assert g.offer(Command("speed", 1.0, now, 99, SRC), now_ns=now).accepted
+    assert g.rejected == {"speed:seq_jump": 1}
+
+
 def test_silence_latches_speed_zero_and_holds_the_steering() -> None:
     g = armed_gate(1000 * MS)
     t = g.targets(now_ns=1099 * MS)

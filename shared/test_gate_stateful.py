@@ -22,6 +22,7 @@ class GateMachine(RuleBasedStateMachine):
         self.now = 10_000 * MS
         self.gate = Gate(GateConfig())
         self.last_ok_seq: dict[str, int] = {}
+        self.last_ok_recv: dict[str, int] = {}
         self.valid: dict[str, set[float]] = {k: set() for k in KINDS}  # values that passed every rule when offered
 
     @initialize(auto=st.booleans())
@@ -32,7 +33,7 @@ class GateMachine(RuleBasedStateMachine):
         kind=st.sampled_from(KINDS),
         value=st.floats(allow_nan=True, allow_infinity=True, width=32) | st.sampled_from([0.5, 1.0, -2.0]),
         offset_ms=st.integers(-400, 400) | st.sampled_from([-151, -150, 0, 20, 21]),
-        seq=st.integers(0, 30) | st.just(2**62),
+        seq=st.integers(0, 30) | st.integers(31, 200) | st.just(2**62),
         source=st.sampled_from(["control", "control", "control", "replay", "", "Control"]),
     )
     def offer(self, kind: str, value: float, offset_ms: int, seq: int, source: str) -> None:
@@ -41,6 +42,8 @@ class GateMachine(RuleBasedStateMachine):
         v = self.gate.offer(Command(kind, value, stamp, seq, source), now_ns=self.now)  # type: ignore[arg-type]
         age_s = (self.now - stamp) * 1e-9
         last = self.last_ok_seq.get(kind)
+        elapsed_s = (self.now - self.last_ok_recv.get(kind, self.now)) * 1e-9
+        jump_ok = last is None or seq - last <= c.seq_slack + c.seq_rate_hz * elapsed_s
         ok = (
             source == "control"
             and math.isfinite(value)
@@ -48,10 +51,12 @@ class GateMachine(RuleBasedStateMachine):
             and age_s <= c.max_age_s
             and -age_s <= c.max_future_s
             and (last is None or seq > last)
+            and jump_ok
         )
         assert v.accepted == ok, (v, kind, value, offset_ms, seq, source, last)
         if ok:
             self.last_ok_seq[kind] = seq
+            self.last_ok_recv[kind] = self.now
             self.valid[kind].add(value)
 
     @rule(step_ms=st.integers(0, 300))
@@ -62,6 +67,7 @@ class GateMachine(RuleBasedStateMachine):
     def rearm(self, reason: str) -> None:
         ev = self.gate.rearm(reason, now_ns=self.now)
         if ev.kind == "rearm":
+            self.last_ok_recv.clear()
             self.last_ok_seq.clear()  # a restarted controller counts from 0 again
 
     @rule()
