@@ -21,6 +21,7 @@ BLOCKS = {  # marker -> (bench script, its results file, renderer)
     "soak": ("soak.py", "soak.json", "readme_text"),
     "latency": ("latency.py", "latency.json", "readme_text"),
     "suite": ("suite.py", "suite.json", "readme_text"),
+    "site": ("site.py", "site.json", "readme_text"),
 }
 
 

@@ -290,6 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the stack's zenoh endpoint (clients join here)")
     s.add_argument("--vehicle", default="roller1", help="vehicle id (key prefix uarr/<vehicle>/)")
     s.add_argument("--params", help="vehicle parameter file")
+    s.add_argument(
+        "--site-map",
+        default="",
+        metavar="STEM",
+        help="run the site's adhesion map service, kept in STEM.mu.asc / .std.asc / .visits.asc (ESRI grids; read "
+        "at start, written every 10 s and at the end); the estimator takes it as its prior, hcc_mu predicts with it",
+    )
     s.add_argument("--record-parts", default="mcap,rrd,can", help="--record writes these: mcap, rrd, can")
     s.add_argument("--record-keys", help="comma-separated key globs to record (default all), e.g. state,mu,cmd/*")
     s.add_argument(
@@ -386,6 +393,7 @@ SERVICES = {
     "canbridge": "uarr.services.canbridge.service",
     "motors": "uarr.services.sim.bus_motors",
     "recorder": "uarr.services.recorder.service",
+    "mapper": "uarr.services.mapper.service",
 }
 
 
@@ -402,6 +410,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         params=args.params or "",
         record=args.record or "",
         record_keys=tuple(k for k in (args.record_keys or "").split(",") if k),
+        site_map=args.site_map,
         record_parts=tuple(k for k in args.record_parts.split(",") if k),
         viewers=_viewers(args),
         viewer_ports=(args.web_port, args.rerun_port, args.rerun_grpc_port),

@@ -73,6 +73,8 @@ class Watch:
                 self.samples[key].append((t, msg))
 
         self._sub = self.session.declare_subscriber(self.keys.all, on_sample)
+        # the site's keys (uarr/_site/...: the adhesion map), under their full key
+        self._site_sub = self.session.declare_subscriber(self.keys.site_map.rsplit("/", 1)[0] + "/**", on_sample)
 
     def declare_alive(self, name: str) -> None:
         """Hold the liveliness token ``alive/NAME`` (``uarr up --wait-for NAME`` starts the roller then)."""

@@ -84,6 +84,7 @@ class UpOptions:
     extra: dict[str, tuple[str, ...]] = field(default_factory=dict)  # service -> more --set items
     wait_for: tuple[str, ...] = ()  # the roller starts once these outside clients hold alive/<name> too
     rt_priority: int = 0  # > 0: SCHED_FIFO at this priority for the launcher's zenoh hub and the control path
+    site_map: str = ""  # the site adhesion map's files (stem): run the mapper; estimator and hcc_mu use the map
 
 
 @dataclass
@@ -160,7 +161,7 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
         sets.append("lockstep=true")
     if name == "sim":
         sets.append(f'scenario="{sc or "step_dry"}"')
-        parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder")]
+        parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder", "mapper")]
         parts += [w for w in opt.wait_for if w not in parts]
         sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
         if opt.lockstep:
@@ -186,6 +187,12 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
             sets.append("keys=[" + ",".join(f'"{k}"' for k in opt.record_keys) + "]")
         if sc is not None:
             sets.append(f'scenario="{sc}"')
+    if name == "mapper":
+        sets.append(f'map_file="{opt.site_map}"')
+        if sc is not None:
+            sets.append(f'scenario="{sc}"')
+    if name in ("estimator", "control") and opt.site_map:
+        sets.append("site_map=true")
     if name == "canbridge" and opt.record and "can" in opt.record_parts:
         sets.append(f'record="{Path(opt.record) / "can.blf"}"')
     sets.extend(opt.extra.get(name, ()))
@@ -200,6 +207,8 @@ def plan(opt: UpOptions) -> list[Child]:
     services: list[str] = list(prof["services"])
     if opt.record and "mcap" in opt.record_parts and "recorder" not in services:
         services.append("recorder")  # --record DIR: every message into DIR/session-NNNN.mcap
+    if opt.site_map and "mapper" not in services:
+        services.append("mapper")  # --site-map STEM: the site adhesion map, kept in STEM.*.asc
     if opt.lockstep and "sim" not in services:
         raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
     if opt.scenario is not None and "sim" not in services:

@@ -268,6 +268,55 @@ class MuEstimate(Message, frozen=True, tag="Mu/1"):
     updated: bool = False
     skipped: Text | None = None
     tick: Tick = -1
+    # where the estimate applies: (x, y) of the drum, rear left and rear right contacts [m] in the site frame,
+    # from the state the observer used (the site map fuses it there); None before a state is known
+    contact_xy_m: tuple[Pos, Pos, Pos, Pos, Pos, Pos] | None = None
+
+
+CellIndex = Annotated[int, msgspec.Meta(ge=0, le=100_000_000)]
+Std = Annotated[float, msgspec.Meta(gt=0.0, le=10.0)]
+
+
+class AdhesionMapLayer(msgspec.Struct, frozen=True, kw_only=True):
+    """The cells of one layer that hold data: flat indices (row j, column i: j nx + i), fused mu, its std,
+    and the number of visits fused."""
+
+    cells: list[CellIndex] = []
+    mu: list[Adhesion] = []
+    std: list[Std] = []
+    visits: list[Annotated[int, msgspec.Meta(ge=1)]] = []
+
+
+class SiteAdhesionMap(Message, frozen=True, tag="AdhesionMap/1"):
+    """The site adhesion map (shared/adhesion_map.py): a grid of ``nx`` x ``ny`` cells of ``cell_m`` from the
+    lower-left corner (``x0_m``, ``y0_m``); ``all`` every fused visit (the controllers' prediction),
+    ``settled`` those older than the settling time (the observers' prior). ``tick``: in lockstep, the tick up
+    to which the estimates are in (the consumers apply it a fixed delay later, so the run stays
+    deterministic)."""
+
+    site: ServiceId
+    x0_m: Pos
+    y0_m: Pos
+    nx: Annotated[int, msgspec.Meta(ge=1, le=100_000)]
+    ny: Annotated[int, msgspec.Meta(ge=1, le=100_000)]
+    cell_m: Annotated[float, msgspec.Meta(ge=0.05, le=100.0)]
+    all: AdhesionMapLayer = AdhesionMapLayer()
+    settled: AdhesionMapLayer = AdhesionMapLayer()
+    tick: Tick = -1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.nx * self.ny > 100_000_000:
+            raise ValueError(f"grid {self.nx} x {self.ny}: more than 10^8 cells")
+        for name in ("all", "settled"):
+            layer = getattr(self, name)
+            n = len(layer.cells)
+            if not (len(layer.mu) == len(layer.std) == len(layer.visits) == n):
+                raise ValueError(f"{name}: cells, mu, std, visits differ in length")
+            if n and max(layer.cells) >= self.nx * self.ny:
+                raise ValueError(f"{name}: a cell index beyond the {self.nx} x {self.ny} grid")
+            if len(set(layer.cells)) != n:
+                raise ValueError(f"{name}: a cell listed twice")
 
 
 # --------------------------------------------------------------------------------------------- control
@@ -471,6 +520,7 @@ ALL_TYPES: tuple[type[Message], ...] = (
     State,
     ObserverInput,
     MuEstimate,
+    SiteAdhesionMap,
     TorqueCommand,
     Plan,
     ControlStatus,
@@ -497,6 +547,7 @@ AnyMessage = (
     | State
     | ObserverInput
     | MuEstimate
+    | SiteAdhesionMap
     | TorqueCommand
     | Plan
     | ControlStatus

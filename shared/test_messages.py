@@ -54,6 +54,17 @@ def example(t: type[m.Message]) -> m.Message:
             "gated": (False, True, True),
             "observable": (True, False, False),
             "reason": ("ok", "h", "h"),
+            "contact_xy_m": (1.0, 0.0, -2.1, 0.9, -2.1, -0.9),
+        },
+        m.SiteAdhesionMap: {
+            "site": "quarry",
+            "x0_m": -10.0,
+            "y0_m": -10.0,
+            "nx": 80,
+            "ny": 40,
+            "cell_m": 0.5,
+            "all": m.AdhesionMapLayer(cells=[3, 81], mu=[0.35, 0.8], std=[0.03, 0.04], visits=[1, 2]),
+            "settled": m.AdhesionMapLayer(cells=[3], mu=[0.35], std=[0.03], visits=[1]),
         },
         m.TorqueCommand: {"target_nm": 1.0e4, "measured_nm": 9.0e3, "rate_target_radps": 0.01},
         m.Plan: {"dt_s": 0.1, "x_m": (0.0, 0.1), "y_m": (0.0, 0.0), "yaw_rad": (0.0, 0.0), "delta_rad": (0.0, 0.0)},
@@ -197,7 +208,9 @@ def test_topic_table_and_keys() -> None:
     with pytest.raises(ValueError):
         k.mission("launch")
     table = readme_table()
-    assert all(f"`{t.key}`" in table for t in TOPICS)
+    assert all(f"`{t.key}`" in table for t in TOPICS if t.scope == "vehicle")
+    assert all(f"site: `uarr/_site/{t.key}`" in table for t in TOPICS if t.scope == "site")
+    assert k.site_map == "uarr/_site/adhesion_map"
 
 
 def test_topic_profiles_are_the_topology_profiles() -> None:
@@ -208,7 +221,8 @@ def test_topic_profiles_are_the_topology_profiles() -> None:
 
     topo = tomllib.loads((Path(__file__).parents[1] / "deploy" / "topology.toml").read_text())
     assert set(PROFILES) == set(topo["profiles"])
-    assert all(set(t.profiles) <= set(PROFILES) and t.profiles for t in TOPICS)
+    # every vehicle topic is published in some profile; the site's only with the site's services (--site-map)
+    assert all(set(t.profiles) <= set(PROFILES) and (t.profiles or t.scope == "site") for t in TOPICS)
     sim, can = {t.key for t in published_in("sim")}, {t.key for t in published_in("sim-can")}
     assert "can/<channel>" in can and "canbridge/feedback/*" in can and "sim/truth" in can
     assert not {k for k in sim if k.startswith(("can", "canbridge"))}

@@ -13,6 +13,9 @@ from uarr.shared import messages as m
 
 VEHICLE_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
 PREFIX = "uarr"
+# The site's own keys (not one vehicle's): ``uarr/_site/...``. A vehicle id never starts with "_" (VEHICLE_RE),
+# so no vehicle's keys can collide with them.
+SITE = "_site"
 MISSION_ACTIONS = ("load_path", "arm", "start", "pause", "stop", "clear_stop", "set_controller")
 PROFILES = ("sim", "sim-can", "vehicle")  # deploy/topology.toml's profiles
 SIM = ("sim", "sim-can")  # the simulator's topics
@@ -31,6 +34,7 @@ class Topic:
     profiles: tuple[str, ...] = PROFILES  # the topology profiles in which it is published / served
     # the service ids whose samples subscribers admit (shared/admission.py): () = any, "*" = the key's last chunk
     sources: tuple[str, ...] = ()
+    scope: str = "vehicle"  # "vehicle": uarr/<vehicle>/KEY; "site": uarr/_site/KEY (one per site router)
 
     def pattern(self) -> re.Pattern[str]:
         """The relative keys it stands for: ``*`` and ``<name>`` are one chunk each."""
@@ -99,7 +103,18 @@ TOPICS: tuple[Topic, ...] = (
         "aligned accelerations a_fx, a_fy, yaw acceleration + state at the IMU stamp",
         sources=("sensing",),
     ),
-    Topic("mu", m.MuEstimate, "100 Hz", "estimator", "control, viewers", sources=("estimator",)),
+    Topic("mu", m.MuEstimate, "100 Hz", "estimator", "control, viewers, mapper", sources=("estimator",)),
+    Topic(
+        "adhesion_map",
+        m.SiteAdhesionMap,
+        "1 Hz",
+        "mapper (the site's)",
+        "control (hcc_mu), estimator, viewers",
+        "the site adhesion map, fused from every roller's estimates",
+        profiles=(),
+        sources=("mapper",),
+        scope="site",
+    ),
     Topic("control/torque", m.TorqueCommand, "100 Hz", "control", "viewers, recorder", sources=("control",)),
     Topic("control/plan", m.Plan, "10 Hz", "control", "viewers", sources=("control",)),
     Topic("control/status", m.ControlStatus, "10 Hz", "control", "viewers, launcher", sources=("control",)),
@@ -204,6 +219,15 @@ class Keys:
 
     def key(self, rel: str) -> str:
         return f"{PREFIX}/{self.vehicle}/{rel}"
+
+    @property
+    def site_map(self) -> str:
+        """The site's adhesion map (shared by every vehicle on the site's router)."""
+        return f"{PREFIX}/{SITE}/adhesion_map"
+
+    def of(self, vehicle: str) -> Keys:
+        """Another vehicle's keys (the site services subscribe to every roller's)."""
+        return Keys(vehicle)
 
     @property
     def all(self) -> str:
@@ -332,6 +356,7 @@ def readme_table() -> str:
     rows = [head, "|---|---|---|---|---|---|"]
     for t in TOPICS:
         note = f" — {t.note}" if t.note else ""
-        prof = "all" if t.profiles == PROFILES else ", ".join(t.profiles)
-        rows.append(f"| `{t.key}` | `{m.tag_of(t.type)}`{note} | {t.rate} | {t.publisher} | {t.subscribers} | {prof} |")
+        prof = "all" if t.profiles == PROFILES else ", ".join(t.profiles) or "`uarr up --site-map`"
+        key = f"`{t.key}`" if t.scope == "vehicle" else f"site: `{PREFIX}/{SITE}/{t.key}`"
+        rows.append(f"| {key} | `{m.tag_of(t.type)}`{note} | {t.rate} | {t.publisher} | {t.subscribers} | {prof} |")
     return "\n".join(rows)

@@ -24,6 +24,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from uarr.shared.adhesion_map import AdhesionMap
+
 DRUM = 0
 REAR = (1, 2)
 NOMINAL_MU = 0.8  # the design adhesion: what a controller without an estimate assumes (paper: "HCC (no mu)")
@@ -40,4 +42,23 @@ def prediction_mu(
     for i in REAR:
         if not observable[i]:
             out[i] = out[DRUM]
+    return np.minimum(out, ceiling)
+
+
+def along_horizon(
+    mu_now: np.ndarray,
+    contacts_xy_m: np.ndarray,
+    site_map: AdhesionMap,
+    *,
+    ceiling: float = NOMINAL_MU,
+) -> np.ndarray:
+    """(N, 3) mu per prediction interval: each contact's ground at its own predicted position
+    ``contacts_xy_m`` (N, 3, 2) from the map where the map is confident there, else ``mu_now`` (the live rule,
+    :func:`prediction_mu`). The drum's first interval keeps the live estimate: it is the measurement of the
+    ground under it now (a changed ground shows there first); the rear wheels, which the observer does not
+    see, take the map wherever it knows their ground."""
+    mu_map, std = site_map.query(contacts_xy_m, layer="all")
+    use = site_map.confident(std)
+    use[0, DRUM] = False
+    out = np.where(use, mu_map, np.asarray(mu_now, dtype=float)[None, :])
     return np.minimum(out, ceiling)

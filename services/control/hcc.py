@@ -9,8 +9,11 @@ import math
 
 import numpy as np
 
+from uarr.services.control.adhesion import along_horizon
 from uarr.services.control.nmpc import NX, Nmpc, NmpcConfig, NmpcResult
 from uarr.services.control.types import SolveStatus, UpperOutput
+from uarr.shared.adhesion_map import AdhesionMap
+from uarr.shared.model.dynamics import contact_positions
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.model.steering import Actuator
 from uarr.shared.model.tyres import TyreForm
@@ -43,6 +46,9 @@ class HccUpper:
         self.period_s = self.nmpc.config.period_s
         self._u_prev = 0.0
         self.last: NmpcResult | None = None
+        # a site adhesion map (hcc_mu): the prediction takes each contact's ground along the horizon from it
+        self.site_map: AdhesionMap | None = None
+        self.last_mu_nodes: np.ndarray | None = None  # (N, 3) the adhesion of the last solve's intervals
 
     @property
     def disturbance_n(self) -> np.ndarray:
@@ -53,6 +59,20 @@ class HccUpper:
         self.nmpc.reset()
         self._u_prev = 0.0
         self.last = None
+        self.last_mu_nodes = None
+
+    def _contacts_along(self, x0: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """(N, 3, 2) the contacts' positions at the start of each interval: the last plan moved on by the
+        time since it was made, else the reference nodes with the measured articulation."""
+        n = self.nmpc.config.horizon
+        last = self.last
+        if last is not None and last.ok and last.plan_x.shape[0] == n + 1:
+            nodes = np.vstack([x0[None, :], last.plan_x[2:], last.plan_x[-1:]])[:n]
+        else:
+            nodes = np.zeros((n, NX))
+            nodes[:, 0:3] = ref[:n]
+            nodes[:, 3] = x0[3]
+        return contact_positions(nodes, self.params)
 
     def reference(self, path: Path, errors: PathErrors, speed_mps: float) -> np.ndarray:
         """(N+1, 3) reference points along the path at the target speed."""
@@ -79,10 +99,15 @@ class HccUpper:
         drive = state.wheel_speed_radps[0] * self.params.body.drum_radius_m
         if abs(drive) < 0.05:  # no wheel speed yet: the target speed stands in
             drive = speed_mps
+        ref = self.reference(path, errors, speed_mps)
+        mu_p = np.asarray(mu, dtype=float)
+        if self.site_map is not None:
+            mu_p = along_horizon(mu_p, self._contacts_along(x0, ref), self.site_map)
+        self.last_mu_nodes = mu_p if mu_p.ndim == 2 else None
         res = self.nmpc.solve(
             x0,
-            ref_xyyaw=self.reference(path, errors, speed_mps),
-            mu=mu,
+            ref_xyyaw=ref,
+            mu=mu_p,
             drive_speed_mps=drive,
             u_prev=self._u_prev,
             curvature_1pm=path.curvature_at(self._nodes_s(errors, speed_mps)),

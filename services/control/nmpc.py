@@ -190,12 +190,14 @@ def _functions(params: VehicleParams, c: NmpcConfig, tyre: TyreForm, actuator: A
     e_sym = ca.SX.sym("e", 1, n)  # row k of the identity: u_k enters at node k
     fs = ca.Function("Fs", [x, s_sym, u, p, e_sym], [x_next, a_mat @ s_sym + b_mat @ e_sym])
     roll = fs.mapaccum("roll", n, [0, 1], [0, 1])
-    xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP)
-    xk, sk = roll(xm, ca.MX.zeros(NX, n), um, ca.repmat(pm, 1, n), ca.MX(ca.reshape(ca.DM.eye(n), 1, n * n)))
+    # P: the parameters per interval (NP x n): the adhesion differs along the horizon where a site map
+    # knows the ground ahead of each contact
+    xm, um, pm = ca.MX.sym("x0", NX), ca.MX.sym("U", 1, n), ca.MX.sym("P", NP, n)
+    xk, sk = roll(xm, ca.MX.zeros(NX, n), um, pm, ca.MX(ca.reshape(ca.DM.eye(n), 1, n * n)))
     rollout = ca.Function("uarr_nmpc_rollout_sens", [xm, um, pm], [xk, sk])
     rollout, is_compiled = compiled(rollout, flags=NATIVE, enabled=c.compile)  # 25 % faster than -O2
-    xs, us, ps = ca.SX.sym("x0", NX), ca.SX.sym("U", 1, n), ca.SX.sym("P", NP)
-    sim = ca.Function("sim", [xs, us, ps], [f_step.mapaccum("sim", n, [0], [0])(xs, us, ca.repmat(ps, 1, n))])
+    xs, us, ps = ca.SX.sym("x0", NX), ca.SX.sym("U", 1, n), ca.SX.sym("P", NP, n)
+    sim = ca.Function("sim", [xs, us, ps], [f_step.mapaccum("sim", n, [0], [0])(xs, us, ps)])
     xd, ud, pd = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", NP)
     x1 = f_step(xd, ud, pd)
     sens_d = ca.Function("uarr_nmpc_sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))])
@@ -210,9 +212,22 @@ class _Problem:
 
     x0: np.ndarray
     ref: np.ndarray  # (N+1, 3): x, y, yaw of the reference at each node
-    p: np.ndarray  # model parameters: mu (3), v_w
+    p: np.ndarray  # model parameters at the first interval: mu (3), v_w, lateral disturbances (2)
     u_prev: float
     mu_min: float
+    mu_nodes: np.ndarray | None = None  # (N, 3) adhesion per interval where it varies along the horizon
+
+    def per_interval(self, n: int) -> np.ndarray:
+        """(NP, n) the parameters of each prediction interval."""
+        pm = np.repeat(self.p[:, None], n, axis=1)
+        if self.mu_nodes is not None:
+            pm[0:3, :] = self.mu_nodes.T
+        return pm
+
+    def mu_end(self) -> np.ndarray:
+        """(3,) the adhesion at the horizon's end (the terminal weight's)."""
+        return self.p[0:3] if self.mu_nodes is None else self.mu_nodes[-1]
+
     # on a curved path: the steady cornering the errors are taken from (None on a straight path)
     head_off: np.ndarray | None = None  # (N+1,) steady heading error e_psi_ss(kappa_k) at each node [rad]
     z_off: np.ndarray | None = None  # (7,) steady terminal state (_TERMINAL_KEEP coordinates) at node N
@@ -337,14 +352,18 @@ class Nmpc:
         self.disturbance_n = np.clip(self.disturbance_n + c.disturbance_gain * step, -lim, lim)
 
     def predict(self, x0: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """Simulate the prediction model over the horizon: (N+1, NX)."""
-        (xs,) = self._sim(x0, u, p)
+        """Simulate the prediction model over the horizon: (N+1, NX). ``p``: (NP,) for every interval, or
+        (NP, N) per interval."""
+        p = np.asarray(p, dtype=float)
+        if p.ndim == 1:
+            p = np.repeat(p[:, None], self.config.horizon, axis=1)
+        (xs,) = self._sim(x0, u, p.ravel(order="F"))
         return np.vstack([x0, xs.reshape(self.config.horizon, NX)])
 
     def _linearise(self, x0: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """The rollout of ``u`` from ``x0`` (N+1, NX); its sensitivities go to ``self._sens``."""
         n = self.config.horizon
-        xk, sk = self._rollout(x0, u, p)
+        xk, sk = self._rollout(x0, u, p.ravel(order="F"))  # (NP, n), column-major as CasADi
         xs = np.empty((n + 1, NX))
         xs[0] = x0
         xs[1:] = xk.reshape(n, NX)  # column-major (NX, n) -> rows are nodes
@@ -425,7 +444,8 @@ class Nmpc:
         ----------
         x0 : (NX,) measured state: body states and the delivered torque M [N m].
         ref_xyyaw : (N+1, 3) reference points (x, y, body yaw) at the horizon's nodes.
-        mu : (3,) adhesion under drum, rear left, rear right used by the prediction.
+        mu : (3,) adhesion under drum, rear left, rear right used by the prediction, or (N, 3) one row per
+            prediction interval (each contact's ground at its own predicted position, e.g. from a site map).
         drive_speed_mps : the drive's peripheral speed over the horizon.
         u_prev : the torque command applied in the last period (for the rate penalty).
         curvature_1pm : (N+1,) path curvature at the reference nodes [1/m] (positive: the direction of travel
@@ -438,17 +458,23 @@ class Nmpc:
         c = self.config
         n = c.horizon
         mu_c = np.maximum(np.asarray(mu, dtype=float), c.mu_floor)
+        if mu_c.shape not in ((3,), (n, 3)):
+            raise ValueError(f"mu: need shape (3,) or ({n}, 3), got {mu_c.shape}")
+        mu_nodes = mu_c if mu_c.ndim == 2 else None
+        mu_now = mu_c[0] if mu_nodes is not None else mu_c
         ref = np.array(ref_xyyaw, dtype=float)
         # unwrap the reference yaw next to the measured yaw
         ref[:, 2] = x0[2] + np.remainder(ref[:, 2] - x0[2] + math.pi, 2 * math.pi) - math.pi
         prob = _Problem(
             np.asarray(x0, float),
             ref,
-            np.array([*mu_c, drive_speed_mps, *self.disturbance_n]),
+            np.array([*mu_now, drive_speed_mps, *self.disturbance_n]),
             float(u_prev),
             float(np.min(mu_c)),
+            mu_nodes=mu_nodes,
         )
-        if not np.all(np.isfinite(prob.x0)) or not np.all(np.isfinite(ref)) or not np.all(np.isfinite(prob.p)):
+        finite = np.all(np.isfinite(prob.x0)) and np.all(np.isfinite(ref)) and np.all(np.isfinite(prob.p))
+        if not finite or (mu_nodes is not None and not np.all(np.isfinite(mu_nodes))):
             return self._fallback(prob, "non-finite input to the NMPC", t0, 0)
         self._update_disturbance(prob.x0)
         prob.p[4:6] = self.disturbance_n
@@ -459,7 +485,7 @@ class Nmpc:
             if not np.all(np.isfinite(kappa)):
                 return self._fallback(prob, "non-finite curvature_1pm", t0, 0)
             if np.any(kappa != 0.0):
-                zss = self.curve_steady_state(prob.p[0:3], float(prob.p[3]))
+                zss = self.curve_steady_state(prob.mu_end(), float(prob.p[3]))
                 prob.head_off = zss[1] * kappa
                 prob.z_off = zss * kappa[n]
         self._last_p = prob.p.copy()
@@ -480,7 +506,7 @@ class Nmpc:
         The returned arrays are the problem's buffers: valid until the next call."""
         c = self.config
         n = c.horizon
-        xs = self._linearise(prob.x0, u, prob.p)
+        xs = self._linearise(prob.x0, u, prob.per_interval(n))
         sens = self._sens  # sens[k, j, i] = d x_{k,i} / d u_j (k = 0..n), lower block-triangular
         # residuals of the path errors at nodes 1..n-1 (weights sqrt) and of the terminal node; the input
         # and input-rate residuals are linear in u with constant Jacobians (self._h_input)
@@ -494,7 +520,7 @@ class Nmpc:
         j_lat = csp[:, None] * sens[:, :, 1] - snp[:, None] * sens[:, :, 0]
         j_head = sens[:, :, 2]
         # terminal: z = [e_lat, e_head, vy, w1, delta, delta', M] at node n
-        lz = self._terminal(prob.p[0:3], float(prob.p[3]))[1]
+        lz = self._terminal(prob.mu_end(), float(prob.p[3]))[1]
         z = xs[n, _TERMINAL_KEEP]
         if prob.z_off is not None:
             z = z - prob.z_off
@@ -693,7 +719,7 @@ class Nmpc:
         sv = ca.SX.sym("S", 2)  # slacks of the rate and yaw-rate rows (fractions of their limits)
         x0 = ca.SX.sym("x0", NX)
         ref = ca.SX.sym("ref", n + 1, 3)
-        pp = ca.SX.sym("p", NP)
+        pp = ca.SX.sym("p", NP, n)
         up = ca.SX.sym("u_prev")
         pterm = ca.SX.sym("P", NX, NX)
         mu_min = ca.SX.sym("mu_min")
@@ -701,7 +727,7 @@ class Nmpc:
         zoff = ca.SX.sym("z_off", NX)
         f_map = self._f_step.map(n)
         prev = ca.horzcat(x0, xv[:, : n - 1])
-        gap = f_map(prev, uv.T, ca.repmat(pp, 1, n)) - xv
+        gap = f_map(prev, uv.T, pp) - xv
         cost = ca.SX(0)
         g = [ca.vec(gap)]
         lb: list[Any] = [np.zeros(NX * n)]
@@ -737,7 +763,7 @@ class Nmpc:
         penalty = c.slack_l1 * ca.sum1(sv) + c.slack_l2 * ca.sumsqr(sv)
         nlp: dict[str, Any] = {
             "x": ca.vertcat(ca.vec(xv), uv, sv),
-            "p": ca.vertcat(x0, ca.vec(ref), pp, up, ca.vec(pterm), mu_min, hoff, zoff),
+            "p": ca.vertcat(x0, ca.vec(ref), ca.vec(pp), up, ca.vec(pterm), mu_min, hoff, zoff),
             "f": 0.5 * cost + penalty,
             "g": ca.vertcat(*g),
         }
@@ -754,16 +780,25 @@ class Nmpc:
         n = c.horizon
         if self._ipopt is None:
             self._ipopt = self._build_ipopt()
-        pt = self.terminal_weight(prob.p[0:3], float(prob.p[3]))
+        pt = self.terminal_weight(prob.mu_end(), float(prob.p[3]))
         hoff = np.zeros(n + 1) if prob.head_off is None else prob.head_off
         zoff = np.zeros(NX)
         if prob.z_off is not None:
             zoff[_TERMINAL_KEEP] = prob.z_off
         pvec = np.concatenate(
-            [prob.x0, prob.ref.ravel(order="F"), prob.p, [prob.u_prev], pt.ravel(order="F"), [prob.mu_min], hoff, zoff]
+            [
+                prob.x0,
+                prob.ref.ravel(order="F"),
+                prob.per_interval(n).ravel(order="F"),
+                [prob.u_prev],
+                pt.ravel(order="F"),
+                [prob.mu_min],
+                hoff,
+                zoff,
+            ]
         )
         lbg, ubg = self._ipopt_bounds
-        xs_guess = self.predict(prob.x0, u, prob.p)[1:]
+        xs_guess = self.predict(prob.x0, u, prob.per_interval(n))[1:]
         w0 = np.concatenate([xs_guess.T.ravel(order="F"), u, [0.0, 0.0]])
         lbx = np.concatenate([np.full(NX * n, -np.inf), np.full(n, -self.u_max), [0.0, 0.0]])
         ubx = np.concatenate([np.full(NX * n, np.inf), np.full(n, self.u_max), [1e3, 1e3]])

@@ -26,6 +26,7 @@ from uarr.services.control.factory import CONTROLLERS, make_cascade
 from uarr.services.control.travel import Travel, TravelStep
 from uarr.services.control.types import UpperOutput
 from uarr.shared import messages as m
+from uarr.shared.adhesion_map import MapFeed
 from uarr.shared.codec import message_to_state
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path, polyline
@@ -49,6 +50,8 @@ class NodeConfig:
     # feedback frame's own latency, which grows under load; compensating it over-predicted on sim-can (README,
     # "Latency"). Health reports it either way.
     measured_delay_fresh_s: float = 0.0
+    # hcc_mu with a site adhesion map: a map published at lockstep tick T is used from tick T + this
+    site_map_delay_ticks: int = 50
 
 
 @dataclass
@@ -138,6 +141,7 @@ class ControlNode:
         self._hold_steer: float | None = None
         self._seq: dict[str, int] = {}
         self.last_upper: UpperOutput | None = None
+        self.site_map = MapFeed(delay_ticks=config.site_map_delay_ticks)  # hcc_mu predicts with it
         self.latency = LatencyFigures(
             command_delay_s=config.command_delay_s
             if config.command_delay_s is not None
@@ -167,6 +171,15 @@ class ControlNode:
         if md is not None and fresh > 0 and md.fit >= 0.9 and -0.1 <= age_s <= fresh:
             return min(md.dead_time_s, 0.3), "measured"
         return self.latency.command_delay_s, "configured"
+
+    def on_site_map(self, msg: m.SiteAdhesionMap, *, tick_now: int = -1) -> None:
+        if self.site_map.offer(msg, tick_now=tick_now):
+            self._use_site_map()
+
+    def _use_site_map(self) -> None:
+        upper = self._cascade.upper if self._cascade is not None else None
+        if upper is not None and hasattr(upper, "site_map"):
+            upper.site_map = self.site_map.current if self.controller == "hcc_mu" else None
 
     def on_mu(self, msg: m.MuEstimate) -> None:
         if self.mu is None or msg.stamp_ns > self.mu.stamp_ns:
@@ -265,12 +278,15 @@ class ControlNode:
         self._cascade = make_cascade(
             self.controller, self.scenario, self.params, travel=travel, command_delay_s=self.config.command_delay_s
         )
+        self._use_site_map()
         self._started = False
 
     # ------------------------------------------------------------------------------------------ tick
     def tick(self, now_ns: int, *, tick: int = -1) -> Outputs:
         """One control period at ``now_ns``: commands (if the state is fresh) and the other outputs."""
         out = Outputs()
+        if tick >= 0 and self.site_map.at_tick(tick):
+            self._use_site_map()
         st = self.state
         if st is None:
             self.degraded["state"] = "no state yet"

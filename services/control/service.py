@@ -43,6 +43,8 @@ class ControlConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # the command path's dead time to compensate [s] (the machine's commissioned figure); None: the scenario's
     command_delay_s: float | None = None
     measured_delay_fresh_s: float = 0.0  # > 0: compensate the CAN bridge's echo measurement (node.py: why not)
+    site_map: bool = False  # hcc_mu: predict each contact's ground from the site map (uarr/_site/adhesion_map)
+    site_map_delay_ticks: int = 50  # lockstep: a map published at tick T is used from T + this
 
 
 async def run(cfg: ControlConfig, ctx: Context) -> int:
@@ -57,6 +59,7 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
             stale_after_s=cfg.stale_after_s,
             command_delay_s=cfg.command_delay_s,
             measured_delay_fresh_s=cfg.measured_delay_fresh_s,
+            site_map_delay_ticks=cfg.site_map_delay_ticks,
         ),
         path=path,
         path_name=scenario.name if path is not None else "",
@@ -127,6 +130,16 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
     bus.subscribe(keys.state, m.State, on_state, name="state")
     bus.subscribe(keys.mu, m.MuEstimate, on_mu, name="mu")
 
+    def on_site_map(msg: m.SiteAdhesionMap, _k: str, _r: int) -> None:
+        ctx.seen("site_map")
+        node.on_site_map(msg, tick_now=last_tick[0] if ctx.lockstep else -1)
+        if node.site_map.late:
+            ctx.errors["site_map:late"] = node.site_map.late
+
+    last_tick = [-1]
+    if cfg.site_map:
+        bus.subscribe(keys.site_map, m.SiteAdhesionMap, on_site_map, name="site_map")
+
     def on_command_latency(msg: m.CommandLatency, _k: str, _r: int) -> None:
         ctx.seen("command_latency")
         node.on_command_latency(msg)
@@ -189,6 +202,7 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         ctx.note = f"mode {node.mode}, controller {node.controller}, tick {took_ms:.2f} ms"
 
     def lockstep_tick(d: m.Done) -> dict[str, int]:
+        last_tick[0] = d.tick
         run_tick(d.stamp_ns, d.tick)
         return {"cmd/steering": pubs[m.SteeringCommand].seq - 1, "cmd/speed": pubs[m.SpeedCommand].seq - 1}
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
+from uarr.services.control.adhesion import NOMINAL_MU, along_horizon, prediction_mu
+from uarr.shared.adhesion_map import AdhesionMap, Grid, MapConfig
 
 
 def test_unobservable_rear_contacts_take_the_drums_estimate() -> None:
@@ -24,3 +25,15 @@ def test_the_estimate_never_raises_the_prediction_above_the_nominal() -> None:
 def test_wrong_shapes_are_refused() -> None:
     with pytest.raises(ValueError, match="need 3 contacts"):
         prediction_mu(np.zeros(2), [True, True])
+
+
+def test_along_the_horizon_each_contact_takes_its_own_ground_from_the_map() -> None:
+    """Confident cells give each contact's ground at its own position; the drum's first interval keeps the
+    live estimate; unknown or uncertain cells fall back on it; the nominal stays the ceiling."""
+    m = AdhesionMap(Grid(0.0, -5.0, 100, 20, 0.5), MapConfig(confident_std=0.05))
+    for x_m, mu, std in ((5.2, 0.3, 0.02), (6.2, 0.95, 0.02), (7.2, 0.3, 0.09)):  # the last one is uncertain
+        m._all.add(int(m.grid.index(np.array([x_m, 0.0]))), mu, std**2)
+    xy = np.zeros((3, 3, 2))
+    xy[:, :, 0] = [[5.2, 5.2, 40.0], [5.2, 6.2, 7.2], [-50.0, 5.2, 6.2]]
+    got = along_horizon(np.array([0.5, 0.5, 0.5]), xy, m)
+    assert np.allclose(got, [[0.5, 0.3, 0.5], [0.3, NOMINAL_MU, 0.5], [0.5, 0.3, NOMINAL_MU]], rtol=1e-12)

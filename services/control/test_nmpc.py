@@ -261,3 +261,30 @@ def test_reverse_onto_an_arc_stays_on_the_path_and_the_steady_turn_helps() -> No
     )
     assert with_turn < 0.05
     assert with_turn < without
+
+
+def test_adhesion_per_interval() -> None:
+    """mu per prediction interval: a constant (N, 3) is the (3,) problem; low ground ahead changes the plan
+    where it is met, the rollout takes each interval's row; wrong shapes and NaN are refused."""
+    m = Nmpc(P, NmpcConfig(horizon=20))
+    x0, ref = _problem(m)
+    a = m.solve(x0, ref_xyyaw=ref, mu=MU, drive_speed_mps=1.0, u_prev=0.0)
+    m.reset()
+    b = m.solve(x0, ref_xyyaw=ref, mu=np.tile(MU, (20, 1)), drive_speed_mps=1.0, u_prev=0.0)
+    assert a.ok and b.ok and np.array_equal(a.plan_u, b.plan_u)
+    ahead = np.tile(MU, (20, 1))
+    ahead[10:] = 0.3
+    m.reset()
+    c = m.solve(x0, ref_xyyaw=ref, mu=ahead, drive_speed_mps=1.0, u_prev=0.0)
+    assert c.ok and not np.allclose(c.plan_u, a.plan_u)
+    pa = np.repeat(np.array([*MU, 1.0, 0.0, 0.0])[:, None], 20, axis=1)
+    pc = pa.copy()
+    pc[0:3, 10:] = 0.3
+    u = np.full(20, 2.0e4)
+    xa, xc = m.predict(x0, u, pa), m.predict(x0, u, pc)
+    assert np.array_equal(xa[:11], xc[:11]) and not np.allclose(xa[11:], xc[11:]), "row k acts on interval k"
+    with pytest.raises(ValueError, match="mu: need shape"):
+        m.solve(x0, ref_xyyaw=ref, mu=np.tile(MU, (19, 1)), drive_speed_mps=1.0, u_prev=0.0)
+    ahead[3, 1] = math.nan
+    r = m.solve(x0, ref_xyyaw=ref, mu=ahead, drive_speed_mps=1.0, u_prev=0.0)
+    assert not r.ok and "non-finite" in r.reason

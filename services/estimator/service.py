@@ -3,6 +3,10 @@ service's observer inputs (``sensing/observer_input``, IMU rate) -> ``mu`` (adhe
 
 Lockstep: once sensing is done with tick k and the inputs it lists are in, ``clock/done/estimator``.
 Skipped samples (NaN, out of range, out of order) are counted by reason in health.
+
+Each estimate carries the contacts' positions (from the state the observer used), so that the site's map
+service can fuse it where it applies. With ``site_map`` on, the observer takes the site map's settled layer
+as a prior, once per cell a contact enters (:meth:`AdhesionObserver.prior`), where the map is confident.
 """
 
 from __future__ import annotations
@@ -11,10 +15,13 @@ import math
 from collections.abc import Sequence
 
 import msgspec
+import numpy as np
 
 from uarr.services.estimator import wire
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
-from uarr.shared.messages import MuEstimate, ObserverInput
+from uarr.shared.adhesion_map import CellEntries, MapFeed
+from uarr.shared.messages import MuEstimate, ObserverInput, SiteAdhesionMap
+from uarr.shared.model.dynamics import CONTACTS, contact_positions
 from uarr.shared.model.params import default_params, load_params
 from uarr.shared.runtime import Context, serve
 from uarr.shared.scenarios import load_scenario, plant_params
@@ -26,6 +33,8 @@ class EstimatorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     scenario: str = "step_dry"  # for the tyre model and the parameter overrides of the site
     params: str = ""
     strong_tracking: bool = True
+    site_map: bool = False  # take the site adhesion map (uarr/_site/adhesion_map) as the observer's prior
+    site_map_delay_ticks: int = 50  # lockstep: a map published at tick T is applied at T + this
 
 
 async def run(cfg: EstimatorConfig, ctx: Context) -> int:
@@ -35,6 +44,18 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
     keys, bus = ctx.keys, ctx.bus
     mu_pub = bus.publisher(keys.mu, MuEstimate)
     last = -1
+    feed = MapFeed(delay_ticks=cfg.site_map_delay_ticks)
+    entries = CellEntries()
+    sources = tuple(f"{ctx.keys.vehicle}/{c}" for c in CONTACTS)
+    priors = [0]
+
+    def on_site_map(msg: SiteAdhesionMap, _key: str, _recv: int) -> None:
+        ctx.seen("site_map")
+        feed.offer(msg, tick_now=last_tick[0] if ctx.lockstep else -1)
+        if feed.late:
+            ctx.errors["site_map:late"] = feed.late
+
+    last_tick = [-1]
 
     def on_input(msg: ObserverInput, _key: str, _recv: int) -> None:
         # lockstep: processed when its tick runs (sensing may be ticks ahead: shared/lockstep.py)
@@ -48,7 +69,21 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
         last = msg.stamp_ns
         ctx.seen("observer_input")
         meas, state = wire.from_message(msg)
+        last_tick[0] = msg.tick
+        xy = contact_positions(state.body(), params)
+        if ctx.lockstep:
+            feed.at_tick(msg.tick)
+        site = feed.current
+        if site is not None:
+            fresh = entries.entered(sources, site.grid.index(xy))
+            if fresh.any():
+                pm, ps = site.query(xy, layer="settled")
+                ok = fresh & site.confident(ps)
+                if ok.any():
+                    priors[0] += int(observer.prior(np.where(ok, pm, np.nan), np.where(ok, ps, np.nan)).sum())
+                    ctx.note = f"{priors[0]} site-map priors fused"
         est = observer.step(meas, state=state)
+        finite = bool(np.all(np.isfinite(xy)))
         mu_pub.put(
             MuEstimate(
                 stamp_ns=msg.stamp_ns,
@@ -64,6 +99,7 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
                 updated=est.updated,
                 skipped=est.skipped,
                 tick=msg.tick,
+                contact_xy_m=tuple(float(v) for v in xy.ravel()) if finite else None,  # type: ignore[arg-type]
             )
         )
         for reason, n in est.counts.items():
@@ -71,6 +107,8 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
                 ctx.errors[f"skipped:{reason}"] = n
 
     bus.subscribe(keys.observer_input, ObserverInput, on_input, name="observer_input")
+    if cfg.site_map:
+        bus.subscribe(keys.site_map, SiteAdhesionMap, on_site_map, name="site_map")
     if ctx.lockstep:
         ctx.stage(["sensing"], ["sensing/observer_input"], lambda d: {"mu": mu_pub.seq - 1})
     ctx.ready()

@@ -826,6 +826,31 @@ class AdhesionObserver:
         self.steps += 1
         return self._result(t, why[0] if why else None, out)
 
+    def prior(self, mu: np.ndarray, std: np.ndarray) -> np.ndarray:
+        """Fuse an outside prior of the adhesion (a site map's cell under each contact) into the estimate:
+        one linear Kalman update per contact with a finite ``std`` (the mu states enter linearly), ``mu`` and
+        ``std`` shape (3,). Call it once per cell a contact enters, with information that did not come from
+        this filter's recent output (``shared/adhesion_map.py``: the settled layer); the filter then goes on
+        from there with its own measurements. Returns the contacts updated. Before the first measurement
+        (not initialised) nothing is updated."""
+        mu, std = np.asarray(mu, dtype=float), np.asarray(std, dtype=float)
+        done = np.zeros(3, dtype=bool)
+        if not self.initialised:
+            return done
+        cfg = self.config
+        for c in range(3):
+            if not (math.isfinite(mu[c]) and math.isfinite(std[c]) and std[c] > 0.0):
+                continue
+            i = self.mu_slice.start + c
+            s = self.P[i, i] + std[c] ** 2
+            k = self.P[:, i] / s
+            self.x = self.x + k * (min(max(mu[c], cfg.mu_min), cfg.mu_max) - self.x[i])
+            self.P = self.P - np.outer(k, self.P[i, :])
+            self.P = 0.5 * (self.P + self.P.T)
+            done[c] = True
+        self.x = self._clamp(self.x)
+        return done
+
     def _drive_slope(self, m: Measurement) -> float:
         """The drum rim speed's rate of change over the last >= 0.1 s of wheel readings [m/s^2] (0 until then)."""
         ts, w = m.wheel_stamp_s, m.drum_speed_radps

@@ -300,3 +300,21 @@ def test_a_drive_transient_holds_the_estimate(mu_step: Recording) -> None:
         free.step(replace(m, a_fx_mps2=-0.45), state=s)
     assert np.allclose(held.x[held.mu_slice], mu0, rtol=0, atol=1e-6), "held through the transient"
     assert np.max(np.abs(free.x[free.mu_slice] - mu0)) > 0.01, "without the hold the braking moves mu"
+
+
+def test_a_map_prior_is_one_linear_update_of_the_contacts_it_covers(mu_step: Recording) -> None:
+    """The prior moves the covered contacts' estimates toward the map by the Kalman gain and shrinks their
+    variance; NaN entries leave a contact alone; nothing happens before the filter is initialised."""
+    obs = AdhesionObserver(default_params(), config=fast())
+    assert not obs.prior(np.full(3, 0.3), np.full(3, 0.02)).any()
+    for meas, state in list(zip(mu_step.meas, mu_step.states, strict=True))[:200]:
+        obs.step(meas, state=state)
+    i = obs.mu_slice.start
+    x, p = obs.x.copy(), obs.P.copy()
+    done = obs.prior(np.array([0.3, math.nan, 0.3]), np.array([0.02, 0.02, math.nan]))
+    assert done.tolist() == [True, False, False]
+    k = p[i, i] / (p[i, i] + 0.02**2)
+    assert obs.x[i] == pytest.approx(x[i] + k * (0.3 - x[i]))
+    assert obs.P[i, i] == pytest.approx(p[i, i] * (1 - k))
+    assert obs.x[i + 1] == pytest.approx(x[i + 1] + p[i + 1, i] / (p[i, i] + 0.02**2) * (0.3 - x[i]))
+    assert np.all(np.linalg.eigvalsh(obs.P) > 0)

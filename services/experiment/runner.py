@@ -22,8 +22,9 @@ from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
 from uarr.services.sim.sensors import Delivery
+from uarr.shared.adhesion_map import AdhesionMap, CellEntries
 from uarr.shared.legs import RunMonitor, plan_time_s
-from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES
+from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES, contact_positions
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.paths import Path
 from uarr.shared.scenarios import Scenario, build_path, scenario_plan
@@ -104,13 +105,21 @@ def run_closed_loop(
     upper: UpperController | None = None,
     on_tick: TickHook | None = None,
     command_delay_s: float | None = None,
+    site_map: AdhesionMap | None = None,
+    vehicle: str = "r1",
 ) -> RunLog:
     """Run ``controller`` on ``scenario`` until the drum has progressed ``length_m`` along the path (or the
     time limit). mu for the controller: the nominal 0.8 (``hcc``, ``lqr``, ``pid``), or for ``hcc_mu`` the
     live estimate of the strong-tracking UKF, run at the IMU rate on the sensors' readings (paper §4.4).
     ``on_tick(sim, sensing, deliveries)`` is called after every tick (simulation studies: recordings).
     ``command_delay_s``: the command delay the controller compensates (None: the scenario's own latency; the
-    plant always has the scenario's, so a value that differs is an unannounced latency)."""
+    plant always has the scenario's, so a value that differs is an unannounced latency).
+
+    ``site_map`` (``hcc_mu`` only): a site adhesion map the run reads and adds to, as the site's map service
+    does for the stack (here with no publication delay). The NMPC predicts each contact's ground along the
+    horizon from it; the observer takes its settled layer as a prior once per cell a contact enters; the
+    observer's estimates (the drum's, and a rear wheel's while observable) are fused into it under
+    ``vehicle``'s contacts. The run ends its open visits; settling between passes is the caller's."""
     p = params or default_params()
     sim = SimCore(scenario, params=p)
     plan = scenario_plan(scenario)
@@ -134,6 +143,15 @@ def run_closed_loop(
     estimating = controller == "hcc_mu"
     signals = Signals() if estimating else None
     observer = AdhesionObserver(sim.params, tyre=scenario.tyre) if estimating else None
+    mapping = site_map is not None and estimating
+    sources = tuple(f"{vehicle}/{c}" for c in CONTACTS)
+    entries = CellEntries()
+    if mapping:
+        upper_map = getattr(cascade.upper, "site_map", False)
+        if upper_map is False:
+            raise ValueError(f"controller {controller!r} cannot predict with a site map")
+        cascade.upper.site_map = site_map  # type: ignore[attr-defined]
+    next_settle_s = 0.0
     started = False
     monitor = RunMonitor(path, window_m=scenario.length_m)
     monitor.begin(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]))
@@ -169,14 +187,33 @@ def run_closed_loop(
             on_tick(sim, sensing, deliveries)
         if signals is not None and observer is not None and sensing.ready:
             for meas in signals.take():
-                est = observer.step(meas, state=sensing.state(meas.stamp_s))
+                st_m = sensing.state(meas.stamp_s)
+                if mapping and site_map is not None:
+                    xy = contact_positions(st_m.body(), sim.params)
+                    fresh = entries.entered(sources, site_map.grid.index(xy))
+                    if fresh.any():
+                        pm, ps = site_map.query(xy, layer="settled")
+                        ok = fresh & site_map.confident(ps)
+                        if ok.any():
+                            observer.prior(np.where(ok, pm, np.nan), np.where(ok, ps, np.nan))
+                est = observer.step(meas, state=st_m)
                 mu_now = prediction_mu(est.mu, est.observable)
+                if mapping and site_map is not None:
+                    for i in range(3):
+                        if i == 0 or est.observable[i]:
+                            site_map.observe(
+                                sources[i], xy[i], float(est.mu[i]), float(est.mu_std[i]), t_s=meas.stamp_s
+                            )
+            if mapping and site_map is not None and sim.t_s >= next_settle_s:
+                site_map.settle(sim.t_s)
+                next_settle_s = sim.t_s + 1.0
         ms = monitor.update(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), speed_mps=float(sim.x[IPX["vx_mps"]]))
         pe = ms.errors
         leg[n] = ms.leg
         x[n] = sim.x
         mu_true[n] = sim.truth.mu
-        mu_used[n] = mu_now
+        nodes = getattr(cascade.upper, "last_mu_nodes", None) if mapping else None
+        mu_used[n] = nodes[0] if nodes is not None else mu_now  # what the prediction took at the contacts now
         contact_x[n] = sim.truth.contact_m[:, 0]
         c = cols
         c["lat"][n], c["head"][n], c["prog"][n] = pe.lateral_m, pe.heading_rad, ms.progress_m - start
@@ -188,6 +225,8 @@ def run_closed_loop(
             completed = ms.ended in ("completed", "window")
             break
     wall = time.perf_counter() - t0
+    if site_map is not None:
+        site_map.end_visits(sources)
     travel = cascade.travel
     plan_time = plan_time_s(path, speed_mps=scenario.speed_mps, dwell_s=travel.config.dwell_s)
     return RunLog(

@@ -95,7 +95,8 @@ class SimCore:
         self._step = Evaluator(compiled(self.plant.step)[0])
         self._out = Evaluator(self.plant.outputs)  # at the initial state only; step() returns the outputs
         self.ground = GroundModel(scenario.ground, scenario.disturbance, params=self.params, seed=scenario.seed)
-        self.sensors = SensorSuite(scenario.sensors, seed=scenario.seed, tick_s=scenario.tick_s)
+        noise_seed = scenario.seed if scenario.pass_seed == 0 else scenario.seed + 7919 * scenario.pass_seed
+        self.sensors = SensorSuite(scenario.sensors, seed=noise_seed, tick_s=scenario.tick_s)
         self.sensor_faults = SensorFaults(scenario.sensor_faults)
         self.tick_s = scenario.tick_s
         self.ticks = 0
@@ -105,7 +106,7 @@ class SimCore:
         x0 = self.x
         self.delay = CommandDelay(
             scenario.actuation,
-            seed=scenario.seed,
+            seed=noise_seed,
             initial=Command(float(x0[IPX["steer_wheel_rad"]]), float(x0[IPX["drive_speed_mps"]])),
         )
         self._pending: deque[Delivery] = deque()

@@ -396,23 +396,40 @@ def rear_pose(x: np.ndarray, params: VehicleParams) -> tuple[np.ndarray, np.ndar
 
 
 def contact_positions(x: np.ndarray, params: VehicleParams) -> np.ndarray:
-    """Earth-frame positions of the drum contact F and the rear left/right contacts, shape (3, 2)."""
+    """Earth-frame positions of the drum contact F and the rear left/right contacts: shape (3, 2) for one
+    state, (..., 3, 2) for states stacked along leading axes (a predicted trajectory)."""
     b = params.body
-    psi1 = float(x[2])
-    psi2 = psi1 - float(x[3])
-    c1, s1 = math.cos(psi1), math.sin(psi1)
-    c2, s2 = math.cos(psi2), math.sin(psi2)
-    jx = x[0] - b.lf2_m * c1
-    jy = x[1] - b.lf2_m * s1
-    rx = jx - b.joint_to_rear_axle_m * c2
-    ry = jy - b.joint_to_rear_axle_m * s2
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:  # one state: scalar arithmetic (the simulator calls this every tick)
+        psi1 = float(x[2])
+        psi2 = psi1 - float(x[3])
+        c1, s1 = math.cos(psi1), math.sin(psi1)
+        c2, s2 = math.cos(psi2), math.sin(psi2)
+        jx = x[0] - b.lf2_m * c1
+        jy = x[1] - b.lf2_m * s1
+        rx = jx - b.joint_to_rear_axle_m * c2
+        ry = jy - b.joint_to_rear_axle_m * s2
+        e = b.half_track_m
+        return np.array(
+            [
+                [x[0] + b.lf1_m * c1, x[1] + b.lf1_m * s1],
+                [rx - e * s2, ry + e * c2],
+                [rx + e * s2, ry - e * c2],
+            ]
+        )
+    yaw1 = x[..., 2]
+    yaw2 = yaw1 - x[..., 3]
+    c1, s1, c2, s2 = np.cos(yaw1), np.sin(yaw1), np.cos(yaw2), np.sin(yaw2)
+    rx = x[..., 0] - b.lf2_m * c1 - b.joint_to_rear_axle_m * c2
+    ry = x[..., 1] - b.lf2_m * s1 - b.joint_to_rear_axle_m * s2
     e = b.half_track_m
-    return np.array(
+    return np.stack(
         [
-            [x[0] + b.lf1_m * c1, x[1] + b.lf1_m * s1],
-            [rx - e * s2, ry + e * c2],
-            [rx + e * s2, ry - e * c2],
-        ]
+            np.stack([x[..., 0] + b.lf1_m * c1, x[..., 1] + b.lf1_m * s1], axis=-1),
+            np.stack([rx - e * s2, ry + e * c2], axis=-1),
+            np.stack([rx + e * s2, ry - e * c2], axis=-1),
+        ],
+        axis=-2,
     )
 
 

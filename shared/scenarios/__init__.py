@@ -230,6 +230,9 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     name: str
     description: str = ""
     seed: Annotated[int, Meta(ge=0)] = 0
+    # A later pass over the same site: the ground (adhesion, disturbance fields) is the seed's, but the sensor
+    # noise and the command path's jitter are drawn anew (0: the seed's own, as every single run).
+    pass_seed: Annotated[int, Meta(ge=0)] = 0
     speed_mps: Annotated[float, Meta(ge=-3.0, le=3.0)] = 0.8333  # 3 km/h
     # A measurement window: the run ends when the drum has progressed this far along the path (the paper's runs,
     # on paths longer than the window). None: the run drives the whole path and ends when the roller has come to
