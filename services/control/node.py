@@ -31,6 +31,7 @@ from uarr.shared.codec import message_to_state
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path, polyline
 from uarr.shared.scenarios import Scenario
+from uarr.shared.separation import Pose, Separation
 from uarr.shared.state import VehicleState
 from uarr.shared.topics import MISSION_ACTIONS
 
@@ -52,6 +53,8 @@ class NodeConfig:
     measured_delay_fresh_s: float = 0.0
     # hcc_mu with a site adhesion map: a map published at lockstep tick T is used from tick T + this
     site_map_delay_ticks: int = 50
+    # the other rollers on the site whose states this one keeps its separation from (shared/separation.py)
+    site_vehicles: tuple[str, ...] = ()
 
 
 @dataclass
@@ -142,6 +145,9 @@ class ControlNode:
         self._seq: dict[str, int] = {}
         self.last_upper: UpperOutput | None = None
         self.site_map = MapFeed(delay_ticks=config.site_map_delay_ticks)  # hcc_mu predicts with it
+        self.separation = Separation(params) if config.site_vehicles else None
+        self.others: dict[str, Pose] = {}  # the newest pose heard of each other roller
+        self.separation_hold = ""  # why the roller stands for another one ("" clear)
         self.latency = LatencyFigures(
             command_delay_s=config.command_delay_s
             if config.command_delay_s is not None
@@ -171,6 +177,29 @@ class ControlNode:
         if md is not None and fresh > 0 and md.fit >= 0.9 and -0.1 <= age_s <= fresh:
             return min(md.dead_time_s, 0.3), "measured"
         return self.latency.command_delay_s, "configured"
+
+    def on_other_state(self, vehicle: str, msg: m.State) -> None:
+        """Another roller's state (through the site router): its pose for the separation rule."""
+        if vehicle not in self.config.site_vehicles:
+            return
+        old = self.others.get(vehicle)
+        t = msg.stamp_ns * 1e-9
+        if old is None or t > old.stamp_s:
+            self.others[vehicle] = Pose(msg.x_m, msg.y_m, msg.yaw_rad, msg.delta_rad, t)
+
+    def _separation(self, vs: VehicleState, now_ns: int) -> str:
+        """Why this roller must stand for another one now ("" when clear)."""
+        if self.separation is None:
+            return ""
+        direction = self.travel.direction if self.travel is not None else 1
+        own = Pose(vs.x_m, vs.y_m, vs.yaw_rad, vs.delta_rad, vs.t_s)
+        v = self.separation.step(own, direction=direction, others=self.others, now_s=now_ns * 1e-9)
+        if v.hold:
+            self.degraded["separation"] = v.reason
+        else:
+            self.degraded.pop("separation", None)
+        self.separation_hold = v.reason if v.hold else ""
+        return self.separation_hold
 
     def on_site_map(self, msg: m.SiteAdhesionMap, *, tick_now: int = -1) -> None:
         if self.site_map.offer(msg, tick_now=tick_now):
@@ -299,7 +328,10 @@ class ControlNode:
         self.degraded.pop("state", None)
         vs = message_to_state(st)
         mu = self._mu(now_ns)
-        if self.mode != "running" or self._cascade is None:
+        held = self._separation(vs, now_ns) if self.mode == "running" else ""
+        if self.mode != "running" or self._cascade is None or held:
+            # not running, or standing for another roller: speed 0, the steering held; the cascade starts
+            # afresh when the roller moves again (as after a pause)
             if self._hold_steer is None:
                 self._hold_steer = vs.steer_wheel_rad
             self._command(

@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import msgspec
 
@@ -45,6 +45,7 @@ class ControlConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     measured_delay_fresh_s: float = 0.0  # > 0: compensate the CAN bridge's echo measurement (node.py: why not)
     site_map: bool = False  # hcc_mu: predict each contact's ground from the site map (uarr/_site/adhesion_map)
     site_map_delay_ticks: int = 50  # lockstep: a map published at tick T is used from T + this
+    site_vehicles: tuple[str, ...] = ()  # the other rollers on the site: keep a separation from them
 
 
 async def run(cfg: ControlConfig, ctx: Context) -> int:
@@ -60,6 +61,7 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
             command_delay_s=cfg.command_delay_s,
             measured_delay_fresh_s=cfg.measured_delay_fresh_s,
             site_map_delay_ticks=cfg.site_map_delay_ticks,
+            site_vehicles=cfg.site_vehicles,
         ),
         path=path,
         path_name=scenario.name if path is not None else "",
@@ -135,6 +137,16 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         node.on_site_map(msg, tick_now=last_tick[0] if ctx.lockstep else -1)
         if node.site_map.late:
             ctx.errors["site_map:late"] = node.site_map.late
+
+    def other_state(vehicle: str) -> Callable[[m.State, str, int], None]:
+        def on(msg: m.State, _k: str, _r: int) -> None:
+            ctx.seen(f"{vehicle}/state")
+            node.on_other_state(vehicle, msg)
+
+        return on
+
+    for v in cfg.site_vehicles:
+        bus.subscribe(keys.of(v).state, m.State, other_state(v), name=f"{v}/state")
 
     last_tick = [-1]
     if cfg.site_map:

@@ -216,3 +216,47 @@ def test_a_silent_estimator_is_degraded_even_when_the_controller_does_not_use_it
     node.on_state(state(1600 * MS))
     node.tick(1600 * MS)
     assert "estimator" in node.degraded["mu"], node.degraded
+
+
+def test_the_roller_stands_for_another_one_and_moves_on_once_clear(scenario) -> None:  # type: ignore[no-untyped-def]
+    """Another roller inside the envelope ahead: speed 0 with the steering held, flagged in health; a roller
+    that was near and went silent likewise; moving again after the clear spell. A state from a roller not
+    on the site list is ignored."""
+    node = ControlNode(
+        scenario, default_params(), config=NodeConfig(controller="pid", site_vehicles=("r2",)),
+        path=build_path(scenario), autostart=True,
+    )  # fmt: skip
+    t = 10_000 * MS
+
+    def other(x_m: float, t_ns: int) -> m.State:
+        return m.State(
+            stamp_ns=t_ns, source="sensing", x_m=x_m, y_m=2.0, yaw_rad=0.0, delta_rad=0.0, vx_mps=0.0,
+            vy_mps=0.0, yaw_rate_radps=0.0, delta_rate_radps=0.0,
+        )  # fmt: skip
+
+    def speed(out) -> float:  # type: ignore[no-untyped-def]
+        return next(c.speed_mps for c in commands(out) if isinstance(c, m.SpeedCommand))
+
+    node.on_state(state(t))
+    assert speed(node.tick(t)) > 0 and "separation" not in node.degraded
+    node.on_other_state("r3", other(8.0, t))  # not on the site list
+    node.on_other_state("r2", other(9.0, t))  # standing 8 m ahead of this roller's CG
+    k = t + 10 * MS
+    node.on_state(state(k))
+    out = node.tick(k)
+    steer = [c.steer_wheel_rad for c in commands(out) if isinstance(c, m.SteeringCommand)]
+    assert speed(out) == 0.0 and steer and "r2" in node.degraded["separation"]
+    node.on_other_state("r2", other(60.0, k))  # gone far ahead
+    for dt_ms in (10, 500, 1000):  # clear since the first of these ticks
+        node.on_other_state("r2", other(60.0, k + dt_ms * MS))
+        node.on_state(state(k + dt_ms * MS))
+        assert speed(node.tick(k + dt_ms * MS)) == 0.0, "not before the clear spell (1 s)"
+    node.on_other_state("r2", other(60.0, k + 1020 * MS))
+    node.on_state(state(k + 1020 * MS))
+    assert speed(node.tick(k + 1020 * MS)) > 0 and "separation" not in node.degraded
+    # near (12 m behind) and then silent for over a second: stand
+    node.on_other_state("r2", other(-11.0, k + 1030 * MS))
+    node.on_state(state(k + 1030 * MS))
+    assert speed(node.tick(k + 1030 * MS)) > 0
+    node.on_state(state(k + 2100 * MS))
+    assert speed(node.tick(k + 2100 * MS)) == 0.0 and "not heard of" in node.degraded["separation"]
