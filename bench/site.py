@@ -12,6 +12,8 @@ Per seed (default 301, 302, 303) on ``mu_step``:
 - the **ceiling** any map can give: ``hcc_mu`` without a map, and with an oracle map that knows the ground
   (the regions' mean, and the drum's true field) — so that a missed goal is told apart from a bad map.
 
+- **in reverse**: ``shuttle_dry`` (lanes forward and back, turn-back points, lane changes), same seeds:
+  ``hcc_mu`` without a map, then two passes with one; the lateral RMSE of the forward and of the reverse legs;
 - **through the stack**: two lockstep sessions of ``uarr up --scenario mu_step --controller hcc_mu --site-map
   STEM`` one after the other on one map (the second reads what the first wrote; seed 301, the same noise):
   the low region's lateral RMSE (the truth's y: the path is y = 0) and the drum estimate's RMSE against the
@@ -94,6 +96,18 @@ def one_seed(scenario: Scenario) -> dict[str, Any]:
     }
     out["ceiling_completed"] = all(v["completed"] for v in ceiling.values())
     return out
+
+
+def shuttle_seed(scenario: Scenario) -> dict[str, Any]:
+    """``hcc_mu`` on a shuttle plan: no map, then two passes over one map; forward / reverse leg RMSE [cm]."""
+    no_map = pass_figures(run_closed_loop(scenario, "hcc_mu"), scenario)
+    r = map_passes(scenario, passes=2)
+    runs = [no_map, *r.figures]
+    return {
+        "completed": [f["completed"] for f in runs],
+        "forward_rmse_cm": [f["direction_rmse_cm"]["forward"] for f in runs],
+        "reverse_rmse_cm": [f["direction_rmse_cm"]["reverse"] for f in runs],
+    }
 
 
 def stack_sessions(stem: str) -> dict[str, Any]:
@@ -179,6 +193,20 @@ def readme_text(out: dict[str, Any]) -> str:
         f"(first pass {s['rear_predicted_mu_rmse_first_pass']:.3f}, oracle {s['oracle_rear_predicted_mu_rmse']:.3f}; "
         f"goal ≤ 0.05). Every pass completed its path: {s['passes_completed']}. ({out['wall_s']:.0f} s)",
     ]
+    sh = out.get("shuttle")
+    if sh is not None:
+        rows += [
+            "",
+            "| `shuttle_dry` seed | forward legs: no map, pass 1, pass 2 [cm] | reverse legs: the same [cm] "
+            "| completed |",
+            "|---|---|---|---|",
+        ]
+        for seed, r in sh.items():
+            f, v = r["forward_rmse_cm"], r["reverse_rmse_cm"]
+            rows.append(
+                f"| {seed} | {f[0]:.2f}, {f[1]:.2f}, {f[2]:.2f} | {v[0]:.2f}, {v[1]:.2f}, {v[2]:.2f} "
+                f"| {all(r['completed'])} |"
+            )
     st = out.get("stack")
     if st is not None:
         lo, mu = st["low_rmse_cm"], st["drum_low_mu_rmse"]
@@ -210,6 +238,15 @@ def main() -> int:
             file=sys.stderr,
         )
     out: dict[str, Any] = {"summary": summary(per_seed), "seeds": per_seed}
+    shuttle = load_scenario("shuttle_dry")
+    out["shuttle"] = sh = {
+        str(seed): shuttle_seed(msgspec.structs.replace(shuttle, seed=seed))
+        for seed in (int(x) for x in a.seeds.split(","))
+    }
+    print(f"shuttle: {sh}", file=sys.stderr)
+    rev = [[r["reverse_rmse_cm"][k] for r in sh.values()] for k in range(3)]
+    out["summary"]["shuttle_reverse_rmse_cm"] = [_mean(v) for v in rev]  # no map, pass 1, pass 2
+    out["summary"]["shuttle_completed"] = all(all(r["completed"]) for r in sh.values())
     if not a.no_stack:
         with tempfile.TemporaryDirectory(prefix="uarr-site-") as tmp:
             out["stack"] = st = stack_sessions(str(Path(tmp) / "mu_step"))

@@ -9,8 +9,9 @@ drum's width; the frame is no wider).
 the rear end) a capsule of length ``ahead_m`` and radius ``envelope_half_width_m``. The roller holds (speed 0,
 steering held, as at a pause) while any part of another roller is inside it, and moves again once the
 envelope has been clear for ``resume_s`` (no stop-and-go on a roller standing at the envelope's edge).
-``ahead_m`` = 6 m: at 1 m/s (compaction speed, ~3.6 km/h) and the drive's 0.5 m/s² deceleration the roller stops
-within 1 m, so 6 m leaves 5 m for late delivery of the other's pose and for its own movement meanwhile.
+``ahead_m`` = 6 m: at 1 m/s (compaction speed, 3.6 km/h) the hydrostatic drive (0.5 m/s² after a 0.3 s lag)
+stops the roller within 1.3 m, which leaves 4.7 m for late delivery of the other's pose and for its movement
+meanwhile.
 
 **Lost sight.** A roller that was *near* (its bodies within ``near_m``) and whose pose has not been heard of
 for ``lost_s`` may be anywhere near: this roller holds until it is heard of again (and clear). One never

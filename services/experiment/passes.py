@@ -21,6 +21,7 @@ from uarr.services.experiment.paper import REGIONS, mu_entry, run_entry, scenari
 from uarr.services.experiment.runner import RunLog, run_closed_loop
 from uarr.services.sim.ground import GroundModel
 from uarr.shared.adhesion_map import AdhesionMap, Grid, MapConfig
+from uarr.shared.metrics import direction_metrics
 from uarr.shared.model.params import VehicleParams, default_params
 from uarr.shared.scenarios import Scenario, build_path
 
@@ -42,10 +43,12 @@ def pass_figures(log: RunLog, scenario: Scenario) -> dict[str, Any]:
     """The figures of one pass: completion, lateral RMSE per region, the adhesion per contact and region."""
     regions = REGIONS.get(scenario.name, {})
     entry = run_entry(log, scenario_info(scenario))
+    dirs = direction_metrics(log.lateral_m, log.leg, directions=log.leg_direction)
     return {
         "completed": bool(log.completed),
         "end_reason": log.end_reason,
         "lateral_rmse_cm": entry["lateral_rmse_cm"],
+        "direction_rmse_cm": {k: v.lateral_rmse_cm for k, v in dirs.items()},
         "regions": entry["regions"],
         "mu": mu_entry(log, regions) if regions else {},
     }
