@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -38,6 +38,7 @@ from typing import Literal
 import numpy as np
 
 from uarr.shared import messages as m
+from uarr.shared.model.dynamics import CONTACTS
 
 Layer = Literal["all", "settled"]
 NODATA = -9999.0
@@ -164,6 +165,23 @@ class AdhesionMap:
         v.sum_mu += mu
         v.sum_var += std * std
         v.n += 1
+
+    def observe_estimate(
+        self,
+        vehicle: str,
+        contacts_xy_m: np.ndarray,
+        mu: Sequence[float] | np.ndarray,
+        std: Sequence[float] | np.ndarray,
+        observable: Sequence[bool] | np.ndarray,
+        *,
+        t_s: float,
+    ) -> None:
+        """One observer estimate of ``vehicle``: the drum's always, a rear wheel's while it is observable (an
+        unobservable one is the drum's substitute or the excitation gate's hold, not a measurement)."""
+        xy = np.asarray(contacts_xy_m, dtype=float).reshape(3, 2)
+        for i, c in enumerate(CONTACTS):
+            if i == 0 or observable[i]:
+                self.observe(f"{vehicle}/{c}", xy[i], float(mu[i]), float(std[i]), t_s=t_s)
 
     def end_visits(self, sources: Iterable[str] | None = None) -> None:
         """Commit the open visits (of ``sources``, default all): a pass ended, a roller stopped."""
@@ -379,3 +397,18 @@ class MapFeed:
         self._pending = [p for p in self._pending if p.tick + self.delay_ticks > tick]
         self.current = AdhesionMap.from_message(max(due, key=lambda p: p.tick), config=self.config)
         return True
+
+
+def due_prior(
+    site_map: AdhesionMap, entries: CellEntries, sources: tuple[str, ...], contacts_xy_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The settled layer's prior for the contacts that just entered a cell the map is confident of: (mu, std)
+    per contact, NaN where none is due; None when none is (the observer's ``prior`` takes it)."""
+    fresh = entries.entered(sources, site_map.grid.index(contacts_xy_m))
+    if not fresh.any():
+        return None
+    mu, std = site_map.query(contacts_xy_m, layer="settled")
+    ok = fresh & site_map.confident(std)
+    if not ok.any():
+        return None
+    return np.where(ok, mu, np.nan), np.where(ok, std, np.nan)

@@ -19,7 +19,7 @@ import numpy as np
 
 from uarr.services.estimator import wire
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
-from uarr.shared.adhesion_map import CellEntries, MapFeed
+from uarr.shared.adhesion_map import CellEntries, MapFeed, due_prior
 from uarr.shared.messages import MuEstimate, ObserverInput, SiteAdhesionMap
 from uarr.shared.model.dynamics import CONTACTS, contact_positions
 from uarr.shared.model.params import default_params, load_params
@@ -73,15 +73,10 @@ async def run(cfg: EstimatorConfig, ctx: Context) -> int:
         xy = contact_positions(state.body(), params)
         if ctx.lockstep:
             feed.at_tick(msg.tick)
-        site = feed.current
-        if site is not None:
-            fresh = entries.entered(sources, site.grid.index(xy))
-            if fresh.any():
-                pm, ps = site.query(xy, layer="settled")
-                ok = fresh & site.confident(ps)
-                if ok.any():
-                    priors[0] += int(observer.prior(np.where(ok, pm, np.nan), np.where(ok, ps, np.nan)).sum())
-                    ctx.note = f"{priors[0]} site-map priors fused"
+        prior = due_prior(feed.current, entries, sources, xy) if feed.current is not None else None
+        if prior is not None:
+            priors[0] += int(observer.prior(*prior).sum())
+            ctx.note = f"{priors[0]} site-map priors fused"
         est = observer.step(meas, state=state)
         finite = bool(np.all(np.isfinite(xy)))
         mu_pub.put(

@@ -22,7 +22,7 @@ from uarr.services.estimator.stukf import AdhesionObserver
 from uarr.services.sensing.core import Sensing
 from uarr.services.sim.core import Command, SimCore
 from uarr.services.sim.sensors import Delivery
-from uarr.shared.adhesion_map import AdhesionMap, CellEntries
+from uarr.shared.adhesion_map import AdhesionMap, CellEntries, due_prior
 from uarr.shared.legs import RunMonitor, plan_time_s
 from uarr.shared.model.dynamics import CONTACTS, IPX, IY, PLANT_X_NAMES, contact_positions
 from uarr.shared.model.params import VehicleParams, default_params
@@ -190,20 +190,13 @@ def run_closed_loop(
                 st_m = sensing.state(meas.stamp_s)
                 if mapping and site_map is not None:
                     xy = contact_positions(st_m.body(), sim.params)
-                    fresh = entries.entered(sources, site_map.grid.index(xy))
-                    if fresh.any():
-                        pm, ps = site_map.query(xy, layer="settled")
-                        ok = fresh & site_map.confident(ps)
-                        if ok.any():
-                            observer.prior(np.where(ok, pm, np.nan), np.where(ok, ps, np.nan))
+                    prior = due_prior(site_map, entries, sources, xy)
+                    if prior is not None:
+                        observer.prior(*prior)
                 est = observer.step(meas, state=st_m)
                 mu_now = prediction_mu(est.mu, est.observable)
                 if mapping and site_map is not None:
-                    for i in range(3):
-                        if i == 0 or est.observable[i]:
-                            site_map.observe(
-                                sources[i], xy[i], float(est.mu[i]), float(est.mu_std[i]), t_s=meas.stamp_s
-                            )
+                    site_map.observe_estimate(vehicle, xy, est.mu, est.mu_std, est.observable, t_s=meas.stamp_s)
             if mapping and site_map is not None and sim.t_s >= next_settle_s:
                 site_map.settle(sim.t_s)
                 next_settle_s = sim.t_s + 1.0

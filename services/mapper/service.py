@@ -27,7 +27,6 @@ import numpy as np
 
 from uarr.shared.adhesion_map import AdhesionMap, Grid, MapConfig
 from uarr.shared.messages import MuEstimate, SiteAdhesionMap
-from uarr.shared.model.dynamics import CONTACTS
 from uarr.shared.runtime import Context, serve
 from uarr.shared.scenarios import build_path, load_scenario
 from uarr.shared.service_cli import load_config, parse_service_args
@@ -86,11 +85,8 @@ async def run(cfg: MapperConfig, ctx: Context) -> int:
         if msg.contact_xy_m is None:
             ctx.count("mu:no_position", f"{vehicle}: an estimate without contact positions")
             return
-        xy = np.asarray(msg.contact_xy_m, dtype=float).reshape(3, 2)
-        t_s = msg.stamp_ns * 1e-9
-        for i, c in enumerate(CONTACTS):
-            if i == 0 or msg.observable[i]:
-                site_map.observe(f"{vehicle}/{c}", xy[i], msg.mu[i], msg.mu_std[i], t_s=t_s)
+        xy = np.asarray(msg.contact_xy_m, dtype=float)
+        site_map.observe_estimate(vehicle, xy, msg.mu, msg.mu_std, msg.observable, t_s=msg.stamp_ns * 1e-9)
 
     def handler(vehicle: str) -> Callable[[MuEstimate, str, int], None]:
         return lambda msg, _k, _r: on_mu(vehicle, msg)
