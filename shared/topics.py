@@ -93,7 +93,14 @@ TOPICS: tuple[Topic, ...] = (
         "sensing",
         sources=("sim", "canbridge"),
     ),
-    Topic("state", m.State, "100 Hz", "sensing", "control, viewers, recorder", sources=("sensing",)),
+    Topic(
+        "state",
+        m.State,
+        "100 Hz",
+        "sensing",
+        "control (its own; the other rollers' with `site_vehicles`), viewers, recorder",
+        sources=("sensing",),
+    ),
     Topic(
         "sensing/observer_input",
         m.ObserverInput,
