@@ -30,9 +30,12 @@ def test_wrong_shapes_are_refused() -> None:
 def test_along_the_horizon_each_contact_takes_its_own_ground_from_the_map() -> None:
     """Confident cells give each contact's ground at its own position; the drum's first interval keeps the
     live estimate; unknown or uncertain cells fall back on it; the nominal stays the ceiling."""
-    m = AdhesionMap(Grid(0.0, -5.0, 100, 20, 0.5), MapConfig(confident_std=0.05))
+    g = Grid(0.0, -5.0, 100, 20, 0.5)
+    mu_cells, std_cells = np.full(g.size, np.nan), np.full(g.size, np.nan)
     for x_m, mu, std in ((5.2, 0.3, 0.02), (6.2, 0.95, 0.02), (7.2, 0.3, 0.09)):  # the last one is uncertain
-        m._all.add(int(m.grid.index(np.array([x_m, 0.0]))), mu, std**2)
+        i = int(g.index(np.array([x_m, 0.0])))
+        mu_cells[i], std_cells[i] = mu, std
+    m = AdhesionMap.from_cells(g, mu_cells, std_cells, config=MapConfig(confident_std=0.05))
     xy = np.zeros((3, 3, 2))
     xy[:, :, 0] = [[5.2, 5.2, 40.0], [5.2, 6.2, 7.2], [-50.0, 5.2, 6.2]]
     got = along_horizon(np.array([0.5, 0.5, 0.5]), xy, m)
