@@ -149,3 +149,21 @@ def test_the_published_form_restores_both_layers() -> None:
         assert np.array_equal(np.isnan(a[0]), np.isnan(b[0]))
         assert np.allclose(np.nan_to_num(a[0]), np.nan_to_num(b[0]))
     assert 0 < len(msg.settled.cells) < len(msg.all.cells)
+
+
+def test_map_feed_applies_a_lockstep_map_at_its_tick_and_counts_late_ones() -> None:
+    from uarr.shared.adhesion_map import MapFeed
+
+    m = _map()
+    _drive(m, lambda x: 0.4, std=0.03, x1=2.0)
+
+    def msg(tick: int):  # type: ignore[no-untyped-def]
+        return m.to_message(site="s", source="mapper", seq=0, stamp_ns=1, tick=tick)
+
+    rt = MapFeed(delay_ticks=50)
+    assert rt.offer(msg(-1)) and rt.current is not None, "real time: at once"
+    f = MapFeed(delay_ticks=50)
+    assert not f.offer(msg(100), tick_now=120) and f.current is None
+    assert not f.at_tick(149) and f.current is None
+    assert f.at_tick(150) and f.current is not None and f.late == 0
+    assert f.offer(msg(200), tick_now=260) and f.late == 1, "after its tick: applied at once, counted"
