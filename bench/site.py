@@ -110,22 +110,24 @@ def shuttle_seed(scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def stack_sessions(stem: str) -> dict[str, Any]:
-    """Two lockstep sessions on one site map: per session the low region's lateral RMSE [cm] and the drum
-    estimate's RMSE there, and whether the run completed (exit 0)."""
+def stack_sessions(stem: str, *, lockstep: bool) -> dict[str, Any]:
+    """Two sessions (lockstep or real time) on one site map: per session the low region's lateral RMSE [cm]
+    and the drum estimate's RMSE there, the priors fused, and whether the run completed (exit 0)."""
     out: dict[str, Any] = {"completed": [], "low_rmse_cm": [], "drum_low_mu_rmse": [], "priors_fused": []}
-    args = ["--scenario", "mu_step", "--lockstep", "--controller", "hcc_mu", "--site-map", stem, "--no-viewers"]
+    clock = ["--lockstep"] if lockstep else ["--realtime"]
+    args = ["--scenario", "mu_step", *clock, "--controller", "hcc_mu", "--site-map", stem, "--no-viewers"]
     for _ in range(2):
         rc, _out, w = harness.run_watched(args, timeout_s=600)
-        truth = [t for t in w.of("sim/truth") if isinstance(t, m.Truth)]
-        by_tick = {t.tick: t for t in truth}
+        truth = sorted((t for t in w.of("sim/truth") if isinstance(t, m.Truth)), key=lambda t: t.stamp_ns)
         y = np.array([t.x[1] for t in truth if 10.0 <= t.x[0] < 30.0])
-        err = [
-            e.mu[0] - by_tick[e.tick].mu[0]
-            for e in w.of("mu")
-            if isinstance(e, m.MuEstimate) and e.contact_xy_m is not None and e.tick in by_tick
-            and 10.0 <= e.contact_xy_m[0] < 30.0
+        t_ns = np.array([t.stamp_ns for t in truth])
+        est = [
+            e for e in w.of("mu")
+            if isinstance(e, m.MuEstimate) and e.contact_xy_m is not None and 10.0 <= e.contact_xy_m[0] < 30.0
         ]  # fmt: skip
+        # the truth of the tick the estimate's sample was taken in (its stamp; real time has no tick numbers)
+        k = np.clip(np.searchsorted(t_ns, [e.stamp_ns for e in est]), 0, max(len(truth) - 1, 0))
+        err = [e.mu[0] - truth[int(i)].mu[0] for e, i in zip(est, k, strict=True)] if truth else []
         notes = [h.note for h in w.of("health/estimator") if isinstance(h, m.Health)]
         out["completed"].append(rc == 0)
         out["low_rmse_cm"].append(100.0 * float(np.sqrt(np.mean(np.square(y)))) if y.size else None)
@@ -207,12 +209,14 @@ def readme_text(out: dict[str, Any]) -> str:
                 f"| {seed} | {f[0]:.2f}, {f[1]:.2f}, {f[2]:.2f} | {v[0]:.2f}, {v[1]:.2f}, {v[2]:.2f} "
                 f"| {all(r['completed'])} |"
             )
-    st = out.get("stack")
-    if st is not None:
+    for key, how in (("stack", "lockstep"), ("stack_realtime", "real time")):
+        st = out.get(key)
+        if st is None:
+            continue
         lo, mu = st["low_rmse_cm"], st["drum_low_mu_rmse"]
         rows += [
             "",
-            f"Through the stack (lockstep, seed 301, two sessions on one map file): low-region lateral RMSE "
+            f"Through the stack ({how}, seed 301, two sessions on one map file): low-region lateral RMSE "
             f"{lo[0]:.2f} → {lo[1]:.2f} cm, the drum estimate's RMSE there {mu[0]:.4f} → {mu[1]:.4f} "
             f"({st['priors_fused'][1]} map priors fused in the second session); both completed: "
             f"{all(st['completed'])}.",
@@ -249,13 +253,14 @@ def main() -> int:
     out["summary"]["shuttle_completed"] = all(all(r["completed"]) for r in sh.values())
     if not a.no_stack:
         with tempfile.TemporaryDirectory(prefix="uarr-site-") as tmp:
-            out["stack"] = st = stack_sessions(str(Path(tmp) / "mu_step"))
-        print(f"stack: {st}", file=sys.stderr)
+            out["stack"] = st = stack_sessions(str(Path(tmp) / "lockstep"), lockstep=True)
+            out["stack_realtime"] = stack_sessions(str(Path(tmp) / "realtime"), lockstep=False)
+        print(f"stack: {st}, real time: {out['stack_realtime']}", file=sys.stderr)
         lo = st["low_rmse_cm"]
         out["summary"]["stack_second_session_low_rmse_reduction_pct"] = (
             100.0 * (1.0 - lo[1] / lo[0]) if None not in lo else None
         )
-        out["summary"]["stack_completed"] = all(st["completed"])
+        out["summary"]["stack_completed"] = all(st["completed"]) and all(out["stack_realtime"]["completed"])
     out["wall_s"] = time.monotonic() - t0
     print(readme_text(out))
     line = json.dumps(out["summary"] | {"wall_s": out["wall_s"]}, allow_nan=False, default=lambda v: None)
