@@ -33,6 +33,7 @@ INPUTS: list[tuple[str, type[m.Message], str]] = [
     ("state", m.State, "sensing"),
     ("sensing/observer_input", m.ObserverInput, "sensing"),
     ("mu", m.MuEstimate, "estimator"),
+    ("adhesion_map", m.SiteAdhesionMap, "mapper"),  # the site's key uarr/_site/adhesion_map: the same rule
     ("cmd/steering", m.SteeringCommand, "control"),
     ("cmd/speed", m.SpeedCommand, "control"),
     ("clock", m.Clock, "sim"),
@@ -64,7 +65,7 @@ def link():  # type: ignore[no-untyped-def]
 def test_one_hostile_sample_never_reaches_the_service(link, rel: str, type_: type[m.Message], publisher: str) -> None:  # type: ignore[no-untyped-def]
     sub_session, pub_session = link
     keys = Keys(f"adm{abs(hash(rel)) % 10_000}")
-    key = keys.key(rel)
+    key = keys.site_map if rel == "adhesion_map" else keys.key(rel)  # the site's own key, as services use it
     real = msgspec.structs.replace(example(type_), stamp_ns=NOW - 10_000_000, source=publisher, seq=10)
     if isinstance(real, m.Health):
         real = msgspec.structs.replace(real, service=publisher)
