@@ -19,11 +19,11 @@ from it). ``settled``: the visits older than ``settle_s``, the observer's prior.
 last seconds of output would count that information twice and become certain of whatever it estimated;
 after ``settle_s`` the contact has long left the cell, and a later visit measures the ground anew.
 
-**File**: ESRI ASCII grids (``.asc``, GDAL's ``AAIGrid`` driver), one per layer quantity — ``<stem>.mu.asc``,
-``<stem>.std.asc``, ``<stem>.visits.asc`` (settled layer) — plain text that QGIS, GDAL, ArcGIS and numpy
-open without this project, georeferenced by the lower-left corner and the cell size; empty cells carry
-NODATA. The information of a cell is its std's inverse square, so the three grids restore the map exactly
-(to the 9 significant digits written).
+**File**: ESRI ASCII grids (``.asc``, GDAL's ``AAIGrid`` driver), one per quantity — ``<stem>.mu.asc``,
+``<stem>.std.asc``, ``<stem>.visits.asc`` (every committed visit; read back as settled) — plain text that
+QGIS, GDAL, ArcGIS and numpy open without this project, georeferenced by the lower-left corner and the
+cell size; empty cells carry NODATA. The information of a cell is its std's inverse square, so the three
+grids restore the map exactly (to the 9 significant digits written).
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ import numpy as np
 
 from uarr.shared import messages as m
 from uarr.shared.model.dynamics import CONTACTS
+from uarr.shared.paths import Path as Path_
 
 Layer = Literal["all", "settled"]
 NODATA = -9999.0
@@ -67,6 +68,11 @@ class Grid:
     nx: int
     ny: int
     cell_m: float
+
+    @classmethod
+    def over_path(cls, path: Path_, *, cell_m: float, margin_m: float = 10.0) -> Grid:
+        """The grid over a path's points plus ``margin_m``."""
+        return cls.covering(np.column_stack([path.x_m, path.y_m]), cell_m=cell_m, margin_m=margin_m)
 
     @classmethod
     def covering(cls, xy_m: np.ndarray, *, cell_m: float, margin_m: float = 10.0) -> Grid:
@@ -290,10 +296,11 @@ class AdhesionMap:
 
     # ------------------------------------------------------------------ files
     def save(self, stem: str | os.PathLike[str]) -> list[Path]:
-        """Write the settled layer (after settling everything) as ESRI ASCII grids; returns the files."""
-        self.end_visits()
-        self.settle()
-        g, inf = self.grid, self._settled
+        """Write every committed visit (the ``all`` layer) as ESRI ASCII grids; returns the files. The map
+        itself is left as it is: a periodic save must not settle the recent visits early (the observer would
+        get its own last seconds back). Whoever reads the file later reads it all as settled: by then it is
+        old. Open visits are not in it: :meth:`end_visits` first at the end of a session."""
+        g, inf = self.grid, self._all
         with np.errstate(divide="ignore", invalid="ignore"):
             mu = np.where(inf.info > 0, inf.info_mu / inf.info, NODATA)
             std = np.where(inf.info > 0, 1.0 / np.sqrt(inf.info), NODATA)

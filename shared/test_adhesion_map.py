@@ -90,6 +90,9 @@ def test_settled_layer_lags_by_settle_s() -> None:
 def test_files_restore_the_map(tmp_path) -> None:
     m = _map()
     _drive(m, lambda x: 0.8 if x < 5 else 0.35 + 0.01 * x, std=0.03)
+    files = m.save(tmp_path / "early")
+    assert np.isnan(m.query(np.array([2.0, 0.0]), layer="settled")[0]), "a save settles nothing early"
+    m.settle()  # as a later session reads it: all of it settled
     files = m.save(tmp_path / "site" / "a")
     assert [f.name for f in files] == ["a.mu.asc", "a.std.asc", "a.visits.asc"]
     text = files[0].read_text().splitlines()

@@ -147,7 +147,6 @@ class ControlNode:
         self.site_map = MapFeed(delay_ticks=config.site_map_delay_ticks)  # hcc_mu predicts with it
         self.separation = Separation(params) if config.site_vehicles else None
         self.others: dict[str, Pose] = {}  # the newest pose heard of each other roller
-        self.separation_hold = ""  # why the roller stands for another one ("" clear)
         self.latency = LatencyFigures(
             command_delay_s=config.command_delay_s
             if config.command_delay_s is not None
@@ -196,10 +195,9 @@ class ControlNode:
         v = self.separation.step(own, direction=direction, others=self.others, now_s=now_ns * 1e-9)
         if v.hold:
             self.degraded["separation"] = v.reason
-        else:
-            self.degraded.pop("separation", None)
-        self.separation_hold = v.reason if v.hold else ""
-        return self.separation_hold
+            return v.reason
+        self.degraded.pop("separation", None)
+        return ""
 
     def on_site_map(self, msg: m.SiteAdhesionMap, *, tick_now: int = -1) -> None:
         if self.site_map.offer(msg, tick_now=tick_now):

@@ -35,8 +35,7 @@ class PassesResult:
 
 def site_grid(scenario: Scenario, *, cell_m: float) -> Grid:
     """The map's grid over the scenario's path with a 10 m margin."""
-    path = build_path(scenario)
-    return Grid.covering(np.column_stack([path.x_m, path.y_m]), cell_m=cell_m)
+    return Grid.over_path(build_path(scenario), cell_m=cell_m)
 
 
 def pass_figures(log: RunLog, scenario: Scenario) -> dict[str, Any]:

@@ -51,8 +51,7 @@ def initial_map(cfg: MapperConfig) -> tuple[AdhesionMap, str]:
     mcfg = MapConfig(cell_m=cfg.cell_m, settle_s=cfg.settle_s)
     if cfg.map_file and Path(f"{cfg.map_file}.mu.asc").exists():
         return AdhesionMap.load(cfg.map_file, config=mcfg), f"loaded {cfg.map_file}"
-    path = build_path(load_scenario(cfg.scenario))
-    grid = Grid.covering(np.column_stack([path.x_m, path.y_m]), cell_m=cfg.cell_m)
+    grid = Grid.over_path(build_path(load_scenario(cfg.scenario)), cell_m=cfg.cell_m)
     return AdhesionMap(grid, mcfg), "new"
 
 
