@@ -19,10 +19,17 @@ Per seed (default 301, 302, 303) on ``mu_step``:
   the low region's lateral RMSE (the truth's y: the path is y = 0) and the drum estimate's RMSE against the
   truth there, per session.
 
-The multi-roller goals (``rollers``, ``separation_violations``, ``completed`` of a site plan,
-``tracking_vs_single_max_ratio``) are null: several rollers on one site are not built yet.
+- **several rollers** (``services/experiment/site_runs.py``): ``uarr up --site deploy/sites/three_lanes.toml
+  --lockstep`` (3 rollers, one lane each in echelon, one simulator, the launcher as the site router) per seed,
+  judged on the truth: every roller completed its share, separation violations (ticks with two bodies closer
+  than 0.5 m) and the least clearance; each roller's lateral RMSE against the same share run alone (``uarr up
+  --scenario SITE#vehicle --lockstep``): ``tracking_vs_single_max_ratio`` is the largest site / alone ratio;
+- **in real time**: ``deploy/sites/two_rollers.toml`` (2 rollers) against roller1's share alone, the control
+  period's p99 jitter from the command stamps (``bench/viewer_jitter.py``'s ``jitter``); the ratio is the
+  larger roller's p99 over the single roller's.
 
-Last line: one JSON object. ``--out FILE`` also writes it there. ~1 min per seed on 2 cores.
+Last line: one JSON object. ``--out FILE`` also writes it there. ~1 min per seed on 2 cores for the map
+passes, ~4 min per seed for the sites.
 """
 
 from __future__ import annotations
@@ -42,11 +49,17 @@ from uarr.deploy import harness
 from uarr.services.experiment.paper import REGIONS
 from uarr.services.experiment.passes import map_passes, oracle_map, pass_figures
 from uarr.services.experiment.runner import RunLog, run_closed_loop
+from uarr.services.experiment.site_runs import SiteRun, single_run, site_run
 from uarr.shared import messages as m
 from uarr.shared.metrics import mu_band_entry_m
 from uarr.shared.scenarios import Scenario, load_scenario
 
+sys.path.insert(0, str(Path(__file__).parent))
+from viewer_jitter import jitter
+
 SEEDS = (301, 302, 303)
+SITES = Path(__file__).parents[1] / "deploy" / "sites"
+CONTROL_PERIOD_S = 0.01
 REAR = (1, 2)
 
 
@@ -162,6 +175,68 @@ def summary(per_seed: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _with_seed(site: Path, seed: int, tmp: Path) -> Path:
+    """A copy of a shipped site file on another ground seed (its base scenario resolved as before)."""
+    body = site.read_text()
+    out = tmp / f"{site.stem}_{seed}.toml"
+    out.write_text(f"seed = {seed}\n{body}")
+    return out
+
+
+def _roller_figures(r: SiteRun) -> dict[str, Any]:
+    return {
+        v: {"completed": x.completed, "lateral_rmse_cm": x.lateral_rmse_cm, "held_s": x.held_s,
+            "jitter_p99_ms": jitter(x.command_stamps_ns, CONTROL_PERIOD_S)["jitter_p99_ms"]}
+        for v, x in r.rollers.items()
+    }  # fmt: skip
+
+
+def sites(seeds: list[int], tmp: Path) -> dict[str, Any]:
+    """The multi-roller goals: 3 rollers in lockstep per seed against each share alone; 2 in real time."""
+    out: dict[str, Any] = {"lockstep": {}, "realtime": {}}
+    for seed in seeds:
+        f = _with_seed(SITES / "three_lanes.toml", seed, tmp)
+        r = site_run(f, lockstep=True)
+        alone = {v: single_run(f, v, lockstep=True).rollers[v] for v in r.rollers}
+        ratios = {v: r.rollers[v].lateral_rmse_cm / alone[v].lateral_rmse_cm for v in r.rollers}
+        out["lockstep"][str(seed)] = row = {
+            "exit_code": r.exit_code, "completed": r.completed, "wall_s": r.wall_s,
+            "violation_ticks": r.violation_ticks, "min_gap_m": r.min_gap_m, "rollers": _roller_figures(r),
+            "alone_rmse_cm": {v: a.lateral_rmse_cm for v, a in alone.items()},
+            "alone_completed": all(a.completed for a in alone.values()), "ratio": ratios,
+        }  # fmt: skip
+        print(f"site lockstep seed {seed}: {row}", file=sys.stderr)
+    for seed in seeds:
+        f = _with_seed(SITES / "two_rollers.toml", seed, tmp)
+        r = site_run(f, lockstep=False)
+        alone = single_run(f, "roller1", lockstep=False)
+        single = jitter(alone.rollers["roller1"].command_stamps_ns, CONTROL_PERIOD_S)["jitter_p99_ms"]
+        figs = _roller_figures(r)
+        worst = max(x["jitter_p99_ms"] for x in figs.values())
+        out["realtime"][str(seed)] = row = {
+            "exit_code": r.exit_code, "completed": r.completed, "violation_ticks": r.violation_ticks,
+            "min_gap_m": r.min_gap_m, "rollers": figs, "single_jitter_p99_ms": single,
+            "single_completed": alone.completed, "jitter_ratio": worst / single if single > 0 else None,
+        }  # fmt: skip
+        print(f"site real time seed {seed}: {row}", file=sys.stderr)
+    lock, rt = out["lockstep"].values(), out["realtime"].values()
+    out["summary"] = {
+        "rollers": 3,
+        "separation_violations": sum(x["violation_ticks"] for x in [*lock, *rt]),
+        "completed": all(x["completed"] for x in lock),
+        "tracking_vs_single_max_ratio": max(max(x["ratio"].values()) for x in lock),
+        "min_gap_m": min(x["min_gap_m"] for x in [*lock, *rt]),
+        "realtime_rollers": 2,
+        "realtime_completed": all(x["completed"] for x in rt),
+        "realtime_jitter_p99_ratio": max((x["jitter_ratio"] or float("inf")) for x in rt),
+    }
+    return out
+
+
+def _pairs(values: list[tuple[float, float | None]]) -> str:
+    return ", ".join(f"{a:.2f}" + ("" if b is None else f" / {b:.2f}") for a, b in values)
+
+
 def readme_text(out: dict[str, Any]) -> str:
     s, seeds = out["summary"], out["seeds"]
     conv = s["second_pass_drum_converge_m"]
@@ -221,6 +296,37 @@ def readme_text(out: dict[str, Any]) -> str:
             f"({st['priors_fused'][1]} map priors fused in the second session); both completed: "
             f"{all(st['completed'])}.",
         ]
+    si = out.get("sites")
+    if si is not None:
+        ss = si["summary"]
+        rows += [
+            "",
+            "| site, seed | rollers completed | violation ticks / least clearance [m] "
+            "| lateral RMSE on the site / alone [cm] | control p99 jitter, site / alone [ms] |",
+            "|---|---|---|---|---|",
+        ]
+        for seed, r in si["lockstep"].items():
+            rr = r["rollers"]
+            rows.append(
+                f"| 3 rollers lockstep, {seed} | {sum(x['completed'] for x in rr.values())} / {len(rr)} "
+                f"| {r['violation_ticks']} / {r['min_gap_m']:.2f} "
+                f"| {_pairs([(x['lateral_rmse_cm'], r['alone_rmse_cm'][v]) for v, x in rr.items()])} | — |"
+            )
+        for seed, r in si["realtime"].items():
+            rr = r["rollers"]
+            rows.append(
+                f"| 2 rollers real time, {seed} | {sum(x['completed'] for x in rr.values())} / {len(rr)} "
+                f"| {r['violation_ticks']} / {r['min_gap_m']:.2f} "
+                f"| {_pairs([(x['lateral_rmse_cm'], None) for x in rr.values()])} "
+                f"| {_pairs([(x['jitter_p99_ms'], r['single_jitter_p99_ms']) for x in rr.values()])} |"
+            )
+        rows += [
+            "",
+            f"Sites: every plan completed: {ss['completed']} (real time: {ss['realtime_completed']}); separation "
+            f"violations **{ss['separation_violations']}** (least clearance {ss['min_gap_m']:.2f} m); tracking on the "
+            f"site / alone at most **{ss['tracking_vs_single_max_ratio']:.3f}** (goal ≤ 1.10); real time, 2 rollers: "
+            f"control p99 jitter **{ss['realtime_jitter_p99_ratio']:.2f}×** the single roller's (goal ≤ 2).",
+        ]
     return "\n".join(rows)
 
 
@@ -229,6 +335,7 @@ def main() -> int:
     ap.add_argument("--seeds", default=",".join(map(str, SEEDS)))
     ap.add_argument("--out", default="", help="also write the JSON here")
     ap.add_argument("--no-stack", action="store_true", help="skip the two sessions through the stack")
+    ap.add_argument("--no-sites", action="store_true", help="skip the multi-roller sites")
     a = ap.parse_args()
     t0 = time.monotonic()
     base = load_scenario("mu_step")
@@ -261,6 +368,10 @@ def main() -> int:
             100.0 * (1.0 - lo[1] / lo[0]) if None not in lo else None
         )
         out["summary"]["stack_completed"] = all(st["completed"]) and all(out["stack_realtime"]["completed"])
+    if not a.no_sites:
+        with tempfile.TemporaryDirectory(prefix="uarr-sites-") as tmp:
+            out["sites"] = sites([int(x) for x in a.seeds.split(",")], Path(tmp))
+        out["summary"].update(out["sites"]["summary"])
     out["wall_s"] = time.monotonic() - t0
     print(readme_text(out))
     line = json.dumps(out["summary"] | {"wall_s": out["wall_s"]}, allow_nan=False, default=lambda v: None)

@@ -297,6 +297,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the site's adhesion map service, kept in STEM.mu.asc / .std.asc / .visits.asc (ESRI grids; read "
         "at start, written every 10 s and at the end); the estimator takes it as its prior, hcc_mu predicts with it",
     )
+    s.add_argument(
+        "--site",
+        default="",
+        metavar="FILE",
+        help="run a site (deploy/sites/*.toml): every roller's stack on its own namespace, one simulator hosting "
+        "their plants, the launcher as the site's zenoh router, one web viewer; ends when every roller is done",
+    )
+    s.add_argument(
+        "--site-router",
+        default="",
+        metavar="ENDPOINT",
+        help="this roller is one of a site's: the stack's zenoh hub runs as a router linked to the site's router "
+        "at ENDPOINT (e.g. tcp/10.0.0.1:7447), where the other rollers, the site map and the office meet",
+    )
+    s.add_argument(
+        "--site-vehicles",
+        default="",
+        metavar="IDS",
+        help="comma-separated ids of the site's other rollers: control keeps its separation from them "
+        "(shared/separation.py; their states through the site router)",
+    )
     s.add_argument("--record-parts", default="mcap,rrd,can", help="--record writes these: mcap, rrd, can")
     s.add_argument("--record-keys", help="comma-separated key globs to record (default all), e.g. state,mu,cmd/*")
     s.add_argument(
@@ -325,6 +346,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rerun-port", type=int, default=9090, help="rerun web viewer on 127.0.0.1:PORT")
     s.add_argument("--rerun-grpc-port", type=int, default=9876, help="rerun gRPC proxy on 127.0.0.1:PORT")
     s.set_defaults(func=_cmd_up)
+
+    s = sub.add_parser(
+        "router", help="a zenoh router on these endpoints (a site's, where no zenohd is installed; tests)"
+    )
+    s.add_argument("--listen", action="append", required=True, metavar="ENDPOINT", help="e.g. tcp/10.0.0.1:7447")
+    s.set_defaults(func=_cmd_router)
 
     s = sub.add_parser("view", help="a viewer on its own against a running vehicle (client mode on --endpoint)")
     s.add_argument("which", choices=["rerun", "web"])
@@ -411,6 +438,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
         record=args.record or "",
         record_keys=tuple(k for k in (args.record_keys or "").split(",") if k),
         site_map=args.site_map,
+        site=args.site,
+        site_router=args.site_router,
+        site_vehicles=tuple(v for v in args.site_vehicles.split(",") if v),
         record_parts=tuple(k for k in args.record_parts.split(",") if k),
         viewers=_viewers(args),
         viewer_ports=(args.web_port, args.rerun_port, args.rerun_grpc_port),
@@ -432,6 +462,23 @@ def _viewers(args: argparse.Namespace) -> tuple[str, ...] | None:
         return None  # the profile's default
     chosen = ("rerun", "web") if args.viewers or args.profile == "sim" else ()
     return tuple(v for v in chosen if not (v == "rerun" and args.no_rerun) and not (v == "web" and args.no_web))
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    """Until SIGINT / SIGTERM: zenoh's router mode, multicast scouting off, on ``--listen`` only."""
+    import signal
+    import threading
+
+    from uarr.shared.bus import BusConfig, open_session
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(BusConfig(mode="router", connect=(), listen=tuple(args.listen)))
+    print(f"uarr router: listening on {', '.join(args.listen)}", flush=True)
+    stop.wait()
+    session.close()  # type: ignore[no-untyped-call]
+    return 0
 
 
 def _cmd_view(args: argparse.Namespace) -> int:

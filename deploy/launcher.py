@@ -49,6 +49,7 @@ from uarr.shared.messages import (
     SpeedCommand,
     SteeringCommand,
 )
+from uarr.shared.site import load_site
 from uarr.shared.topics import Keys
 
 log = logging.getLogger("uarr.up")
@@ -85,6 +86,9 @@ class UpOptions:
     wait_for: tuple[str, ...] = ()  # the roller starts once these outside clients hold alive/<name> too
     rt_priority: int = 0  # > 0: SCHED_FIFO at this priority for the launcher's zenoh hub and the control path
     site_map: str = ""  # the site adhesion map's files (stem): run the mapper; estimator and hcc_mu use the map
+    site: str = ""  # a site file (shared/site.py): every roller's stack, one simulator, the site router
+    site_router: str = ""  # this roller's hub is a router linked to the site's router at this endpoint
+    site_vehicles: tuple[str, ...] = ()  # the site's other rollers: control keeps its separation from them
 
 
 @dataclass
@@ -193,6 +197,8 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
             sets.append(f'scenario="{sc}"')
     if name in ("estimator", "control") and opt.site_map:
         sets.append("site_map=true")
+    if name == "control" and opt.site_vehicles:
+        sets.append("site_vehicles=[" + ",".join(f'"{v}"' for v in opt.site_vehicles) + "]")
     if name == "canbridge" and opt.record and "can" in opt.record_parts:
         sets.append(f'record="{Path(opt.record) / "can.blf"}"')
     sets.extend(opt.extra.get(name, ()))
@@ -201,6 +207,10 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
 
 def plan(opt: UpOptions) -> list[Child]:
     topo = tomllib.loads(opt.topology.read_text())
+    if opt.site:
+        from uarr.deploy.site_up import site_children
+
+        return site_children(opt, topo)
     prof = topo.get("profiles", {}).get(opt.profile)
     if prof is None:
         raise ValueError(f"{opt.topology}: no profile {opt.profile!r} (have {sorted(topo.get('profiles', {}))})")
@@ -282,18 +292,28 @@ async def up(opt: UpOptions) -> int:
         else:
             rt = opt.rt_priority
             log.info("real time: the zenoh hub and the control path under SCHED_FIFO %d", rt)
-    hub_cfg = BusConfig(mode="peer", connect=(), listen=(opt.endpoint,), vehicle=opt.vehicle)
+    # a site: the launcher's session is the site router every roller's processes join; one vehicle: a peer hub
+    site = load_site(opt.site) if opt.site else None
+    vehicles = list(site.rollers) if site else [opt.vehicle]
+    # a roller of a site on its own host (--site-router): its hub is a router too, linked to the site's
+    mode = "router" if opt.site or opt.site_router else "peer"
+    connect = (opt.site_router,) if opt.site_router else ()
+    hub_cfg = BusConfig(mode=mode, connect=connect, listen=(opt.endpoint,), vehicle=vehicles[0])
     session = open_session(hub_cfg)
     bus = Bus(session, service="launcher", loop=loop)
-    keys = Keys(opt.vehicle)
+    keys = Keys(vehicles[0])
     if opt.lockstep:  # the services stamp simulated time: admission judges "ahead" and "older" on that clock
         sim_time = SimTime()
         bus.clock_ns, bus.max_future_s = sim_time.now_ns, LOCKSTEP_MAX_FUTURE_S
         bus.subscribe(keys.clock, ClockMsg, lambda c, _k, _r: sim_time.advance(tick=c.tick, stamp_ns=c.stamp_ns),
                       name="clock")  # fmt: skip
     health: dict[str, Health] = {}
-    bus.subscribe(keys.health("*"), Health, lambda h, _k, _r: health.__setitem__(h.service, h), name="health")
-    log.info("zenoh endpoint %s (peer; outside clients join in client mode), vehicle %s", opt.endpoint, opt.vehicle)
+    for v in [*vehicles, *([site.name] if site else [])]:  # a site's simulator and mapper: the site's namespace
+        prefix = f"{v}/" if site else ""
+        bus.subscribe(keys.of(v).health("*"), Health, lambda h, _k, _r, p=prefix: health.__setitem__(p + h.service, h),
+                      name=f"{prefix}health")  # fmt: skip
+    log.info("zenoh endpoint %s (%s; outside clients join in client mode), %s %s", opt.endpoint, mode,
+             "site" if opt.site else "vehicle", opt.site or opt.vehicle)  # fmt: skip
 
     def start(c: Child) -> None:
         # its own process group: on stop the launcher signals the group, so whatever the child started (the rerun
@@ -317,8 +337,9 @@ async def up(opt: UpOptions) -> int:
             stopped.append(msg)
             stopped_at[0] = time.monotonic()
 
-    if opt.scenario is not None:
-        bus.subscribe(keys.mission_state, MissionState, on_mission_state, name="mission/state")
+    if opt.scenario is not None or opt.site:
+        for v in vehicles:
+            bus.subscribe(keys.of(v).mission_state, MissionState, on_mission_state, name=f"{v}/mission/state")
     rc: int | None = None
     t0 = time.monotonic()
     try:
@@ -338,7 +359,7 @@ async def up(opt: UpOptions) -> int:
                     log.warning("%s ended (%s): the stack goes on without it", c.name, how)
                     c.proc = None
                     continue
-                if c.name == "sim" and opt.scenario is not None and returncode >= 0:
+                if c.name == "sim" and (opt.scenario is not None or opt.site) and returncode >= 0:
                     log.info(
                         "simulator ended: %s (exit %d) after %.1f s",
                         SIM_EXIT.get(code, "?"),
@@ -366,7 +387,8 @@ async def up(opt: UpOptions) -> int:
     finally:
         if rearm is not None and not rearm.done():
             rearm.cancel()
-        await _stop_all(children, grace_s=opt.grace_s)
+        # many processes (a site) exit in turn on two cores: their grace grows with their number
+        await _stop_all(children, grace_s=opt.grace_s * max(1.0, len(children) / 6))
         for name, h in sorted(health.items()):
             errs = {k: v for k, v in h.errors.items() if v}
             log.info("health %s: %s%s%s", name, h.note or "ok", f" errors {errs}" if errs else "",

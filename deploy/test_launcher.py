@@ -218,3 +218,26 @@ def test_a_mission_stopped_under_a_scenario_ends_the_run_with_5_and_the_reason()
     rc, out, _ = run_up(["--scenario", "line_dry", "--realtime"], stop)
     assert rc == 5, out[-2000:]
     assert "mission stopped" in out and "person on site" in out
+
+
+def test_a_site_plans_one_simulator_every_rollers_stack_and_their_separation() -> None:
+    from uarr.deploy.launcher import UpOptions, plan
+
+    site = str(Path(__file__).with_name("sites") / "three_lanes.toml")
+    children = plan(UpOptions(site=site, lockstep=True, viewers=(), site_map="/tmp/m"))
+    names = [c.name for c in children]
+    assert names[0] == "sim" and names.count("sim") == 1 and "mapper" in names
+    for v in ("roller1", "roller2", "roller3"):
+        assert [f"{v}/{s}" for s in ("sensing", "estimator", "control")] == [n for n in names if n.startswith(v)]
+    control = next(c for c in children if c.name == "roller2/control").argv
+    assert control[control.index("--vehicle") + 1] == "roller2"
+    assert 'site_vehicles=["roller1","roller3"]' in control and f'scenario="{site}#roller2"' in control
+    sim = children[0].argv
+    assert sim[sim.index("--vehicle") + 1] == "three_lanes" and f'site="{site}"' in sim
+    for bad, why in (
+        ({"profile": "sim-can"}, "profile 'sim'"),
+        ({"scenario": "step_dry"}, "exclude each other"),
+        ({"record": "/tmp/x"}, "--record with --site"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            plan(UpOptions(site=site, **bad))  # type: ignore[arg-type]

@@ -71,9 +71,10 @@ class Context:
         """Lockstep: run ``run_tick(done_of_upstream)`` for every tick, in order, once the upstream services
         are done with it and their listed samples on ``consumed`` keys are in; then publish this service's
         ``Done`` with the ``last_seq`` that ``run_tick`` returns. Handlers hand their samples' work over with
-        ``ctx.sample(key, seq, work)``: it runs when the sample's tick runs, before ``run_tick``, in arrival
-        order. The service's clock is the tick it runs (the upstream's stamp of it), not the newest
-        ``clock``: a stage runs behind the simulator, and what it does must not depend on how far."""
+        ``ctx.sample(key, seq, work)``: it runs when the sample's tick runs, before ``run_tick``, by key and
+        then in order (not in arrival order, which across keys is not the same from run to run). The
+        service's clock is the tick it runs (the upstream's stamp of it), not the newest ``clock``: a stage
+        runs behind the simulator, and what it does must not depend on how far."""
         barrier = Barrier(upstream, consumed)
         pub = self.bus.publisher(self.keys.done(self.name), Done, realtime=realtime)
         self._barrier = barrier
@@ -92,12 +93,14 @@ class Context:
                 if d is None:
                     return
                 limits = barrier.limits
-                keep = []
-                for key, seq, work in held:  # the samples of this tick (or earlier), in arrival order
-                    if seq <= limits.get(key, -1):
-                        work()
-                    else:
-                        keep.append((key, seq, work))
+                keep: list[tuple[str, int, Callable[[], None]]] = []
+                due: list[tuple[str, int, Callable[[], None]]] = []
+                for item in held:  # the samples of this tick (or earlier)
+                    (due if item[1] <= limits.get(item[0], -1) else keep).append(item)
+                # by key, then in order: zenoh orders one publisher's samples, not samples across keys, so the
+                # arrival order across keys differs from run to run (and the run with it)
+                for _key, _seq, work in sorted(due, key=lambda it: (it[0], it[1])):
+                    work()
                 held[:] = keep
                 if isinstance(clock, SimTime):
                     clock.advance(tick=d.tick, stamp_ns=d.stamp_ns)

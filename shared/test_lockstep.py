@@ -86,7 +86,8 @@ def test_a_stage_takes_each_sample_at_its_own_tick_however_far_ahead_the_upstrea
     assert ran == [(0, [("state", 0, -1), ("mu", 0, -1)])]
     sample("mu", 1)
     on_done_e(_done("estimator", 1, {"mu": 1}), "", 0)
-    assert ran[1] == (1, [("state", 0, -1), ("mu", 0, -1), ("state", 1, 0), ("mu", 1, 0)])
+    # the samples of a tick are taken by key, not in arrival order (which across keys differs run to run)
+    assert ran[1] == (1, [("state", 0, -1), ("mu", 0, -1), ("mu", 1, 0), ("state", 1, 0)])
     assert clock.tick == 1  # the stage's clock is the tick it runs, not the newest upstream's
     assert [d.tick for d in bus.published] == [0, 1]
 
@@ -121,3 +122,21 @@ def test_a_sample_with_a_sequence_number_far_ahead_neither_releases_the_barrier_
     assert ctx.errors == {"state:seq_ahead": 1}
     ctx.sample("state", 1, lambda: None)
     assert ran == [0, 1]
+
+
+def test_the_samples_of_a_tick_run_in_the_same_order_whatever_order_they_arrived_in() -> None:
+    def run(arrival: list[tuple[str, int]]) -> list[tuple[str, int]]:
+        keys = Keys("roller1")
+        bus = _StubBus()
+        ctx = Context(name="sensing", keys=keys, bus=bus, clock=SimTime(), stop=asyncio.Event(), lockstep=True)  # type: ignore[arg-type]
+        taken: list[tuple[str, int]] = []
+        ctx.stage(["sim"], ["sensors/imu", "sensors/ins"], lambda d: {})
+        on_done = bus.handlers[keys.done("sim")]
+        on_done(_done("sim", 0, {"sensors/imu": 1, "sensors/ins": 0}), "", 0)
+        for key, seq in arrival:
+            ctx.sample(key, seq, lambda k=key, s=seq: taken.append((k, s)))
+        return taken
+
+    a = run([("sensors/imu", 0), ("sensors/ins", 0), ("sensors/imu", 1)])
+    b = run([("sensors/ins", 0), ("sensors/imu", 0), ("sensors/imu", 1)])
+    assert a == b == [("sensors/imu", 0), ("sensors/imu", 1), ("sensors/ins", 0)]

@@ -2,8 +2,11 @@
 between processes (there is no SocketCAN/vcan here). Registered as interface ``uarr_zenoh`` (entry point
 group ``can.interface``), so python-can's own tools can watch the bus::
 
-    python -m can.logger -i uarr_zenoh -c sim --endpoint tcp/127.0.0.1:7447 -f session.blf
-    python -m can.viewer -i uarr_zenoh -c sim --endpoint tcp/127.0.0.1:7447
+    python -m can.logger -i uarr_zenoh -c sim --bus-kwargs endpoint=tcp/127.0.0.1:7447 -f session.blf
+    python -m can.viewer -i uarr_zenoh -c sim --bus-kwargs endpoint=tcp/127.0.0.1:7447
+
+(python-can >= 4.5 passes a bus its own keyword arguments only through ``--bus-kwargs``; ``--endpoint=...``
+is parsed, but handed to the log writer, and the bus would silently join the default endpoint.)
 
 Every frame is a :class:`uarr.shared.messages.CanFrame` on ``uarr/<vehicle>/can/<channel>`` (reliable,
 real-time priority, express). Each bus instance numbers its frames and drops its own (unless

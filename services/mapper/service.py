@@ -30,6 +30,7 @@ from uarr.shared.messages import MuEstimate, SiteAdhesionMap
 from uarr.shared.runtime import Context, serve
 from uarr.shared.scenarios import build_path, load_scenario
 from uarr.shared.service_cli import load_config, parse_service_args
+from uarr.shared.site import load_site
 
 log = logging.getLogger("uarr.mapper")
 
@@ -39,6 +40,7 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     site: str = "site"
     vehicles: tuple[str, ...] = ()  # default: the stack's own vehicle
     scenario: str = "step_dry"  # the grid covers its path (+ margin) unless map_file gives one
+    site_file: str = ""  # a site file (shared/site.py): the grid covers every roller's path instead
     map_file: str = ""  # stem of the ESRI grids (<stem>.mu.asc, ...); "" keeps the map in memory only
     cell_m: float = 0.5
     settle_s: float = 20.0
@@ -51,7 +53,11 @@ def initial_map(cfg: MapperConfig) -> tuple[AdhesionMap, str]:
     mcfg = MapConfig(cell_m=cfg.cell_m, settle_s=cfg.settle_s)
     if cfg.map_file and Path(f"{cfg.map_file}.mu.asc").exists():
         return AdhesionMap.load(cfg.map_file, config=mcfg), f"loaded {cfg.map_file}"
-    grid = Grid.over_path(build_path(load_scenario(cfg.scenario)), cell_m=cfg.cell_m)
+    if cfg.site_file:
+        ps = [build_path(load_scenario(f"{cfg.site_file}#{v}")) for v in load_site(cfg.site_file).rollers]
+        grid = Grid.covering(np.concatenate([np.column_stack([p.x_m, p.y_m]) for p in ps]), cell_m=cfg.cell_m)
+    else:
+        grid = Grid.over_path(build_path(load_scenario(cfg.scenario)), cell_m=cfg.cell_m)
     return AdhesionMap(grid, mcfg), "new"
 
 

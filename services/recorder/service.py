@@ -46,6 +46,11 @@ def session_metadata(cfg: RecorderServiceConfig, vehicle: str) -> dict[str, dict
         sc = load_scenario(cfg.scenario)
         meta["scenario"] = sc.name
         src = Path(cfg.scenario)
+        if "#" in cfg.scenario:  # a site's share (SITEFILE#vehicle) is no file: the scenario itself, as TOML
+            from uarr.shared.scenarios import scenario_toml
+
+            out["scenario"] = {"name": sc.name, "toml": scenario_toml(sc)}
+            return out
         if not src.exists():
             from uarr.shared.scenarios import SCENARIO_DIR
 

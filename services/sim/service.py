@@ -25,10 +25,17 @@ Publishes the sensor samples on ``sensors/*`` (as the vehicle's drivers would) a
   ahead changes nothing, and the services work on different ticks at once. Simulated stamps (ns from 0).
   Deterministic, faster than real time.
 
+- **A site** (``site = FILE``, ``uarr up --site``): one plant per roller of the site file
+  (:mod:`uarr.shared.site`), each a :class:`~uarr.services.sim.host.RollerHost` with its own sensors, gate,
+  barrier and keys ``uarr/<vehicle>/…``, all on this service's one clock (lockstep: every roller's control
+  must be done with a tick); the service's own namespace is the site's and carries a copy of the clock for
+  the site's services. Judged on the truth: ticks with two bodies closer than the separation rule's
+  violation gap are counted (health ``separation_violation``) and the least clearance is in the note.
+
 Exits 0 when the scenario is completed (the drum has covered ``length_m`` of the path, or, without it, the
 roller has come to rest at the end of the path: :class:`uarr.shared.legs.RunMonitor`, as the in-process
-runner), 3 at its time limit, 4 when it came to rest more than 0.3 m past the end, 2 on a lockstep stall, 1
-on a simulation error.
+runner; a site: every roller's share), 3 at its time limit, 4 when it came to rest more than 0.3 m past the
+end, 2 on a lockstep stall, 1 on a simulation error.
 """
 
 from __future__ import annotations
@@ -44,22 +51,20 @@ import can
 import msgspec
 
 from uarr.services.sim.bus_motors import PlantBusNode
-from uarr.services.sim.core import Command, SimCore, SimulationError
+from uarr.services.sim.core import SimulationError
+from uarr.services.sim.host import RollerHost, Violations
 from uarr.shared import cpuprof
-from uarr.shared.bus import DEFAULT_ENDPOINT, Latest
+from uarr.shared.bus import DEFAULT_ENDPOINT
 from uarr.shared.clock import SimTime
-from uarr.shared.codec import reading_to_message, to_ns
-from uarr.shared.gate import Gate, GateConfig, command_of
-from uarr.shared.legs import RunMonitor
+from uarr.shared.codec import to_ns
 from uarr.shared.lockstep import Barrier
-from uarr.shared.messages import Clock, Done, Message, SpeedCommand, SteeringCommand, Truth
-from uarr.shared.model.dynamics import IPX, IY
+from uarr.shared.messages import Clock
 from uarr.shared.model.params import default_params, load_params
-from uarr.shared.readings import SENSOR_OF
 from uarr.shared.runtime import Context, serve
-from uarr.shared.scenarios import build_path, load_scenario
+from uarr.shared.scenarios import load_scenario
 from uarr.shared.service_cli import load_config, parse_service_args
-from uarr.shared.topics import SENSOR_TYPES
+from uarr.shared.site import load_site
+from uarr.shared.topics import Keys
 
 log = logging.getLogger("uarr.sim")
 
@@ -74,9 +79,11 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     """Simulator service configuration (TOML; every field also a ``--set field=value``)."""
 
     scenario: str = "step_dry"  # shipped name or file
+    site: str = ""  # a site file (shared/site.py): one plant per roller, each on its own namespace; scenario unused
+    site_participants: tuple[str, ...] = ()  # the site's own services (the mapper) to wait for, in this namespace
     params: str = ""  # parameter file ("" = the shipped 22 t roller)
     lockstep: bool = False
-    participants: tuple[str, ...] = ("sensing", "estimator", "control")  # lockstep: wait for these to be up
+    participants: tuple[str, ...] = ("sensing", "estimator", "control")  # wait for these (every roller's) to be up
     barrier: tuple[str, ...] = ("control",)  # lockstep: a tick ends when these are done with it
     stall_timeout_s: float = 30.0  # lockstep: no barrier for this long -> exit 2
     startup_timeout_s: float = 180.0  # lockstep: participants not up (first NMPC build ~20 s)
@@ -103,6 +110,9 @@ async def run(cfg: SimConfig, ctx: Context, *, endpoint: str = DEFAULT_ENDPOINT)
         return EXIT_ERROR
     if cfg.actuators == "topics":
         return await _run(cfg, ctx, None)
+    if cfg.site:
+        log.error("actuators = 'can' on a site is not supported: one CAN bus per roller is not hosted (use 'topics')")
+        return EXIT_ERROR
     if cfg.lockstep:
         log.error("actuators = 'can' needs real time (the bridge and the motor watchdogs run on the monotonic clock)")
         return EXIT_ERROR
@@ -116,162 +126,78 @@ async def run(cfg: SimConfig, ctx: Context, *, endpoint: str = DEFAULT_ENDPOINT)
         can_bus.shutdown()
 
 
-async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
-    scenario = load_scenario(cfg.scenario)
+def _hosts(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None, event: asyncio.Event) -> list[RollerHost]:
     params = load_params(cfg.params) if cfg.params else default_params()
-    sim = SimCore(scenario, params=params)
-    path = build_path(scenario)
-    keys, bus = ctx.keys, ctx.bus
-    pubs = {name: bus.publisher(keys.sensor(name), _sensor_type(name)) for name in SENSOR_OF.values()}
-    truth_pub = bus.publisher(keys.truth, Truth)
-    clock_pub = bus.publisher(keys.clock, Clock)
-    done_pub = bus.publisher(keys.done(ctx.name), Done)
-    steer_in: Latest[SteeringCommand] = Latest()  # the newest command the gate accepted
-    speed_in: Latest[SpeedCommand] = Latest()
-    barrier = Barrier(cfg.barrier, ["cmd/steering", "cmd/speed"])
-    barrier_event = asyncio.Event()
-    gate = Gate(
-        GateConfig(
-            max_age_s=cfg.command_max_age_s, silence_s=cfg.command_silence_s, source=cfg.command_source, auto_arm=True
+    if not cfg.site:
+        motors = PlantBusNode(can_bus, tick_s=load_scenario(cfg.scenario).tick_s) if can_bus is not None else None
+        return [RollerHost(load_scenario(cfg.scenario), params=params, keys=ctx.keys, ctx=ctx, cfg=cfg,
+                           wake=event.set, motors=motors)]  # fmt: skip
+    spec = load_site(cfg.site)
+    return [
+        RollerHost(
+            load_scenario(f"{cfg.site}#{v}"),
+            params=params,
+            keys=ctx.keys.of(v),
+            ctx=ctx,
+            cfg=cfg,
+            wake=event.set,
+            prefix=f"{v}:",
         )
-    )
+        for v in spec.rollers
+    ]
 
-    # lockstep: the accepted commands by the tick they were made for (the simulator may be ticks ahead)
-    by_tick: dict[str, dict[int, SteeringCommand | SpeedCommand]] = {"cmd/steering": {}, "cmd/speed": {}}
-    handed = [-1]  # lockstep: the newest tick whose command is in the command path
 
-    def on_cmd(ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
-        def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
-            v = gate.offer(command_of(msg), now_ns=ctx.clock.now_ns())
-            if not v.accepted:  # never executed, and never counted as the barrier's command either
-                ctx.count(f"{rel}:{v.reason}", v.detail)
-                return
-            if cfg.lockstep and msg.tick <= handed[0]:  # its tick's command is already in the command path
-                ctx.count(f"{rel}:late", f"tick {msg.tick}, handed up to {handed[0]}")
-                return
-            ch.put(msg, recv)
-            if cfg.lockstep:
-                by_tick[rel][msg.tick] = msg
-            barrier.on_sample(rel, msg.seq)
-            barrier_event.set()
-
-        return handler
-
-    motors = PlantBusNode(can_bus, tick_s=sim.tick_s) if can_bus is not None else None
-    if motors is None:
-        bus.subscribe(keys.cmd_steering, SteeringCommand, on_cmd(steer_in, "cmd/steering"), name="cmd/steering")
-        bus.subscribe(keys.cmd_speed, SpeedCommand, on_cmd(speed_in, "cmd/speed"), name="cmd/speed")
-
-    def on_done(msg: Done, _key: str, _recv: int) -> None:
-        barrier.on_done(msg)
-        barrier_event.set()
-
-    for svc in cfg.barrier:
-        bus.subscribe(keys.done(svc), Done, on_done, name=f"done/{svc}")
+async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
+    event = asyncio.Event()  # a barrier service's Done or a command arrived (any roller)
+    hosts = _hosts(cfg, ctx, can_bus, event)
+    for h in hosts:
+        h.subscribe()
     ctx.ready()
-
-    tick_ns = to_ns(sim.tick_s)
+    site = len(hosts) > 1 or bool(cfg.site)
+    tick_s = hosts[0].sim.tick_s
+    if any(abs(h.sim.tick_s - tick_s) > 1e-12 for h in hosts):
+        log.error("site: the rollers' scenarios have different ticks (%s)", sorted({h.sim.tick_s for h in hosts}))
+        return EXIT_ERROR
+    tick_ns = to_ns(tick_s)
     t0_ns = 0  # real time: the monotonic clock at the start (set below, once the stack is up)
-    held = Command(0.0, scenario.speed_mps)
-    monitor = RunMonitor(path, window_m=scenario.length_m)  # the same end of a run as the in-process runner's
-    monitor.begin(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]))
-    n_max = math.ceil(scenario.max_time_s / sim.tick_s) + 1
+    n_max = math.ceil(max(h.scenario.max_time_s for h in hosts) / tick_s) + 1
+    # a site in lockstep: the site's own services (the mapper, in this service's namespace) keep the clock too
+    site_clock = ctx.bus.publisher(ctx.keys.clock, Clock) if cfg.site and cfg.lockstep else None
+    violations = Violations([h.vehicle for h in hosts], hosts[0].sim.params) if len(hosts) > 1 else None
 
-    def publish(tick: int) -> None:
-        for d in pending:
-            name = SENSOR_OF[type(d.reading)]
-            msg = reading_to_message(d.reading, source=ctx.name, seq=pubs[name].seq)
-            if t0_ns:
-                msg = msgspec.structs.replace(msg, stamp_ns=msg.stamp_ns + t0_ns)
-            pubs[name].put(msg)  # type: ignore[arg-type]
-        stamp = t0_ns + tick * tick_ns
-        tr = sim.truth
-        truth_pub.put(
-            Truth(
-                stamp_ns=stamp,
-                source=ctx.name,
-                seq=truth_pub.seq,
-                x=tuple(float(v) for v in tr.x),
-                mu=(float(tr.mu[0]), float(tr.mu[1]), float(tr.mu[2])),
-                mj_nm=float(tr.y[IY["mj_nm"]]),
-                tick=tick,
-            )
-        )
-        if cfg.lockstep:
-            clock_pub.put(Clock(stamp_ns=stamp, source=ctx.name, seq=clock_pub.seq, tick=tick, tick_ns=tick_ns))
-            last = {f"sensors/{n}": p.seq - 1 for n, p in pubs.items()}
-            done_pub.put(Done(stamp_ns=stamp, source=ctx.name, seq=done_pub.seq, tick=tick, last_seq=last))
-
-    def command(tick: int, now_ns: int) -> Command:
-        nonlocal held
-        if motors is not None:
-            motors.receive(now_ns=now_ns)
-            held = Command(*motors.command(now_ns=now_ns))
-            pm = motors.motors
-            flags = [
-                f"{name} stopped ({'watchdog' if link.timed_out(now_ns) else 'disabled'})"
-                for name, stopped, link in (
-                    ("steering", pm.steering_stopped(now_ns), pm.steering.link),
-                    ("drive", pm.drive_stopped(now_ns), pm.drive.link),
-                )
-                if stopped
-            ]
-            if flags:
-                ctx.degraded["motors"] = ", ".join(flags)
-            else:
-                ctx.degraded.pop("motors", None)
-            ctx.note = f"CAN: {motors.rx_frames} command frames received, {motors.tx_errors} tx errors"
-            return held
-        if cfg.lockstep:
-            st = by_tick["cmd/steering"].pop(tick, None)
-            sp = by_tick["cmd/speed"].pop(tick, None)
-            steer = st.steer_wheel_rad if isinstance(st, SteeringCommand) else held.steer_wheel_rad
-            speed = sp.speed_mps if isinstance(sp, SpeedCommand) else held.speed_mps
-        else:
-            t = gate.targets(now_ns=now_ns, actual_steer_rad=float(sim.x[IPX["steer_wheel_rad"]]))
-            for ev in gate.take_events():
-                (log.info if ev.kind == "armed" else log.warning)("actuators %s: %s", ev.kind, ev.reason)
-            if t.latched:
-                ctx.degraded["actuators"] = f"drive stopped, steering held: {t.latched}"
-            else:
-                ctx.degraded.pop("actuators", None)
-            steer = t.steer_rad if t.steer_enable else held.steer_wheel_rad
-            speed = t.speed_mps if t.speed_enable else 0.0
-        held = Command(steer, speed)
-        return held
-
-    # both modes: the simulated roller starts once the stack is up (in real time it would otherwise drive
-    # off at its initial speed while the controller is still loading)
-    if not await _wait_participants(ctx, cfg):
+    # both modes: the simulated rollers start once the stack is up (in real time they would otherwise drive
+    # off at their initial speed while the controllers are still loading)
+    if not await _wait_participants(ctx, cfg, [h.keys for h in hosts]):
         return EXIT_STALL
     if not cfg.lockstep:
         t0_ns = ctx.clock.now_ns()
-    pending: list = []  # type: ignore[type-arg]
     tick = 0
-    publish(0)
+    for h in hosts:
+        h.publish(0, t0_ns=t0_ns)
     loop = asyncio.get_running_loop()
     next_wall = loop.time()
     wall0 = time.perf_counter()
-    lead = sim.lead_ticks if cfg.lead_ticks < 0 else min(cfg.lead_ticks, sim.lead_ticks)
+    lead = min(h.sim.lead_ticks for h in hosts)
+    lead = lead if cfg.lead_ticks < 0 else min(cfg.lead_ticks, lead)
     while not ctx.stop.is_set():
         cpuprof.tick()
-        cmd: Command | None = None
+        now_ns = 0
         if cfg.lockstep:
-            while handed[0] < tick - lead:  # the commands that may act at this tick are in, no later ones needed
-                ok = await _barrier(cfg, barrier, barrier_event, ctx)
-                if not ok:
-                    log.error("lockstep stalled at tick %d waiting for %s", handed[0] + 1, list(cfg.barrier))
-                    return EXIT_STALL
-                if ctx.stop.is_set():
-                    break
-                handed[0] += 1
-                try:
-                    sim.hand(handed[0] * sim.tick_s, command(handed[0], 0))
-                except SimulationError as err:
-                    log.error("simulation error at tick %d: %s", tick, err)
-                    return EXIT_ERROR
+            for h in hosts:
+                while h.handed < tick - lead:  # the commands that may act at this tick are in, no later ones
+                    if not await _barrier(cfg, h.barrier, event, ctx):
+                        log.error("lockstep stalled at tick %d waiting for %s%s", h.handed + 1, h.prefix,
+                                  list(cfg.barrier))  # fmt: skip
+                        return EXIT_STALL
+                    if ctx.stop.is_set():
+                        break
+                    try:
+                        h.hand_next()
+                    except SimulationError as err:
+                        log.error("%ssimulation error at tick %d: %s", h.prefix, tick, err)
+                        return EXIT_ERROR
         else:
-            next_wall += sim.tick_s / cfg.speed_factor
+            next_wall += tick_s / cfg.speed_factor
             delay = next_wall - loop.time()
             if delay > 0:
                 await asyncio.sleep(delay)
@@ -283,61 +209,78 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
                 ctx.count("overrun", f"{-delay * 1e3:.0f} ms behind")
                 next_wall = loop.time()
                 t0_ns += round(-delay * 1e9)
-            cmd = command(tick, ctx.clock.now_ns())
-        try:
-            with cpuprof.phase("compute"):
-                pending = sim.step(cmd)
-        except SimulationError as err:
-            log.error("simulation error at tick %d: %s", tick, err)
-            return EXIT_ERROR
+            now_ns = ctx.clock.now_ns()
         tick += 1
-        if motors is not None:
-            x = sim.x
-            motors.report(
-                tick,
-                angle_rad=float(x[IPX["steer_wheel_rad"]]),
-                rate_radps=float(x[IPX["steer_wheel_rate_radps"]]),
-                speed_mps=float(x[IPX["drive_speed_mps"]]),
-                now_ns=ctx.clock.now_ns(),
-            )
+        for h in hosts:
+            try:
+                with cpuprof.phase("compute"):
+                    h.step(None if cfg.lockstep else h.command(tick - 1, now_ns), tick=tick,
+                           now_ns=ctx.clock.now_ns())  # fmt: skip
+            except SimulationError as err:
+                log.error("%ssimulation error at tick %d: %s", h.prefix, tick, err)
+                return EXIT_ERROR
         if isinstance(ctx.clock, SimTime):
             ctx.clock.advance(tick=tick, stamp_ns=tick * tick_ns)
         with cpuprof.phase("compute"):  # what it publishes is the publish's (shared/cpuprof.py)
-            publish(tick)
-            x = sim.x
-            ms = monitor.update(float(x[0]), float(x[1]), float(x[2]), speed_mps=float(x[IPX["vx_mps"]]))
-        if cfg.end_on_completion and ms.ended:
+            for h in hosts:
+                h.publish(tick, t0_ns=t0_ns)
+            if site_clock is not None:
+                site_clock.put(Clock(stamp_ns=tick * tick_ns, source=ctx.name, seq=site_clock.seq, tick=tick,
+                                     tick_ns=tick_ns))  # fmt: skip
+            if violations is not None:
+                violations.update([h.sim.x for h in hosts], ctx)
+        if cfg.end_on_completion and all(h.ended for h in hosts):
             wall = time.perf_counter() - wall0
-            at_end = "" if math.isnan(monitor.end_error_m) else f", {monitor.end_error_m:+.3f} m from the end"
-            ctx.note = f"{ms.ended} at t={sim.t_s:.2f} s{at_end} ({sim.t_s / max(wall, 1e-9):.1f}x real time)"
+            ctx.note = ", ".join(_ended_note(h) for h in hosts) + f" ({tick * tick_s / max(wall, 1e-9):.1f}x real time)"
+            if violations is not None:
+                ctx.note += f"; {violations.summary()}"
             await asyncio.sleep(0.3)  # let the last samples reach the subscribers
-            if ms.ended == "overran":
-                log.error("scenario %s %s: came to rest past the end of the path", scenario.name, ctx.note)
+            if any(h.ended == "overran" for h in hosts):
+                log.error("%s %s: came to rest past the end of the path", _what(cfg, hosts), ctx.note)
                 return EXIT_OVERRAN
-            log.info("scenario %s %s", scenario.name, ctx.note)
+            log.info("%s %s", _what(cfg, hosts), ctx.note)
             return EXIT_COMPLETED
         if tick >= n_max:
-            log.error("scenario %s: time limit %.1f s reached before completion", scenario.name, scenario.max_time_s)
+            late = [h.vehicle for h in hosts if not h.ended]
+            log.error("%s: time limit %.1f s reached before completion%s", _what(cfg, hosts), tick * tick_s,
+                      f" ({', '.join(late)} not done)" if site else "")  # fmt: skip
             await asyncio.sleep(0.3)
             return EXIT_TIME_LIMIT
     return EXIT_COMPLETED
 
 
-async def _wait_participants(ctx: Context, cfg: SimConfig) -> bool:
-    """Lockstep start: every participant holds its liveliness token (its subscriptions are declared)."""
-    want = {ctx.keys.alive(p) for p in cfg.participants}
+def _what(cfg: SimConfig, hosts: Sequence[RollerHost]) -> str:
+    return f"site {cfg.site}" if cfg.site else f"scenario {hosts[0].scenario.name}"
+
+
+def _ended_note(h: RollerHost) -> str:
+    err = h.monitor.end_error_m
+    at_end = "" if math.isnan(err) else f", {err:+.3f} m from the end"
+    return f"{h.prefix}{h.ended} at t={h.ended_t_s:.2f} s{at_end}"
+
+
+async def _wait_participants(ctx: Context, cfg: SimConfig, rollers: Sequence[Keys]) -> bool:
+    """The start: every participant holds its liveliness token (its subscriptions are declared): each roller's
+    ``participants`` in its namespace, ``site_participants`` (the site's mapper) in the service's own."""
+    want = {k.alive(p) for k in rollers for p in cfg.participants} | {ctx.keys.alive(p) for p in cfg.site_participants}
     deadline = time.monotonic() + cfg.startup_timeout_s
     while not ctx.stop.is_set():
-        replies = await asyncio.to_thread(lambda: list(ctx.bus.session.liveliness().get(ctx.keys.alive("*"))))
-        have = {str(r.ok.key_expr) for r in replies if r.ok is not None}
-        if want <= have:
+        got: set[str] = set()
+        for k in {*rollers, ctx.keys}:
+            replies = await asyncio.to_thread(_alive, ctx, k)
+            got |= {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        if want <= got:
             await asyncio.sleep(0.2)  # declarations propagated along every link
             return True
         if time.monotonic() > deadline:
-            log.error("lockstep: participants not up after %.0f s: %s", cfg.startup_timeout_s, sorted(want - have))
+            log.error("participants not up after %.0f s: %s", cfg.startup_timeout_s, sorted(want - got))
             return False
         await asyncio.sleep(0.1)
     return False
+
+
+def _alive(ctx: Context, keys: Keys) -> list[Any]:
+    return list(ctx.bus.session.liveliness().get(keys.alive("*")))
 
 
 async def _barrier(cfg: SimConfig, barrier: Barrier, event: asyncio.Event, ctx: Context) -> bool:
@@ -351,10 +294,6 @@ async def _barrier(cfg: SimConfig, barrier: Barrier, event: asyncio.Event, ctx: 
         if ctx.stop.is_set():
             return True
     return True
-
-
-def _sensor_type(name: str) -> type[Message]:
-    return SENSOR_TYPES[name]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

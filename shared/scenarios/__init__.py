@@ -17,6 +17,7 @@ from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
+import tomlkit
 from msgspec import Meta
 
 from uarr.shared import paths
@@ -269,14 +270,37 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
         return 3.0 * path.length_m / v + 10.0 + 10.0 * (len(path.leg_bounds()) - 1)
 
 
+def scenario_toml(scenario: Scenario) -> str:
+    """The scenario as a scenario file (TOML) that decodes back to it: what a recording embeds, so that a
+    session replays without the files it was run from (a site's share is no file of its own)."""
+
+    def drop_none(v: object) -> object:
+        if isinstance(v, dict):
+            return {k: drop_none(x) for k, x in v.items() if x is not None}
+        if isinstance(v, list):
+            return [drop_none(x) for x in v]
+        return v
+
+    body = drop_none(msgspec.to_builtins(msgspec.structs.replace(scenario, source="")))
+    assert isinstance(body, dict)
+    body.pop("source", None)
+    return tomlkit.dumps(body)
+
+
 def shipped_scenarios() -> list[str]:
     """Names of the scenario files shipped with the package."""
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
 def load_scenario(name_or_file: str | os.PathLike[str]) -> Scenario:
-    """Load a scenario by shipped name (``step_dry``) or by file path; errors name file, field, reason."""
+    """Load a scenario by shipped name (``step_dry``), by file path, or as one roller's share of a site file
+    (``site.toml#roller2``, :func:`uarr.shared.site.share_scenario`); errors name file, field, reason."""
     text = os.fspath(name_or_file)
+    if "#" in text:  # one roller's share of a site: SITEFILE#vehicle (uarr.shared.site)
+        from uarr.shared.site import share_scenario
+
+        site_file, vehicle = text.rsplit("#", 1)
+        return share_scenario(site_file, vehicle)  # type: ignore[no-any-return]
     path = FsPath(text)
     if not path.suffix and not path.exists():
         path = SCENARIO_DIR / f"{text}.toml"

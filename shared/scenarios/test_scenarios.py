@@ -208,3 +208,15 @@ def test_a_malformed_plan_scenario_names_the_field(tmp_path: Path, table: str, f
         load_scenario(_plan_scenario(tmp_path, table))
     assert err.value.field == field
     assert reason in err.value.reason
+
+
+def test_a_scenario_written_as_toml_decodes_back_to_itself() -> None:
+    import msgspec
+
+    from uarr.shared.config import decode_toml
+    from uarr.shared.scenarios import Scenario, scenario_toml
+
+    site = Path(__file__).parents[2] / "deploy" / "sites" / "three_lanes.toml"
+    for sc in (load_scenario("site_wet"), load_scenario(f"{site}#roller3")):
+        back = decode_toml(scenario_toml(sc), Scenario, source="embedded")
+        assert msgspec.structs.replace(back, source="") == msgspec.structs.replace(sc, source="")

@@ -9,205 +9,108 @@ the NMPC's prediction, the **compaction coverage map** (pass count per cell swep
 else ``--target-passes``) and a μ overlay (the drum-μ estimate at the drum's positions, red low to green
 high). The coverage counts the simulator's true pose (``sim/truth``) when there is one and the estimated
 ``state`` otherwise (:mod:`uarr.viewer.compaction`); the panel says which.
+Beneath the coverage map, the **site adhesion map** (``uarr/_site/adhesion_map``, μ per cell in the μ
+overlay's palette, uncertain cells faded: :mod:`uarr.viewer.web.layers`), a layer the panel's checkbox
+switches.
 The panel: mission mode, armed / stopped, the travel direction (forward / reverse, leg i of n, phase, speed
 target), each service's health (age of its last report, degraded flags), the μ estimates, the lateral
 error, the **compaction progress** over the planned area (share at the target count, share above it:
 :func:`uarr.shared.coverage.progress`, the report's computation) and the legends. Any number of browsers
 may watch; nothing here publishes on zenoh and the page has no controls that act on the vehicle.
 
-Threads: zenoh -> :class:`~uarr.viewer.feed.Feed` (bounded, drop-oldest) -> :meth:`Site.handle` updates the
-model under a lock; a render thread pushes the model to viser at ``--render-hz``.
+**A site of several rollers** (``--vehicles r1,r2,r3``): every roller in one scene, each in its own body
+colour and labelled with its id; one **combined coverage map** (all drums' passes) with the **site
+progress** over the union of the rollers' planned areas (:class:`~uarr.viewer.web.site_model.SiteCoverage`);
+per roller a short status block in the panel (mode, travel, speed target, lateral error, and control's
+``separation`` hold, in bold, when it keeps the roller standing for another one). The camera frames the
+union of the rollers' paths and areas, again whenever a roller loads a path that changes that box.
+
+Threads: zenoh -> one :class:`~uarr.viewer.feed.Feed` per roller (bounded, drop-oldest; the first also takes
+the site's adhesion map) -> :meth:`Site.handle` updates the model under a lock; a render thread pushes the
+model to viser at ``--render-hz``.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import signal
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 import viser
 
 from uarr.shared.bus import DEFAULT_ENDPOINT
-from uarr.shared.coverage import GridSpec, Progress
-from uarr.shared.messages import (
-    AnyMessage,
-    ControlStatus,
-    Health,
-    MissionPath,
-    MissionState,
-    MuEstimate,
-    PathPoint,
-    Plan,
-    State,
-    Truth,
-)
 from uarr.shared.model.params import default_params
-from uarr.viewer.compaction import DEFAULT_GRID, Compaction, PlannedArea, grid_for, progress_text
+from uarr.shared.topics import Keys
+from uarr.viewer.compaction import DEFAULT_GRID, grid_for
 from uarr.viewer.feed import Feed
-from uarr.viewer.geometry import (
-    BodyDims,
-    Poses,
-    direction_runs,
-    poses,
-    reference_directions,
-    reference_xy,
-    yaw_quat_wxyz,
-)
+from uarr.viewer.geometry import BodyDims
 from uarr.viewer.web.coverage import colour_map, legend_rows
+from uarr.viewer.web.layers import (
+    AREA_RGB,
+    FORWARD_ARROW_RGB,
+    MAP_FADED_ALPHA,
+    REF_RGB,
+    REVERSE_RGB,
+    AdhesionMapView,
+    RollerView,
+    viser_image,
+)
+from uarr.viewer.web.site_model import (
+    MU_HIGH_RGB,
+    MU_LOW_RGB,
+    Site,
+    SiteState,
+    camera_for,
+    direction_text,
+    health_rows,
+    mu_colours,
+    paths_box,
+    roller_rgb,
+    status_lines,
+)
 
 log = logging.getLogger("uarr.viewer.web")
-DRUM_RGB = (70, 60, 210)  # blue-violet and blue: apart from the coverage palette (orange .. green)
-REAR_RGB = (40, 120, 230)
-TRAIL_RGB = (30, 30, 30)
-PLAN_RGB = (220, 40, 200)
-REF_RGB = (110, 110, 110)  # forward legs of the reference
-REVERSE_RGB = (150, 30, 60)  # reverse legs (dashed) and the arrow in reverse: crimson, apart from orange
-FORWARD_ARROW_RGB = (25, 25, 25)
-AREA_RGB = (120, 60, 160)  # the planned area's outline
-MU_LOW_RGB, MU_HIGH_RGB = (220, 40, 40), (40, 200, 60)
-__all__ = ["DEFAULT_GRID", "Site", "SiteState", "WebApp", "build_parser", "main"]
+FRAME_MARGIN_M = 5.0  # around the paths: the rear body and the arrow reach ~6 m behind the drum
+DRUM_RGB, REAR_RGB = roller_rgb(0)
+__all__ = ["DEFAULT_GRID", "MapFeed", "Site", "SiteState", "WebApp", "build_parser", "direction_text",
+           "legend_html", "main", "mu_colours"]  # fmt: skip
+SOURCE_TEXT = {"truth": "the simulator's truth", "state": "the estimated state", "": "—",
+               "mixed": "the simulator's truth where it is sent, else the estimated state"}  # fmt: skip
 
 
-@dataclass
-class SiteState:
-    """What the page shows, fed by the feed's worker thread and read by the render thread."""
-
-    compaction: Compaction
-    state: State | None = None
-    pose: Poses | None = None
-    plan: Plan | None = None
-    status: ControlStatus | None = None
-    mission: MissionState | None = None
-    mu: MuEstimate | None = None
-    reference: np.ndarray | None = None  # the followed path's vertices (mission/path), (N, 2) [m]
-    reference_dirs: np.ndarray | None = None  # their travel directions (1 / -1), (N,)
-    reference_points: tuple[PathPoint, ...] = ()  # as received (what the repeats are compared with)
-    reference_version: int = 0
-    health: dict[str, tuple[Health, float]] = field(default_factory=dict)
-    trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4000))
-    mu_points: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=4000))
-    version: int = 0
-
-
-class Site:
-    """The model behind the page: ``handle(key, msg)`` from the feed, ``snapshot`` for the renderer."""
-
-    def __init__(self, *, dims: BodyDims, grid: GridSpec, trail_step_m: float = 0.2, target_passes: int = 4) -> None:
-        self.dims = dims
-        self.lock = threading.Lock()
-        compaction = Compaction(grid, drum_width_m=dims.drum_width_m, contact_offset_m=dims.lf1_m,
-                                default_target_passes=target_passes)  # fmt: skip
-        self.s = SiteState(compaction=compaction)
-        self.trail_step_m = trail_step_m
-
-    def progress(self) -> Progress | None:
-        """The compaction progress the panel shows (None without a planned area on the grid)."""
-        with self.lock:
-            return self.s.compaction.progress()
-
-    def handle(self, key: str, msg: AnyMessage) -> None:
-        with self.lock:
-            s = self.s
-            match msg:
-                case State():
-                    p = poses(msg.x_m, msg.y_m, msg.yaw_rad, msg.delta_rad, dims=self.dims)
-                    s.state, s.pose = msg, p
-                    s.compaction.add_state(msg)
-                    last = s.trail[-1] if s.trail else None
-                    if (
-                        last is None
-                        or np.hypot(p.drum_xy_m[0] - last[0], p.drum_xy_m[1] - last[1]) >= self.trail_step_m
-                    ):
-                        s.trail.append(p.drum_xy_m)
-                        if s.mu is not None:
-                            s.mu_points.append((*p.drum_xy_m, s.mu.mu[0]))
-                case Truth():
-                    if not s.compaction.add_truth(msg):
-                        return  # nothing new to draw (the bodies follow the estimate)
-                case Plan():
-                    s.plan = msg
-                case ControlStatus():
-                    s.status = msg
-                case MissionState():
-                    s.mission = msg
-                case MissionPath():
-                    area_changed = s.compaction.set_path(msg)
-                    if msg.points == s.reference_points and not area_changed:  # the 1 Hz repeat: nothing new
-                        return
-                    if msg.points != s.reference_points:
-                        s.reference_points = msg.points
-                        s.reference = reference_xy(msg)
-                        s.reference_dirs = reference_directions(msg)
-                    s.reference_version += 1
-                case MuEstimate():
-                    s.mu = msg
-                case Health():
-                    s.health[msg.service] = (msg, time.monotonic())
-                case _:
-                    return
-            s.version += 1
-
-
-def _segments(xy: np.ndarray, z_m: float, *, max_gap_m: float = 2.0) -> np.ndarray:
-    """Line segments (N, 2, 3) between consecutive points, leaving out jumps longer than ``max_gap_m``."""
-    p = np.column_stack([xy, np.full(len(xy), z_m)])
-    segs = np.stack([p[:-1], p[1:]], axis=1)
-    keep = np.hypot(*(xy[1:] - xy[:-1]).T) <= max_gap_m
-    return segs[keep] if keep.any() else segs[:1]
-
-
-def _dashes(xy: np.ndarray, z_m: float, *, dash_m: float = 0.5) -> np.ndarray:
-    """Dashed line segments (N, 2, 3) along a polyline: every other ``dash_m`` of arc length drawn."""
-    segs = _segments(xy, z_m, max_gap_m=np.inf)
-    mid_s = np.concatenate([[0.0], np.cumsum(np.hypot(*(xy[1:] - xy[:-1]).T))])
-    mid_s = 0.5 * (mid_s[:-1] + mid_s[1:])
-    keep = (np.floor(mid_s / dash_m) % 2) == 0
-    return segs[keep] if keep.any() else segs[:1]
-
-
-def mu_colours(mu: np.ndarray) -> np.ndarray:
-    """μ 0.2 (red) .. 1.0 (green)."""
-    f = np.clip((mu - 0.2) / 0.8, 0.0, 1.0)[:, None]
-    return ((1.0 - f) * np.array(MU_LOW_RGB) + f * np.array(MU_HIGH_RGB)).astype(np.uint8)
-
-
-def _swatch(rgb: tuple[int, int, int], label: str) -> str:
-    box = f"display:inline-block;width:0.9em;height:0.9em;margin-right:0.4em;background:rgb{rgb};"
+def _swatch(rgb: tuple[int, int, int], label: str, *, opacity: float = 1.0) -> str:
+    box = f"display:inline-block;width:0.9em;height:0.9em;margin-right:0.4em;background:rgb{rgb};opacity:{opacity};"
     return f'<div style="font-size:0.85em"><span style="{box}"></span>{label}</div>'
 
 
 def legend_html(*, target: int) -> str:
-    """The legends of the page: coverage colours against ``target``, the μ overlay, the path and arrow."""
+    """The legends of the page: coverage colours against ``target``, the μ overlay, the adhesion map, the
+    path and arrow."""
     rows = [_swatch(rgb, label) for rgb, label in legend_rows(target=target)]
     mid = mu_colours(np.array([0.6]))[0]
-    mu = [_swatch(MU_LOW_RGB, "μ 0.2 and below"), _swatch((int(mid[0]), int(mid[1]), int(mid[2])), "μ 0.6"),
-          _swatch(MU_HIGH_RGB, "μ 1.0 and above")]  # fmt: skip
+    mid_rgb = (int(mid[0]), int(mid[1]), int(mid[2]))
+    mu = [_swatch(MU_LOW_RGB, "μ 0.2 and below"), _swatch(mid_rgb, "μ 0.6"), _swatch(MU_HIGH_RGB, "μ 1.0 and above")]
+    site_map = [_swatch(MU_LOW_RGB, "cell μ 0.2 and below"), _swatch(mid_rgb, "cell μ 0.6"),
+                _swatch(MU_HIGH_RGB, "cell μ 1.0 and above"),
+                _swatch(mid_rgb, "faded: std above 0.05", opacity=MAP_FADED_ALPHA / 255)]  # fmt: skip
     path = [_swatch(REF_RGB, "path, forward legs"), _swatch(REVERSE_RGB, "path, reverse legs (dashed)"),
             _swatch(FORWARD_ARROW_RGB, "arrow: travel forward"), _swatch(REVERSE_RGB, "arrow: travel in reverse"),
             _swatch(AREA_RGB, "planned area")]  # fmt: skip
     head = '<div style="font-size:0.85em;font-weight:600;margin-top:0.4em">{}</div>'
     return "".join([head.format("passes per cell"), *rows, head.format("μ overlay (drum estimate)"), *mu,
+                    head.format("adhesion map (site, beneath the passes)"), *site_map,
                     head.format("path and travel"), *path])  # fmt: skip
 
 
-def direction_text(*, status: ControlStatus | None, mission: MissionState | None) -> str:
-    """The travel line of the status panel: direction, leg i of n, phase and the speed target."""
-    src = status if status is not None else mission
-    if src is None:
-        return ""
-    way = "**forward**" if src.direction == 1 else "**REVERSE** (rear body leads)"
-    leg = f"leg {src.leg + 1} of {src.legs}" if src.legs > 0 else "leg —"
-    line = f"travel {way} · {leg} · phase {src.phase or '—'}"
-    if status is not None:
-        line += f" · speed target {status.speed_target_mps:+.2f} m/s"
-    return line
+def _set(handle: viser.GuiMarkdownHandle, text: str) -> None:
+    if handle.content != text:
+        handle.content = text
 
 
 class WebApp:
@@ -218,84 +121,61 @@ class WebApp:
                  render_hz: float = 4.0) -> None:  # fmt: skip
         self.site = site
         self.render_hz = render_hz
+        self.multi = len(site.vehicles) > 1
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         sc = self.server.scene
-        g = site.s.compaction.grid
+        g = site.coverage.grid
         cx, cy = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
-        span = max(g.x_max_m - g.x_min_m, g.y_max_m - g.y_min_m)
         sc.set_up_direction("+z")
         cam = self.server.initial_camera
-        cam.position = (cx, cy - 0.35 * span, 0.75 * span)
-        cam.look_at = (cx, cy, 0.0)
+        cam.position, cam.look_at = camera_for((g.x_min_m, g.y_min_m, g.x_max_m, g.y_max_m))
         sc.add_grid("/ground", width=g.x_max_m - g.x_min_m, height=g.y_max_m - g.y_min_m, position=(cx, cy, -0.01),
                     cell_size=1.0, section_size=10.0)  # fmt: skip
-        d = site.dims
-        self.drum = sc.add_box("/roller/drum", color=DRUM_RGB,
-                               dimensions=(2 * d.drum_radius_m, d.drum_width_m, 2 * d.drum_radius_m))  # fmt: skip
-        self.rear = sc.add_box(
-            "/roller/rear", color=REAR_RGB, dimensions=(d.rear_length_m, d.rear_width_m, d.rear_height_m)
-        )
-        self.drum.visible = self.rear.visible = False
-        # an arrow along the travel heading from the joint, drawn as unlit thick lines (its colour exact)
-        arrow = np.array([[[0.0, 0.0, 0.0], [3.2, 0.0, 0.0]], [[3.3, 0.0, 0.0], [2.4, 0.7, 0.0]],
-                          [[3.3, 0.0, 0.0], [2.4, -0.7, 0.0]]])  # fmt: skip
-        self.arrows = {
-            k: sc.add_line_segments(f"/roller/travel_{name}", arrow, colors=rgb, thickness=0.3)
-            for k, name, rgb in ((1, "forward", FORWARD_ARROW_RGB), (-1, "reverse", REVERSE_RGB))
-        }
-        for a in self.arrows.values():
-            a.visible = False
-        self._ref_seen = 0
+        self.views = {
+            v: RollerView(self.server, vehicle=v, dims=site.dims, rgb=roller_rgb(k), label=self.multi,
+                          root=f"/rollers/{v}" if self.multi else "/roller",
+                          paths=f"/paths/{v}" if self.multi else "/paths")
+            for k, v in enumerate(site.vehicles)
+        }  # fmt: skip
+        first = self.views[site.vehicles[0]]
+        self.drum, self.rear, self.arrows = first.drum, first.rear, first.arrows
         if reference_xy_m is not None and len(reference_xy_m) > 1:
-            self._draw_reference(reference_xy_m, reference_dirs)
-        self._area_drawn = False
-        self._target_seen = -1
+            first.draw_reference(reference_xy_m, reference_dirs)
+        self.map = AdhesionMapView(self.server, centre_xy_m=(cx, cy))
         self._cov_img: viser.ImageHandle | None = None
-        self._trail: viser.LineSegmentsHandle | None = None
-        self._plan: viser.LineSegmentsHandle | None = None
-        self._mu: viser.PointCloudHandle | None = None
+        self._target_seen = -1
+        self._seen = (-1, -1)
+        self._map_seen = 0
+        self._box: tuple[float, float, float, float] | None = None  # the paths' box the camera frames
+        self._framed: set[int] = set()  # the clients moved to frame it
         gui = self.server.gui
         gui.configure_theme(dark_mode=False, control_width="medium")
-        with gui.add_folder("Status"):
-            self.md_status = gui.add_markdown("waiting for the vehicle …")
-        with gui.add_folder("Services"):
-            self.md_health = gui.add_markdown("—")
-        with gui.add_folder("Compaction"):
-            self.md_progress = gui.add_markdown("no planned area (a plan's `mission/path` carries one)")
-            self.md_cov = gui.add_markdown("—")
+        self.md_rollers: dict[str, viser.GuiMarkdownHandle] = {}
+        if self.multi:
+            with gui.add_folder(f"Site: {len(site.vehicles)} rollers"):
+                self.md_progress = gui.add_markdown("no planned area (a plan's `mission/path` carries one)")
+                self.md_cov = gui.add_markdown("—")
+            for v in site.vehicles:
+                with gui.add_folder(f"Roller {v}"):
+                    self.md_rollers[v] = gui.add_markdown(f"**{v}** · waiting for the vehicle …")
+            self.md_status = self.md_rollers[site.vehicles[0]]
+        else:
+            with gui.add_folder("Status"):
+                self.md_status = self.md_rollers[site.vehicles[0]] = gui.add_markdown("waiting for the vehicle …")
+            with gui.add_folder("Services"):
+                self.md_health = gui.add_markdown("—")
+            with gui.add_folder("Compaction"):
+                self.md_progress = gui.add_markdown("no planned area (a plan's `mission/path` carries one)")
+                self.md_cov = gui.add_markdown("—")
+        with gui.add_folder("Layers"):
+            hint = "the site adhesion map (uarr/_site/adhesion_map) beneath the passes"
+            self.show_map = gui.add_checkbox("adhesion map", initial_value=True, hint=hint)
+            self.md_map = gui.add_markdown("adhesion map: none received")
+        self.show_map.on_update(lambda _: setattr(self.map, "visible", bool(self.show_map.value)))
         with gui.add_folder("Legend"):
-            self.legend = gui.add_html(legend_html(target=site.s.compaction.target_passes))
+            self.legend = gui.add_html(legend_html(target=site.coverage.target_passes))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._render_loop, name="viser-render", daemon=True)
-        self._seen = (-1, -1)
-
-    def _draw_reference(self, xy_m: np.ndarray | None, dirs: np.ndarray | None) -> None:
-        """The path: forward legs solid grey, reverse legs crimson dashes above them (a shuttle lane's
-        coincident legs both show)."""
-        sc = self.server.scene
-        for name in ("/paths/reference", "/paths/reference_reverse"):
-            sc.remove_by_name(name)
-        if xy_m is None or len(xy_m) < 2:
-            return
-        d = dirs if dirs is not None and len(dirs) == len(xy_m) else np.ones(len(xy_m), dtype=np.int8)
-        runs = direction_runs(xy_m, d)
-        fwd = [_segments(xy, 0.03) for k, xy in runs if k == 1 and len(xy) > 1]
-        rev = [_dashes(xy, 0.045) for k, xy in runs if k == -1 and len(xy) > 1]
-        if fwd:
-            sc.add_line_segments("/paths/reference", np.concatenate(fwd), colors=REF_RGB, thickness=0.06)
-        if rev:
-            sc.add_line_segments("/paths/reference_reverse", np.concatenate(rev), colors=REVERSE_RGB, thickness=0.09)
-
-    def _draw_area(self, area: PlannedArea | None) -> None:
-        sc = self.server.scene
-        if area is None:
-            if self._area_drawn:
-                sc.remove_by_name("/paths/area")
-            self._area_drawn = False
-            return
-        closed = np.vstack([area.polygon_xy_m, area.polygon_xy_m[:1]])
-        sc.add_line_segments("/paths/area", _segments(closed, 0.035, max_gap_m=np.inf), colors=AREA_RGB, thickness=0.1)
-        self._area_drawn = True
 
     def start(self) -> None:
         self._thread.start()
@@ -316,119 +196,129 @@ class WebApp:
         """Push the model's changes to every connected browser."""
         site = self.site
         with site.lock:
-            s = site.s
-            comp = s.compaction
-            if (s.version, comp.version) == self._seen:
-                self._health_panel(dict(s.health))
-                return
-            cov_changed = comp.version != self._seen[1]
-            self._seen = (s.version, comp.version)
-            pose, state, plan, status, mission, mu = s.pose, s.state, s.plan, s.status, s.mission, s.mu
-            trail = np.array(s.trail) if len(s.trail) > 1 else None
-            mu_pts = np.array(s.mu_points) if s.mu_points else None
-            passes = comp.coverage.passes.copy() if cov_changed else None
-            prog, area, target, source = comp.progress(), comp.area, comp.target_passes, comp.source
-            health = dict(s.health)
-            ref_changed = s.reference_version != self._ref_seen
-            self._ref_seen, reference, ref_dirs = s.reference_version, s.reference, s.reference_dirs
-        sc = self.server.scene
-        if ref_changed:  # a path loaded by a mission call (or the scenario's, as control publishes it)
-            self._draw_reference(reference, ref_dirs)
-            self._draw_area(area)
+            cov = site.coverage
+            key = (site.version, cov.version)
+            changed = key != self._seen
+            cov_changed = cov.version != self._seen[1]
+            self._seen = key
+            snaps = {v: view.take(site.rollers[v]) for v, view in self.views.items()} if changed else {}
+            passes = cov.passes if cov_changed else None  # a new array whenever the counts change
+            prog_text = cov.progress_text() if cov_changed else ""
+            target, source = cov.target_passes, cov.source
+            layer = site.adhesion if site.adhesion_version != self._map_seen else None
+            self._map_seen = site.adhesion_version
+            box = paths_box(list(site.rollers.values())) if self.multi else None
+        if self.multi:
+            self._frame(box)
+        if not changed:
+            self._panels()
+            return
         if target != self._target_seen:
             self._target_seen = target
             self.legend.content = legend_html(target=target)
-        d = site.dims
-        if pose is not None:
-            self.drum.position = (*pose.drum_xy_m, d.drum_radius_m)
-            self.drum.wxyz = yaw_quat_wxyz(pose.drum_yaw_rad)
-            self.rear.position = (*pose.rear_xy_m, 0.3 + 0.5 * d.rear_height_m)
-            self.rear.wxyz = yaw_quat_wxyz(pose.rear_yaw_rad)
-            self.drum.visible = self.rear.visible = True
-            way = status.direction if status is not None else mission.direction if mission is not None else 1
-            heading = pose.drum_yaw_rad if way == 1 else pose.rear_yaw_rad + np.pi
-            for k, arrow in self.arrows.items():
-                if k == way:
-                    arrow.position = (*pose.joint_xy_m, 2.6)
-                    arrow.wxyz = yaw_quat_wxyz(float(heading))
-                arrow.visible = k == way
+        for v, snap in snaps.items():
+            if snap is not None:
+                self.views[v].draw(snap)
+        if layer is not None:
+            self.map.draw(layer)
+            n_faded = int(np.count_nonzero(~layer.confident))
+            self.md_map.content = (f"adhesion map: {len(layer.mu)} cells of {layer.cell_m:g} m, μ "
+                                   + (f"{layer.mu.min():.2f} .. {layer.mu.max():.2f}" if len(layer.mu) else "—")
+                                   + f" · {n_faded} faded (std > 0.05)")  # fmt: skip
         if passes is not None:
-            g = site.s.compaction.grid
-            img = colour_map(passes, target=target)
-            cx, cy = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
-            if self._cov_img is None:
-                self._cov_img = sc.add_image("/coverage", img, g.x_max_m - g.x_min_m, g.y_max_m - g.y_min_m,
-                                             format="png", position=(cx, cy, 0.0), cast_shadow=False,
-                                             receive_shadow=False)  # fmt: skip
-            else:
-                self._cov_img.image = img
-            n_touched = int(np.count_nonzero(passes))
-            done = int(np.count_nonzero(passes >= target))
-            cell_m2 = g.cell_m**2
-            self.md_cov.content = (
-                f"rolled **{n_touched * cell_m2:.1f} m²**, at target ({target} passes) **{done * cell_m2:.1f} m²**  \n"
-                f"max passes {int(passes.max())} · counted from "
-                + {"truth": "the simulator's truth", "state": "the estimated state", "": "—"}[source]
-            )
-            self.md_progress.content = progress_text(prog, area=area)
-        if trail is not None:
-            segs = _segments(trail, 0.05)
-            if self._trail is None:
-                self._trail = sc.add_line_segments("/paths/trail", segs, colors=TRAIL_RGB, thickness=0.06)
-            else:
-                self._trail.points = segs
-        if plan is not None and len(plan.x_m) > 1:
-            segs = _segments(np.column_stack([plan.x_m, plan.y_m]), 0.08)
-            if self._plan is None:
-                self._plan = sc.add_line_segments("/paths/plan", segs, colors=PLAN_RGB, thickness=0.08)
-            else:
-                self._plan.points = segs
-        if mu_pts is not None:
-            pts = np.column_stack([mu_pts[:, :2], np.full(len(mu_pts), 0.06)]).astype(np.float32)
-            self._mu = sc.add_point_cloud("/mu", pts, colors=mu_colours(mu_pts[:, 2]), point_size=0.12)
-        self._status_panel(state=state, status=status, mission=mission, mu=mu)
-        self._health_panel(health)
+            self._coverage(passes, target=target, source=source, prog_text=prog_text)
+        self._panels()
 
-    def _status_panel(self, *, state: State | None, status: ControlStatus | None, mission: MissionState | None,
-                      mu: MuEstimate | None) -> None:  # fmt: skip
-        lines = []
-        if mission is not None:
-            armed = mission.mode in ("armed", "running", "paused")
-            stop = f"**STOPPED** ({mission.latched_stop})" if mission.latched_stop else "no stop latched"
-            lines.append(f"mode **{mission.mode}** · {'armed' if armed else 'not armed'} · {stop}")
-            lines.append(
-                f"path {mission.path_name or '—'} · progress {mission.progress_m:.1f} / {mission.path_length_m:.1f} m"
-            )
-        travel = direction_text(status=status, mission=mission)
-        if travel:
-            lines.append(travel)
-        if status is not None:
-            lines.append(f"lateral error **{100 * status.lateral_m:+.1f} cm** · solve {status.solve_status}")
-        if mu is not None:
-            lines.append("μ drum {:.2f} · rear L {:.2f} · rear R {:.2f}".format(*mu.mu))
-        if state is not None:
-            lines.append(f"speed {state.vx_mps:.2f} m/s · δ {np.degrees(state.delta_rad):+.1f}°")
-        if lines:
-            self.md_status.content = "  \n".join(lines)
+    def _coverage(self, passes: np.ndarray, *, target: int, source: str, prog_text: str) -> None:
+        g = self.site.coverage.grid
+        img = viser_image(colour_map(passes, target=target))  # colour_map: row 0 at y max; viser: at y min
+        cx, cy = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
+        if self._cov_img is None:
+            self._cov_img = self.server.scene.add_image("/coverage", img, g.x_max_m - g.x_min_m,
+                                                        g.y_max_m - g.y_min_m, format="png", position=(cx, cy, 0.0),
+                                                        cast_shadow=False, receive_shadow=False)  # fmt: skip
+        else:
+            self._cov_img.image = img
+        n_touched = int(np.count_nonzero(passes))
+        done = int(np.count_nonzero(passes >= target))
+        cell_m2 = g.cell_m**2
+        self.md_cov.content = (
+            f"rolled **{n_touched * cell_m2:.1f} m²**, at target ({target} passes) **{done * cell_m2:.1f} m²**  \n"
+            f"max passes {int(passes.max())} · counted from {SOURCE_TEXT[source]}"
+        )
+        self.md_progress.content = prog_text
 
-    def _health_panel(self, health: dict[str, tuple[Health, float]]) -> None:
-        if not health:
+    def _panels(self) -> None:
+        """The status text: the single roller's panel, or a block per roller on a site page."""
+        site = self.site
+        if self.multi:
+            for v, md in self.md_rollers.items():
+                _set(md, site.roller_text(v))
             return
-        now = time.monotonic()
-        rows = []
-        for name, (h, t) in sorted(health.items()):
-            age = now - t
-            ok = age < 3.0 and not h.degraded and not any(h.errors.values())
-            flag = "ok" if ok else ("**stale**" if age >= 3.0 else "**degraded**")
-            extra = ", ".join(h.degraded)
-            rows.append(f"{name}: {flag} ({age:.0f} s){' — ' + extra if extra else ''}")
-        self.md_health.content = "  \n".join(rows)
+        with site.lock:
+            lines = status_lines(site.s)
+            rows = health_rows(dict(site.s.health), now_s=time.monotonic())
+        if lines:
+            _set(self.md_status, "  \n".join(lines))
+        if rows:
+            _set(self.md_health, "  \n".join(rows))
+
+    def _frame(self, box: tuple[float, float, float, float] | None) -> None:
+        """Frame the rollers' paths and areas: the initial camera, and every browser once per new box."""
+        if box is None:
+            return
+        position, look_at = camera_for(box, margin_m=FRAME_MARGIN_M)
+        if box != self._box:
+            self._box, self._framed = box, set()
+            cam = self.server.initial_camera
+            cam.position, cam.look_at = position, look_at
+        for cid, client in self.server.get_clients().items():
+            if cid in self._framed:
+                continue
+            try:
+                client.camera.update_timestamp  # noqa: B018 (raises until the browser has sent its camera)
+            except AssertionError:
+                continue
+            client.camera.position = position
+            client.camera.look_at = look_at
+            self._framed.add(cid)
+
+
+class MapFeed(Feed):
+    """A roller's feed that also takes the site's adhesion map (``uarr/_site/adhesion_map``, 1 Hz): its
+    samples reach the handler under their full key, not downsampled."""
+
+    def start(self, *, timeout_s: float = 20.0) -> None:
+        super().start(timeout_s=timeout_s)
+        assert self._session is not None
+        self._subs.append(self._session.declare_subscriber(self.keys.site_map, self._on_sample))
+
+
+def vehicle_list(text: str) -> tuple[str, ...]:
+    """``r1,r2,r3`` -> the vehicle ids (each a valid id, none twice)."""
+    ids = tuple(v.strip() for v in text.split(",") if v.strip())
+    try:
+        for v in ids:
+            Keys(v)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    if not ids or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"{text!r}: one or more distinct vehicle ids, comma separated")
+    return ids
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uarr view web", description="the site, the roller and compaction in a browser")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
     p.add_argument("--vehicle", default="roller1")
+    p.add_argument(
+        "--vehicles",
+        type=vehicle_list,
+        default=None,
+        metavar="R1,R2,...",
+        help="a site of several rollers (comma separated ids) in one scene: each labelled, one combined coverage "
+        "map, the site's progress over the union of their areas (default: --vehicle alone)",
+    )
     p.add_argument(
         "--zenoh-config",
         default="",
@@ -459,27 +349,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         x0, y0, x1, y1 = (float(v) for v in a.site.split(","))
         site_box = (x0, y0, x1, y1)
     grid = grid_for(reference_xy_m=ref_xy, site=site_box, cell_m=a.cell_m)
-    site = Site(dims=BodyDims.from_body(default_params().body), grid=grid, target_passes=a.target_passes)
+    vehicles = a.vehicles or (a.vehicle,)
+    site = Site(dims=BodyDims.from_body(default_params().body), grid=grid, target_passes=a.target_passes,
+                vehicles=vehicles)  # fmt: skip
     app = WebApp(site, host=a.host, port=a.port, reference_xy_m=ref_xy, reference_dirs=ref_dirs,
                  render_hz=a.render_hz)  # fmt: skip
-    feed = Feed(a.endpoint, site.handle, vehicle=a.vehicle, zenoh_config_file=a.zenoh_config)
+    feeds = [
+        (MapFeed if k == 0 else Feed)(a.endpoint, functools.partial(site.handle, vehicle=v), vehicle=v,
+                                      zenoh_config_file=a.zenoh_config)
+        for k, v in enumerate(vehicles)
+    ]  # fmt: skip
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     app.start()
-    feed.start()
+    for feed in feeds:
+        feed.start()
     log.info(
-        "viser on http://%s:%d, subscribed to the viewers' keys of %s on %s (client mode)",
+        "viser on http://%s:%d, subscribed to the viewers' keys of %s and %s on %s (client mode)",
         a.host,
         a.port,
-        feed.keys.all,
+        ", ".join(f.keys.all for f in feeds),
+        feeds[0].keys.site_map,
         a.endpoint,
     )
     stop.wait(a.duration_s if a.duration_s > 0 else None)
-    feed.stop()
+    for feed in feeds:
+        feed.stop()
     app.stop()
-    log.info("handled %d messages; dropped %d (queue full), skipped %d (downsampling)", feed.handled, feed.dropped,
-             feed.skipped)  # fmt: skip
+    log.info("handled %d messages; dropped %d (queue full), skipped %d (downsampling)",
+             sum(f.handled for f in feeds), sum(f.dropped for f in feeds), sum(f.skipped for f in feeds))  # fmt: skip
     return 0
 
 
