@@ -207,6 +207,13 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
 
 def plan(opt: UpOptions) -> list[Child]:
     topo = tomllib.loads(opt.topology.read_text())
+    if opt.rt_priority and opt.lockstep:
+        raise ValueError(
+            "--rt-priority is for real time: in lockstep the services run flat out and SCHED_FIFO would starve "
+            "everything else on the machine"
+        )
+    if opt.rt_priority and not 1 <= opt.rt_priority <= RT_PRIORITY_MAX:
+        raise ValueError(f"--rt-priority must be in 1..{RT_PRIORITY_MAX}, got {opt.rt_priority}")
     if opt.site:
         from uarr.deploy.site_up import site_children
 
@@ -223,13 +230,6 @@ def plan(opt: UpOptions) -> list[Child]:
         raise ValueError(f"--lockstep needs the simulator; profile {opt.profile!r} has none")
     if opt.scenario is not None and "sim" not in services:
         raise ValueError(f"--scenario needs the simulator; profile {opt.profile!r} has none")
-    if opt.rt_priority and opt.lockstep:
-        raise ValueError(
-            "--rt-priority is for real time: in lockstep the services run flat out and SCHED_FIFO would starve "
-            "everything else on the machine"
-        )
-    if opt.rt_priority and not 1 <= opt.rt_priority <= RT_PRIORITY_MAX:
-        raise ValueError(f"--rt-priority must be in 1..{RT_PRIORITY_MAX}, got {opt.rt_priority}")
     if opt.lockstep and "canbridge" in services:
         raise ValueError(
             f"--lockstep is not supported with the CAN bridge (profile {opt.profile!r}): the bridge's gate and the "

@@ -33,6 +33,13 @@ def site_children(opt: UpOptions, topo: dict) -> list[Child]:  # type: ignore[ty
         raise ValueError("--site and --scenario exclude each other: the site file gives every roller its scenario")
     if opt.record:
         raise ValueError("--record with --site is not supported yet (the recorder records one vehicle)")
+    if opt.rt_priority:
+        # measured: two rollers' stacks under SCHED_FIFO on one 2-core machine livelocked, each control's main
+        # thread at the RT throttle's 95 % of a core for 20 min, nothing else scheduled (cause not found yet)
+        raise ValueError(
+            "--rt-priority with --site is refused: two control paths under SCHED_FIFO on one "
+            "machine livelocked when tried; on a site each roller runs on its own controller"
+        )
     spec = load_site(opt.site)
     shares = split(spec)  # refuses an impossible split before anything starts
     site_name = spec.name

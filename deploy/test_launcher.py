@@ -238,6 +238,7 @@ def test_a_site_plans_one_simulator_every_rollers_stack_and_their_separation() -
         ({"profile": "sim-can"}, "profile 'sim'"),
         ({"scenario": "step_dry"}, "exclude each other"),
         ({"record": "/tmp/x"}, "--record with --site"),
+        ({"rt_priority": 20}, "--rt-priority with --site"),
     ):
         with pytest.raises(ValueError, match=why):
             plan(UpOptions(site=site, **bad))  # type: ignore[arg-type]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -86,8 +87,16 @@ def _held_s(w: Watch) -> float:
     return float(sum(1 for h in hs if any(d.startswith("separation") for d in h.degraded)))
 
 
-def watch_run(args: list[str], vehicles: list[str], refs: dict[str, str], *, timeout_s: float = 900.0) -> SiteRun:
-    """``uarr up ARGS`` on a free loopback port, a watcher per vehicle, until it ends."""
+def watch_run(
+    args: list[str],
+    vehicles: list[str],
+    refs: dict[str, str],
+    *,
+    timeout_s: float = 900.0,
+    sample: Callable[[int], None] | None = None,
+) -> SiteRun:
+    """``uarr up ARGS`` on a free loopback port, a watcher per vehicle, until it ends; ``sample(pid)`` every
+    0.5 s while it runs (a benchmark's CPU meter on the launcher's process tree)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     t0 = time.monotonic()
     proc = start_stack(args, endpoint=endpoint)
@@ -96,7 +105,9 @@ def watch_run(args: list[str], vehicles: list[str], refs: dict[str, str], *, tim
         for w in watches.values():
             w.open()
         while proc.poll() is None and time.monotonic() - t0 < timeout_s:
-            time.sleep(0.2)
+            if sample is not None:
+                sample(proc.pid)
+            time.sleep(0.5 if sample is not None else 0.2)
         time.sleep(0.3)
     finally:
         rc, out = stop_stack(proc)
@@ -130,17 +141,32 @@ def watch_run(args: list[str], vehicles: list[str], refs: dict[str, str], *, tim
     )
 
 
-def site_run(site_file: str | Path, *, lockstep: bool, controller: str = "hcc", extra: tuple[str, ...] = ()) -> SiteRun:
-    """The whole site: ``uarr up --site FILE``."""
+def site_run(
+    site_file: str | Path,
+    *,
+    lockstep: bool,
+    controller: str = "hcc",
+    extra: tuple[str, ...] = (),
+    sample: Callable[[int], None] | None = None,
+) -> SiteRun:
+    """The whole site: ``uarr up --site FILE`` (``extra``: more ``uarr up`` arguments)."""
     spec = load_site(site_file)
     vehicles = list(spec.rollers)
     args = ["--site", str(site_file), "--lockstep" if lockstep else "--realtime", "--controller", controller, *extra]
-    return watch_run(args, vehicles, {v: f"{site_file}#{v}" for v in vehicles})
+    return watch_run(args, vehicles, {v: f"{site_file}#{v}" for v in vehicles}, sample=sample)
 
 
-def single_run(site_file: str | Path, vehicle: str, *, lockstep: bool, controller: str = "hcc") -> SiteRun:
+def single_run(
+    site_file: str | Path,
+    vehicle: str,
+    *,
+    lockstep: bool,
+    controller: str = "hcc",
+    extra: tuple[str, ...] = (),
+    sample: Callable[[int], None] | None = None,
+) -> SiteRun:
     """One roller's share alone: ``uarr up --scenario FILE#vehicle --vehicle vehicle``."""
     ref = f"{site_file}#{vehicle}"
     args = ["--scenario", ref, "--vehicle", vehicle, "--lockstep" if lockstep else "--realtime",
-            "--controller", controller]  # fmt: skip
-    return watch_run(args, [vehicle], {vehicle: ref})
+            "--controller", controller, *extra]  # fmt: skip
+    return watch_run(args, [vehicle], {vehicle: ref}, sample=sample)

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from uarr.shared.adhesion_map import MapConfig
 from uarr.shared.coverage import GridSpec, IntArray, Progress, progress
 from uarr.shared.messages import (
     AnyMessage,
@@ -47,7 +48,7 @@ from uarr.viewer.geometry import BodyDims, Poses, poses, reference_directions, r
 
 FloatArray = npt.NDArray[np.float64]
 MU_LOW_RGB, MU_HIGH_RGB = (220, 40, 40), (40, 200, 60)
-CONFIDENT_STD = 0.05  # an adhesion-map cell less certain than this is drawn faded (MapConfig.confident_std)
+CONFIDENT_STD = MapConfig().confident_std  # an adhesion-map cell less certain than this is drawn faded
 STALE_S = 3.0  # a service silent this long is stale
 # (drum, rear body) per roller, in the order of --vehicles: the first is the single roller's blue pair; the
 # others stay apart from the coverage palette (orange .. yellow, green, blue-green), the μ reds and greens,
