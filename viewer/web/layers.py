@@ -202,6 +202,20 @@ class RollerView:
                              thickness=0.1)  # fmt: skip
         self._area_drawn = True
 
+    def _polyline(
+        self,
+        handle: viser.LineSegmentsHandle | None,
+        name: str,
+        segs: np.ndarray,
+        rgb: tuple[int, int, int],
+        thickness: float,
+    ) -> viser.LineSegmentsHandle:
+        """Added on the first draw, its points moved after (a line redrawn each frame would flicker)."""
+        if handle is None:
+            return self.server.scene.add_line_segments(f"{self.paths}/{name}", segs, colors=rgb, thickness=thickness)
+        handle.points = segs
+        return handle
+
     def draw(self, s: RollerSnap) -> None:
         sc = self.server.scene
         if s.reference is not None:  # a path loaded by a mission call (or the scenario's, as control publishes it)
@@ -224,17 +238,9 @@ class RollerView:
                 self.label.position = (*pose.joint_xy_m, 3.4)
                 self.label.visible = True
         if s.trail is not None:
-            segs = segments(s.trail, 0.05)
-            if self._trail is None:
-                self._trail = sc.add_line_segments(f"{self.paths}/trail", segs, colors=TRAIL_RGB, thickness=0.06)
-            else:
-                self._trail.points = segs
+            self._trail = self._polyline(self._trail, "trail", segments(s.trail, 0.05), TRAIL_RGB, 0.06)
         if s.plan_xy is not None:
-            segs = segments(s.plan_xy, 0.08)
-            if self._plan is None:
-                self._plan = sc.add_line_segments(f"{self.paths}/plan", segs, colors=PLAN_RGB, thickness=0.08)
-            else:
-                self._plan.points = segs
+            self._plan = self._polyline(self._plan, "plan", segments(s.plan_xy, 0.08), PLAN_RGB, 0.08)
         if s.mu_points is not None:
             pts = np.column_stack([s.mu_points[:, :2], np.full(len(s.mu_points), 0.06)]).astype(np.float32)
             mu_name = "/mu" if self.root == "/roller" else f"{self.root}/mu"
