@@ -207,6 +207,22 @@ def realtime_figures(sc: Path) -> dict[str, float] | None:
 SERVICES = ("sim", "sensing", "estimator", "control")
 
 
+def readme_pipeline(fig: dict[str, Any]) -> str:
+    """The README's real-time pipeline figures of the same run (generated from its JSON; a test keeps them equal)."""
+    p99 = float(fig["pipeline_p99_ms"])
+    return (
+        f"Pipeline from an IMU sample to the steering command computed from it, across sim → sensing → control, "
+        f"excluding the solve: median **{fig['pipeline_median_ms']:.2f} ms, p99 {p99:.2f} ms** (max "
+        f"{fig['pipeline_max_ms']:.1f} ms, {fig['pipeline_n']} samples; goal p99 ≤ 5 ms: "
+        f"{'met' if p99 <= 5.0 else '**not met** in this run'}); with the solve median "
+        f"{fig['with_solve_median_ms']:.2f} ms, "
+        f"p99 {fig['with_solve_p99_ms']:.2f} ms (the NMPC solve alone {fig['solve_median_ms']:.2f} / "
+        f"{fig['solve_p99_ms']:.2f} ms); NMPC period median {1000 * fig['nmpc_period_median_s']:.1f} ms, p99 "
+        f"{1000 * fig['nmpc_period_p99_s']:.1f} ms; {fig['cores']} cores, load average {fig['load_avg_1min']:.1f} at "
+        "the end of the run (the figures grow with the load: other jobs on the machine share its cores)."
+    )
+
+
 def readme_text(fig: dict[str, Any]) -> str:
     """The README's tables of a run (generated from its JSON; a test keeps them equal)."""
     lock = fig["lockstep"]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -22,6 +23,25 @@ import numpy as np
 from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.experiment.runner import run_closed_loop
 from uarr.shared.scenarios import load_scenario
+
+
+def readme_text(fig: dict[str, Any]) -> str:
+    """The README's figures of a run (generated from its JSON; a test keeps them equal)."""
+    rti = fig["rti"]
+    parts = [
+        f"{fig['scenario']}, {fig['actuator']}, N = {fig['horizon']}: production `rti` median **{rti['median_ms']:.2f} "
+        f"ms, p99 {rti['p99_ms']:.2f} ms**, max {rti['max_ms']:.2f} ms per solve, {rti['fallbacks']} fallbacks (goal "
+        f"p99 ≤ 2 ms: {'met' if rti['p99_ms'] <= 2.0 else '**not met** in this run'})"
+    ]
+    if rti.get("max_dev_m") is not None:
+        parts.append(
+            f"the production closed loop stays within **{100 * rti['max_dev_m']:.3f} cm** of the IPOPT-converged "
+            f"closed loop (goal 1 cm: {'met' if rti['max_dev_m'] <= 0.01 else '**not met**'})"
+        )
+    for solver in ("sqp", "ipopt"):
+        if isinstance(fig.get(solver), dict):
+            parts.append(f"`{solver}` median {fig[solver]['median_ms']:.1f} ms")
+    return "; ".join(parts) + "."
 
 
 def main() -> None:

@@ -14,14 +14,37 @@ from pathlib import Path
 from types import ModuleType
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCKS = {  # marker -> (bench script, its results file, renderer)
+BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (script, its results file(s), renderer)
     "faults": ("faults.py", "faults.json", "readme_table"),
     "command_gate": ("command_gate.py", "command_gate.json", "readme_text"),
     "fuzz": ("fuzz.py", "fuzz.json", "readme_text"),
     "soak": ("soak.py", "soak.json", "readme_text"),
     "latency": ("latency.py", "latency.json", "readme_text"),
+    "pipeline": ("latency.py", "latency.json", "readme_pipeline"),
+    "reverse": ("reverse.py", "reverse.json", "readme_text"),
+    "sim_speed": ("sim_speed.py", "sim_speed.json", "readme_text"),
+    "nmpc": ("nmpc.py", "nmpc.json", "readme_text"),
+    "ukf": ("ukf.py", "ukf.json", "readme_text"),
+    "st_compare": ("ukf.py", "ukf.json", "readme_compare"),
+    "identification": ("identification.py", "identification.json", "readme_result"),
+    "identifiability": ("identification.py", "identification.json", "readme_identifiability"),
+    "identification_limits": ("identification.py", "identification.json", "readme_limits"),
     "suite": ("suite.py", "suite.json", "readme_text"),
     "site": ("site.py", "site.json", "readme_text"),
+    # the in-process experiments (bench/experiments.py keeps each one's results.json); a renderer of several
+    # files takes them as {name: results}
+    "ranking": ("experiments.py", ("experiments/paper_S1.json", "experiments/paper_S2.json"), "readme_ranking"),
+    "estimator": ("experiments.py", ("experiments/paper_S1.json",), "readme_estimator"),
+    "latency_sweep": (
+        "experiments.py",
+        ("experiments/latency_S1.json", "experiments/latency_S2.json", "experiments/latency_unannounced.json"),
+        "readme_latency",
+    ),
+    "compaction": (
+        "experiments.py",
+        ("experiments/compaction_S1.json", "experiments/compaction_S2.json"),
+        "readme_compaction",
+    ),
 }
 
 
@@ -44,7 +67,10 @@ def load(results: str) -> dict:  # type: ignore[type-arg]
 
 def render(marker: str) -> str:
     script, results, renderer = BLOCKS[marker]
-    return getattr(bench_module(script), renderer)(load(results))  # type: ignore[no-any-return]
+    fn = getattr(bench_module(script), renderer)
+    if isinstance(results, tuple):
+        return fn({Path(r).stem: load(r) for r in results})  # type: ignore[no-any-return]
+    return fn(load(results))  # type: ignore[no-any-return]
 
 
 def pattern(marker: str) -> re.Pattern[str]:

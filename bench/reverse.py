@@ -31,6 +31,7 @@ import json
 import math
 import tempfile
 from pathlib import Path as FsPath
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -86,6 +87,41 @@ def run_figures(log: RunLog) -> dict[str, float]:
         "completed": float(log.completed),
         "delta_max_deg": float(log.meta.get("delta_max_deg", float("nan"))),  # type: ignore[arg-type]
     }
+
+
+def readme_text(fig: dict[str, Any]) -> str:
+    """The README's figures of a run (generated from its JSON; a test keeps them equal)."""
+    acts = [a for a in ("S1", "S2") if a in fig]
+    parts, goal = [], []
+    for act in acts:
+        per = fig[act]
+        ctrls = [c for c in per if not c.startswith("lowest_")]
+        cells = []
+        for c in ctrls:
+            r = per[c]
+            done = "" if r.get("forward_completed") and r.get("reverse_completed") else " (NOT COMPLETED)"
+            cell = f"{c} {r['forward_rmse_cm']:.2f} / {r['reverse_rmse_cm']:.2f}{done}"
+            if c == "hcc_mu":
+                cell = f"{c} **{r['forward_rmse_cm']:.2f} / {r['reverse_rmse_cm']:.2f}** (ratio {r['ratio']:.2f}){done}"
+            cells.append(cell)
+        parts.append(f"{act} " + ", ".join(cells))
+        mu = per.get("hcc_mu")
+        if mu is not None:
+            low = per.get("lowest_reverse", {}).get("controller")
+            goal.append(
+                f"{act}: ratio {mu['ratio']:.2f} ({'≤' if mu['ratio'] <= 1.5 else '>'} 1.5), lowest in reverse: {low}"
+            )
+    met = all(
+        fig[a].get("hcc_mu", {}).get("ratio", 99.0) <= 1.5
+        and fig[a].get("lowest_reverse", {}).get("controller") == "hcc_mu"
+        for a in acts
+    )
+    return (
+        f"Ground {fig['ground']} (μ {fig['mu_nominal']}, σ_d {fig['lateral_sigma']} m g), {fig['seeds']} seeds; "
+        "drum-CG "
+        f"lateral RMSE [cm], forward / reverse: " + "; ".join(parts) + ". The goal (hcc_mu reverse ≤ 1.5 × forward, "
+        f"lowest in reverse): {'met' if met else '**not met**'} (" + "; ".join(goal) + ")."
+    )
 
 
 def main() -> None:

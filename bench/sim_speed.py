@@ -72,6 +72,17 @@ def core_rtf(*, sim_s: float, repeats: int) -> float:
     return statistics.median(rtfs)
 
 
+def readme_text(fig: dict[str, float]) -> str:
+    """The README's figures of a run (generated from its JSON; a test keeps them equal)."""
+    goal = fig["real_time_factor"] >= 200.0
+    return (
+        f"Plant only: **S1 {fig['plant_rtf_S1']:.0f}×, S2 {fig['plant_rtf_S2']:.0f}× real time** "
+        f"({fig['rk4_step_us_S1']:.1f} / {fig['rk4_step_us_S2']:.1f} µs per RK4 step, {fig['model_eval_us_S1']:.1f} / "
+        f"{fig['model_eval_us_S2']:.1f} µs per plant ODE evaluation); the whole simulator core with site fields and "
+        f"sensors {fig['core_rtf_mu_step']:.0f}× (`mu_step`). Goal ≥ 200×: {'met' if goal else '**not met**'}."
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per repeat")

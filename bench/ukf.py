@@ -25,6 +25,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -77,6 +78,18 @@ def bare_filterpy(
         ukf.update(z)
         wall[i], cpu[i] = time.perf_counter() - t0, time.thread_time() - c0
     return wall[20:] * 1e3, cpu[20:] * 1e3
+
+
+def readme_text(fig: dict[str, Any]) -> str:
+    """The README's figures of a run (generated from its JSON; a test keeps them equal)."""
+    med = float(fig["step_median_ms"])
+    return (
+        f"Observer step (augmented ST-UKF) median **{med:.3f} ms**, p99 {fig['step_p99_ms']:.3f} ms (goal 0.3 ms: "
+        f"{'met' if med <= 0.3 else '**not met** in this run'}); {fig['ratio_to_filterpy_same_size']:.2f}× filterpy's "
+        f"bare `UnscentedKalmanFilter` of the same size in the same run ({fig['filterpy_bare_median_ms']:.3f} ms; "
+        f"median over the rounds {fig['ratio_to_filterpy_rounds_median']:.2f}×, "
+        f"CPU {fig['ratio_to_filterpy_cpu']:.2f}×)."
+    )
 
 
 def main() -> None:
@@ -156,6 +169,39 @@ def _finite(o: object) -> object:
     if isinstance(o, list | tuple):
         return [_finite(v) for v in o]
     return o
+
+
+def readme_compare(fig: dict[str, Any]) -> str:
+    """The Estimator section's strong-tracking comparison (``--compare``), generated from the JSON of a run."""
+    cmp = fig["compare"]
+
+    def ratios(field: str, key: str) -> list[float]:
+        per = cmp[field]["per_seed"]
+        vals = [per[s][key]["drum"]["low"] for s in per]
+        return [float(v) for v in vals if v is not None]
+
+    def span(vals: list[float]) -> str:
+        return f"{min(vals):.2f}–{max(vals):.2f}" if vals else "—"
+
+    def conv(field: str, who: str) -> str:
+        per = cmp[field]["per_seed"]
+        vals = [per[s][who]["drum"]["low"]["converge_m"] for s in per]
+        return ", ".join("never" if v is None else f"{float(v):.1f}" for v in vals)
+
+    on, off = cmp["field_on"], cmp["field_off"]
+    med_on = on["drum_low_converge_ratio_median"]
+    holds = med_on is not None and med_on >= 2.0 and (off["drum_low_converge_ratio_median"] or 0.0) >= 2.0
+    seeds = ", ".join(on["per_seed"])
+    return (
+        f"Seeds {seeds}, drum, low region: the ST-UKF first enters ±0.05 of the truth "
+        f"{span(ratios('field_on', 'ratio_entry'))}× sooner than the plain UKF (median "
+        f"{on['drum_low_entry_ratio_median']:.2f}×; with the D2 field off {span(ratios('field_off', 'ratio_entry'))}×, "
+        f"median {off['drum_low_entry_ratio_median']:.2f}×). `converge_m` (stays within the band to the region's "
+        f"end), with the field: ST {conv('field_on', 'st')} m, plain {conv('field_on', 'plain')} m (ratio plain / ST "
+        f"{span(ratios('field_on', 'ratio_converge'))}); without it: ST {conv('field_off', 'st')} m, plain "
+        f"{conv('field_off', 'plain')} m (ratio {span(ratios('field_off', 'ratio_converge'))}). The issue's claim of a "
+        f"≥ 2× shorter `converge_m`: {'holds' if holds else '**does not hold**'} on these runs."
+    )
 
 
 def _summary(rows: list[SeedComparison]) -> dict[str, object]:

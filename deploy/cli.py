@@ -354,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_router)
 
     s = sub.add_parser("view", help="a viewer on its own against a running vehicle (client mode on --endpoint)")
-    s.add_argument("which", choices=["rerun", "web"])
+    s.add_argument("which", choices=["rerun", "web", "foxglove"])
     s.add_argument("rest", nargs=argparse.REMAINDER, help="the viewer's options (--endpoint, --rrd, --port, ...)")
     s.set_defaults(func=_cmd_view)
 
@@ -369,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
     s.add_argument("--vehicle", default="roller1")
     s.add_argument("--source", default="operator", help="who calls (logged by the vehicle)")
+    s.add_argument("--timeout-s", type=float, default=30.0, help="how long to wait for the vehicle's reply")
     s.set_defaults(func=_cmd_mission)
 
     s = sub.add_parser("replay", help="republish a recording on zenoh with a replay clock (viewers, services)")
@@ -409,6 +410,10 @@ def build_parser() -> argparse.ArgumentParser:
     from uarr.deploy.plan_cli import add_command as add_plan_command
 
     add_plan_command(sub)  # plan
+
+    from uarr.viewer.foxglove.cli import add_command as add_foxglove_command
+
+    add_foxglove_command(sub)  # export-mcap
     return p
 
 
@@ -484,6 +489,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     if args.which == "rerun":
         from uarr.viewer.rerun_bridge import main as view_main
+    elif args.which == "foxglove":
+        from uarr.viewer.foxglove.live import main as view_main
     else:
         from uarr.viewer.web.app import main as view_main
     return view_main(args.rest)
@@ -522,7 +529,7 @@ def _cmd_mission(args: argparse.Namespace) -> int:
     w = Watch(args.endpoint, vehicle=args.vehicle)
     try:
         w.open(timeout_s=5.0)
-        reply = w.mission(args.action, req)
+        reply = w.mission(args.action, req, timeout_s=args.timeout_s)
     except (zenoh.ZError, TimeoutError) as err:  # no vehicle there, or it does not answer: one line, no traceback
         why = str(err).split("  at ", 1)[0].strip()  # zenoh appends its source location
         print(f"uarr: error: mission {args.action}: {args.vehicle} on {args.endpoint}: {why}", file=sys.stderr)
@@ -555,7 +562,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from uarr.services.experiment.report import write_report
     from uarr.services.recorder.session import runlogs
 
-    logs = runlogs(args.files)
+    try:
+        logs = runlogs(args.files)
+    except (ValueError, OSError) as err:  # no truth recorded, not a recording, unreadable: one line, exit 2
+        print(f"uarr: error: report: {err}", file=sys.stderr)
+        return 2
     res = results(logs)
     out = Path(args.out)
     for p in write_report(logs, res, out):

@@ -1,5 +1,5 @@
-"""Run ``uarr up`` as a child process and watch it from outside as a zenoh client (tests, benchmarks, and
-``uarr watch``): every sample on ``uarr/<vehicle>/**`` decoded and kept per key, with its receive time.
+"""Run ``uarr up`` as a child process and watch it from outside as a zenoh client (tests and benchmarks):
+every sample on ``uarr/<vehicle>/**`` decoded and kept per key, with its receive time.
 Also the multi-process tests' helpers: shortened scenario files, a watched run, the documented-topic check."""
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ class Watch:
                 msg = decode_any(r.ok.payload.to_bytes())
                 assert isinstance(msg, MissionReply)
                 return msg
-        raise TimeoutError(f"no reply to mission/{action}")
+        raise TimeoutError(f"no reply to mission/{action} within {timeout_s:g} s")
 
     def alive(self) -> set[str]:
         assert self.session is not None

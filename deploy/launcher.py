@@ -108,6 +108,8 @@ class Child:
 # that under contention the scheduler gives the control path the CPU and the viewers' own queues drop samples
 # (viewer/feed.py) instead (bench/viewer_jitter.py measures the control period with and without them).
 VIEWER_NICE = 10
+RRD_WRITER = "view-rerun"  # the rerun bridge's alive token while it writes DIR/session.rrd
+RECORD_GRACE_S = 5.0  # the recording processes' grace after the others have stopped (see _stop_all)
 
 
 def _die_with_parent() -> None:  # runs in the child before exec (Linux): SIGKILL when the launcher dies
@@ -167,6 +169,8 @@ def service_sets(name: str, opt: UpOptions, services: Sequence[str]) -> list[str
         sets.append(f'scenario="{sc or "step_dry"}"')
         parts = [s for s in services if s in ("sensing", "estimator", "control", "recorder", "mapper")]
         parts += [w for w in opt.wait_for if w not in parts]
+        if opt.lockstep and opt.record and "rrd" in opt.record_parts:
+            parts.append(RRD_WRITER)  # a short run must not end before the rrd's writer has heard anything
         sets.append("participants=[" + ",".join(f'"{p}"' for p in parts) + "]")
         if opt.lockstep:
             sets.append('barrier=["control"]')
@@ -268,7 +272,7 @@ def viewer_children(opt: UpOptions) -> list[Child]:
     if "rerun" in viewers or rrd:
         argv = [sys.executable, "-m", "uarr.viewer.rerun_bridge", *common]
         if rrd:
-            argv += ["--rrd", str(Path(opt.record) / "session.rrd")]
+            argv += ["--rrd", str(Path(opt.record) / "session.rrd"), "--alive", RRD_WRITER]
         if "rerun" in viewers:
             argv += ["--serve", "--port", str(rerun_port), "--grpc-port", str(grpc_port)]
         out.append(Child("view-rerun", argv, "never", 0, essential=False, nice=VIEWER_NICE))
@@ -464,12 +468,19 @@ def _query(bus: Bus, key: str, payload: bytes, *, timeout_s: float = 2.0) -> Mis
     return None
 
 
+def _records(c: Child) -> bool:
+    """A child that writes the session: the recorder, and the rerun bridge with ``--rrd``."""
+    return c.name == "recorder" or (c.name == "view-rerun" and "--rrd" in c.argv)
+
+
 async def _stop_all(children: Sequence[Child], *, grace_s: float) -> None:
-    """SIGTERM to all (the recorder last, so that it records the others' last words), SIGKILL after grace."""
-    last = [c for c in children if c.name == "recorder"]
-    first = [c for c in children if c.name != "recorder"]
+    """SIGTERM to all, SIGKILL after grace; the recording processes last, so that they record the others' last
+    words, and with a grace of their own: killed before it has drained and flushed, the rerun bridge left a
+    session.rrd without its footer, which ``rerun rrd verify`` refuses."""
+    last = [c for c in children if _records(c)]
+    first = [c for c in children if not _records(c)]
     await _stop(first, grace_s=grace_s * 0.6)
-    await _stop(last, grace_s=grace_s * 0.4)
+    await _stop(last, grace_s=max(grace_s * 0.4, RECORD_GRACE_S if last else 0.0))
 
 
 def _signal_group(p: subprocess.Popen[bytes], sig: signal.Signals) -> None:

@@ -21,6 +21,13 @@ class Barrier:
         self.next_tick = 0
         self.limits: dict[str, int] = {}  # the tick ready() returned last: per key, the newest seq it covers
         self.listed: set[str] = set()  # the consumed keys an upstream's Done has listed (the others: not held)
+        self._heard: set[str] = set()  # the upstreams a Done has come from
+
+    @property
+    def known(self) -> bool:
+        """Every upstream has sent a Done, so :attr:`listed` is complete: an upstream lists the keys it publishes
+        from its first Done on (with seq -1 before its first sample)."""
+        return len(self._heard) == len(self.upstream)
 
     def on_sample(self, key: str, seq: int) -> None:
         if seq > self.received.get(key, -1):
@@ -29,6 +36,7 @@ class Barrier:
     def on_done(self, msg: Done) -> None:
         if msg.source in self._done and msg.tick >= self.next_tick:
             self._done[msg.source][msg.tick] = msg
+            self._heard.add(msg.source)
             self.listed.update(k for k in msg.last_seq if k in self.consumed)
 
     def ready(self) -> Done | None:

@@ -54,6 +54,9 @@ class Context:
     _barrier: Barrier | None = None
     _pump: Callable[[], None] = lambda: None
     _held: list[tuple[str, int, Callable[[], None]]] = field(default_factory=list)  # lockstep: work per tick
+    # lockstep: work that came before the stage existed, or before every upstream's first Done said whether its
+    # key is held; taken at once, such a sample ran ticks ahead of its own (a start-up race across keys)
+    _undecided: list[tuple[str, int, Callable[[], None]]] = field(default_factory=list)
     _health_seq: int = 0
 
     def on_tick(self, handler: TickHandler) -> None:
@@ -82,8 +85,19 @@ class Context:
         held = self._held
         clock = self.clock
 
+        undecided = self._undecided
+        for key, seq, _work in undecided:  # samples that came before the stage: now it counts them
+            barrier.on_sample(key, seq)
+
         def pump() -> None:
             ph = cpuprof.PHASES
+            if undecided and barrier.known:  # every upstream's first Done is in: held, or taken now
+                early = sorted(undecided, key=lambda it: (it[0], it[1]))
+                undecided.clear()
+                held.extend(it for it in early if it[0] in barrier.listed)
+                for key, _seq, work in early:
+                    if key not in barrier.listed:
+                        work()
             while True:
                 if ph is not None:
                     ph.enter("barrier")
@@ -126,7 +140,9 @@ class Context:
         ``work`` runs now. Lockstep: it runs when the tick that lists the sample runs (see :meth:`stage`)."""
         barrier = self._barrier
         if barrier is None:
-            if work is not None:
+            if self.lockstep and work is not None:  # the stage is set up after the subscriptions: wait for it
+                self._undecided.append((key, seq, work))
+            elif work is not None:
                 work()
             return
         newest = max(barrier.limits.get(key, -1), barrier.received.get(key, -1))
@@ -144,6 +160,8 @@ class Context:
         if work is not None:
             if key in barrier.listed:
                 self._held.append((key, seq, work))
+            elif not barrier.known:  # whether an upstream lists the key is not known yet
+                self._undecided.append((key, seq, work))
             else:  # no upstream's Done lists the key (control's "mu" when it waits for sensing alone)
                 work()
         self._pump()

@@ -82,12 +82,13 @@ def test_a_stage_takes_each_sample_at_its_own_tick_however_far_ahead_the_upstrea
     assert ran == []
     sample("mu", 0)
     on_done_e(_done("estimator", 0, {"mu": 0}), "", 0)
-    # tick 0 ran with state 0 and mu 0 only; states 1 and 2 wait for their ticks
-    assert ran == [(0, [("state", 0, -1), ("mu", 0, -1)])]
+    # tick 0 ran with state 0 and mu 0 only (by key: state 0 came before any estimator Done said what is held);
+    # states 1 and 2 wait for their ticks
+    assert ran == [(0, [("mu", 0, -1), ("state", 0, -1)])]
     sample("mu", 1)
     on_done_e(_done("estimator", 1, {"mu": 1}), "", 0)
     # the samples of a tick are taken by key, not in arrival order (which across keys differs run to run)
-    assert ran[1] == (1, [("state", 0, -1), ("mu", 0, -1), ("mu", 1, 0), ("state", 1, 0)])
+    assert ran[1] == (1, [("mu", 0, -1), ("state", 0, -1), ("mu", 1, 0), ("state", 1, 0)])
     assert clock.tick == 1  # the stage's clock is the tick it runs, not the newest upstream's
     assert [d.tick for d in bus.published] == [0, 1]
 
@@ -101,6 +102,45 @@ def test_a_key_no_upstream_lists_is_taken_at_once() -> None:
     taken: list[int] = []
     ctx.sample("mu", 7, lambda: taken.append(7))  # hcc waits for sensing alone: the estimate is not held
     assert taken == [7]
+
+
+def test_a_sample_before_the_first_done_waits_for_its_own_tick() -> None:
+    """The start-up race: sensing's first state (of tick 3) reached control before any Done of sensing, so control
+    did not yet know that sensing lists ``state`` and took it at once, running ticks 0-2 on a state three ticks
+    ahead (seen in recordings of the README's lockstep command). It must be taken at tick 3."""
+    keys = Keys("roller1")
+    bus = _StubBus()
+    clock = SimTime()
+    ctx = Context(name="control", keys=keys, bus=bus, clock=clock, stop=asyncio.Event(), lockstep=True)  # type: ignore[arg-type]
+    taken: list[tuple[int, int]] = []  # (seq, the stage's tick when the work ran)
+    ran: list[tuple[int, list[tuple[int, int]]]] = []
+    ctx.stage(["sensing"], ["state", "mu"], lambda d: ran.append((d.tick, list(taken))) or {})  # type: ignore[func-returns-value]
+    on_done = bus.handlers[keys.done("sensing")]
+    ctx.sample("state", 0, lambda: taken.append((0, clock.tick)))  # before any Done
+    ctx.sample("mu", 0, lambda: taken.append((100, clock.tick)))  # no upstream lists mu: taken once that is known
+    assert taken == []
+    for k in range(3):
+        on_done(_done("sensing", k, {"state": -1}), "", 0)
+    on_done(_done("sensing", 3, {"state": 0}), "", 0)
+    assert [t for t, _ in ran] == [0, 1, 2, 3]
+    assert ran[2][1] == [(100, -1)], "ticks 0-2 ran without the state of tick 3"
+    assert ran[3][1] == [(100, -1), (0, 2)], "the state is taken when its tick runs"
+
+
+def test_a_sample_before_the_stage_exists_is_held_for_it() -> None:
+    keys = Keys("roller1")
+    bus = _StubBus()
+    clock = SimTime()
+    ctx = Context(name="control", keys=keys, bus=bus, clock=clock, stop=asyncio.Event(), lockstep=True)  # type: ignore[arg-type]
+    taken: list[int] = []
+    ctx.sample("state", 0, lambda: taken.append(clock.tick))  # the subscription came before ctx.stage
+    ran: list[int] = []
+    ctx.stage(["sensing"], ["state"], lambda d: ran.append(d.tick) or {})  # type: ignore[func-returns-value]
+    on_done = bus.handlers[keys.done("sensing")]
+    on_done(_done("sensing", 0, {"state": -1}), "", 0)
+    assert ran == [0] and taken == []
+    on_done(_done("sensing", 1, {"state": 0}), "", 0)
+    assert ran == [0, 1] and taken == [0], "taken when tick 1 runs (the clock still at tick 0 before it)"
 
 
 def test_a_sample_with_a_sequence_number_far_ahead_neither_releases_the_barrier_nor_waits_forever() -> None:

@@ -13,6 +13,7 @@ vehicle, or control. Viewers only subscribe: this module declares no publisher a
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import threading
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from uarr.shared.bus import BusConfig, zenoh_config
+from uarr.shared.bus import DEFAULT_ENDPOINT, BusConfig, zenoh_config
 from uarr.shared.codec import DecodeError, decode_any
 from uarr.shared.messages import AnyMessage
 from uarr.shared.topics import Keys
@@ -91,6 +92,8 @@ class Feed:
         self._session: zenoh.Session | None = None
         self._subs: list[zenoh.Subscriber[None]] = []
         self._worker: threading.Thread | None = None
+        self._token: zenoh.LivelinessToken | None = None
+        self._drain_until = 0.0
 
     # -- zenoh thread: O(1), never blocks on the viewer
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -119,7 +122,9 @@ class Feed:
             with self._cv:
                 while not self._q and not self._stop.is_set():
                     self._cv.wait(0.2)
-                if not self._q and self._stop.is_set():
+                if self._stop.is_set() and (not self._q or time.monotonic() > self._drain_until):
+                    self.dropped += len(self._q)  # what a stop's drain had no time for: counted, as when full
+                    self._q.clear()
                     return
                 rel, data = self._q.popleft()
             try:
@@ -155,10 +160,20 @@ class Feed:
         self._worker.start()
         self._subs = [self._session.declare_subscriber(self.keys.key(rel), self._on_sample) for rel in self.periods_s]
 
-    def stop(self) -> None:
+    def declare_alive(self, name: str) -> None:
+        """Hold ``alive/<name>`` once subscribed (after :meth:`start`): a recording viewer the lockstep simulator
+        waits for, so a short run does not end before the viewer has heard anything. A liveliness token, not a
+        put: the viewer still publishes nothing."""
+        assert self._session is not None, "start() first"
+        self._token = self._session.liveliness().declare_token(self.keys.alive(name))
+
+    def stop(self, *, drain_s: float = 5.0) -> None:
+        """Unsubscribe, hand the queued samples to the viewer for at most ``drain_s`` (the rest is dropped and
+        counted: a stop must end in time for the viewer to close its files), close the session."""
         for sub in self._subs:
             sub.undeclare()  # type: ignore[no-untyped-call]
         self._subs = []
+        self._drain_until = time.monotonic() + drain_s
         self._stop.set()
         with self._cv:
             self._cv.notify()
@@ -167,3 +182,15 @@ class Feed:
         if self._session is not None:
             self._session.close()  # type: ignore[no-untyped-call]
             self._session = None
+
+
+def add_connection_arguments(p: argparse.ArgumentParser) -> None:
+    """``--endpoint``, ``--vehicle`` and ``--zenoh-config``: how every viewer joins a vehicle or a site router."""
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
+    p.add_argument("--vehicle", default="roller1")
+    p.add_argument(
+        "--zenoh-config",
+        default="",
+        help="zenoh JSON5 file with the TLS certificates and user/password for a site router "
+        "(deploy/zenoh/viewer-client.json5); --endpoint is then e.g. tls/router.site:7448",
+    )

@@ -15,10 +15,15 @@ each message to :class:`RerunBridge`, which logs it on the ``stamp`` timeline fr
 - ``/compaction/...``: the pass counts (:mod:`uarr.viewer.compaction`: from ``sim/truth`` when there is one,
   else ``state``) as scalars ``compaction/at_target_pct``, ``above_target_pct`` (over a plan's area, the
   report's :func:`uarr.shared.coverage.progress`), ``rolled_m2`` and ``max_passes``, and the map
-  ``/compaction/map`` (PNG, at most every ``map_period_s`` of message time).
+  ``/compaction/map`` (PNG, at most every ``map_period_s`` of message time: the working area and the rolled
+  cells, 2 m around them, in an image of one size, :meth:`RerunBridge.map_image`).
+
+The layout (:mod:`uarr.viewer.blueprint`) is sent again, its 3D eye on the working area (the path and the
+planned area, :func:`uarr.viewer.web.camera.frame_box`), whenever a path or an area changes that.
 
 Sinks: ``--rrd FILE`` and/or ``--serve`` (a rerun web viewer bound to 127.0.0.1, its gRPC buffer capped
-by ``--memory-limit``) or ``--connect URL`` (a running viewer). Memory stays bounded: the feed is
+by ``--memory-limit``; open :func:`web_viewer_url`, the page with ``?url=`` its gRPC server, as logged) or
+``--connect URL`` (a running viewer). Memory stays bounded: the feed is
 downsampled, the trail is a ring, and the live server drops its oldest data past the limit.
 """
 
@@ -42,7 +47,6 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from uarr.shared.bus import DEFAULT_ENDPOINT
 from uarr.shared.coverage import GridSpec
 from uarr.shared.messages import (
     AnyMessage,
@@ -63,8 +67,9 @@ from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
 from uarr.viewer.blueprint import TIMELINE, blueprint
 from uarr.viewer.compaction import Compaction, grid_for
-from uarr.viewer.feed import Feed
+from uarr.viewer.feed import Feed, add_connection_arguments
 from uarr.viewer.geometry import BodyDims, direction_runs, poses, reference_directions, reference_xy
+from uarr.viewer.web.camera import Box, frame_box, working_box
 from uarr.viewer.web.coverage import colour_map
 
 log = logging.getLogger("uarr.viewer.rerun")
@@ -74,6 +79,9 @@ REAR_RGB = (60, 110, 200)
 REF_RGB = (120, 120, 120)  # forward legs
 REVERSE_RGB = (170, 30, 70)  # reverse legs
 AREA_RGB = (120, 60, 160)
+RERUN_FOV_RAD = float(np.radians(55.0))  # rerun's 3D eye (vertical)
+RERUN_SITE_ASPECT = 0.9  # the layout's site view in a 1280 x 800 web viewer with its side panels open
+MAP_PX = (720, 320)  # the pass-count image (width, height): the layout's 2D view is about 2.3 : 1
 
 
 def _quat_xyzw(yaw_rad: float) -> rr.Quaternion:
@@ -104,6 +112,8 @@ class RerunBridge:
         self._trail_logged_s = -1e9
         self.logged = 0
         self._reference_points: tuple[PathPoint, ...] = ()  # the last mission/path drawn
+        self._reference_xy: np.ndarray | None = None
+        self._framed: Box | None = None  # the working area the 3D view's eye frames
         g = grid if grid is not None else grid_for(reference_xy_m=reference_xy_m)
         self.compaction = Compaction(g, drum_width_m=dims.drum_width_m, contact_offset_m=dims.lf1_m,
                                      default_target_passes=target_passes)  # fmt: skip
@@ -115,8 +125,55 @@ class RerunBridge:
         if reference_xy_m is not None:
             self.log_reference(reference_xy_m, reference_dirs)
 
+    def working_box(self) -> Box | None:
+        """The working area: the path and the planned area (None: neither yet)."""
+        area = self.compaction.area
+        return working_box([p for p in (self._reference_xy, None if area is None else area.polygon_xy_m)
+                            if p is not None])  # fmt: skip
+
+    def _frame_site(self) -> None:
+        """The layout again with the 3D view's eye on the working area, when that has changed (rerun's own
+        framing takes in the first poses only: the roller filled the view, the path ran out of it)."""
+        box = self.working_box()
+        if box is None or box == self._framed:
+            return
+        self._framed = box
+        v = frame_box(box, margin_m=3.0, fov_rad=RERUN_FOV_RAD, aspect=RERUN_SITE_ASPECT)
+        self.rec.send_blueprint(blueprint(eye=(v.position, v.look_at)))
+
+    def map_image(self, passes: np.ndarray) -> np.ndarray:
+        """The pass-count image (:data:`MAP_PX`, RGBA, row 0 at +y): the working area and the rolled cells, 2 m
+        around them, widened to the image's shape, nearest cell per pixel. On the whole site grid the strip was
+        a few pixels of a large black image; the size never changes (rerun refuses an encoded image stream
+        whose dimensions change)."""
+        g = self.compaction.grid
+        touched_i, touched_j = np.nonzero(passes.any(axis=1))[0], np.nonzero(passes.any(axis=0))[0]
+        pts: list[np.ndarray] = []
+        box = self.working_box()
+        if box is not None:
+            pts.append(np.array([box[:2], box[2:]]))
+        if touched_i.size:
+            xs = g.x_min_m + g.cell_m * np.array([touched_i[0], touched_i[-1] + 1])
+            ys = g.y_min_m + g.cell_m * np.array([touched_j[0], touched_j[-1] + 1])
+            pts.append(np.column_stack([xs, ys]))
+        crop = working_box(pts) or (g.x_min_m, g.y_min_m, g.x_max_m, g.y_max_m)
+        w_px, h_px = MAP_PX
+        cx, cy = 0.5 * (crop[0] + crop[2]), 0.5 * (crop[1] + crop[3])
+        px_m = max((crop[2] - crop[0] + 4.0) / w_px, (crop[3] - crop[1] + 4.0) / h_px, 1e-3)
+        x = cx + (np.arange(w_px) + 0.5 - 0.5 * w_px) * px_m
+        y = cy - (np.arange(h_px) + 0.5 - 0.5 * h_px) * px_m
+        i = np.floor((x - g.x_min_m) / g.cell_m).astype(int)
+        j = np.floor((y - g.y_min_m) / g.cell_m).astype(int)
+        vi, vj = (i >= 0) & (i < g.nx), (j >= 0) & (j < g.ny)
+        full = colour_map(passes, target=self.compaction.target_passes)  # (ny, nx, 4), row 0 at y max
+        out = np.zeros((h_px, w_px, 4), dtype=np.uint8)
+        out[np.ix_(vj, vi)] = full[np.ix_(g.ny - 1 - j[vj], i[vi])]
+        return out
+
     def log_reference(self, xy_m: np.ndarray, dirs: np.ndarray | None = None) -> None:
         """The path, one strip per leg: forward grey, reverse crimson (and a thicker line)."""
+        self._reference_xy = xy_m
+        self._frame_site()
         d = dirs if dirs is not None and len(dirs) == len(xy_m) else np.ones(len(xy_m), dtype=np.int8)
         runs = [(k, xy) for k, xy in direction_runs(xy_m, d) if len(xy) > 1]
         if not runs:
@@ -147,7 +204,7 @@ class RerunBridge:
             import matplotlib.image as mpimg
 
             buf = io.BytesIO()
-            mpimg.imsave(buf, colour_map(passes, target=comp.target_passes), format="png")
+            mpimg.imsave(buf, self.map_image(passes), format="png")
             self.rec.log("/compaction/map", rr.EncodedImage(contents=buf.getvalue(), media_type="image/png"))
 
     def flush_compaction(self) -> None:
@@ -207,6 +264,7 @@ class RerunBridge:
                         self.log_reference(xy, reference_directions(msg))
                 if self.compaction.set_path(msg):
                     area = self.compaction.area
+                    self._frame_site()
                     if area is not None:
                         ring = np.vstack([area.polygon_xy_m, area.polygon_xy_m[:1]])
                         pts = np.column_stack([ring, np.full(len(ring), 0.03)])
@@ -277,6 +335,13 @@ def rerun_binary() -> str:
     return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
 
+def web_viewer_url(*, web_port: int, grpc_port: int) -> str:
+    """The address to open: the web viewer's page with its gRPC server in ``?url=``. The page alone (rerun
+    0.47) opens on rerun's welcome screen and never connects: measured in headless Chromium, see
+    ``viewer/test_rerun_web.py``."""
+    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy"
+
+
 def serve_web(*, grpc_port: int, web_port: int, memory_limit: str) -> subprocess.Popen[bytes]:
     """A rerun web viewer with its gRPC proxy, both bound to 127.0.0.1 (the SDK binds 0.0.0.0): the binary
     itself as our child, dying with us (``PR_SET_PDEATHSIG``, even on SIGKILL), in our process group (the
@@ -305,15 +370,9 @@ def _die_with_parent() -> None:  # the server goes when the bridge goes, even on
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uarr view rerun", description=__doc__.split("\n")[0] if __doc__ else "")
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
-    p.add_argument("--vehicle", default="roller1")
-    p.add_argument(
-        "--zenoh-config",
-        default="",
-        help="zenoh JSON5 file with the TLS certificates and user/password for a site router "
-        "(deploy/zenoh/viewer-client.json5); --endpoint is then e.g. tls/router.site:7448",
-    )
+    add_connection_arguments(p)
     p.add_argument("--rrd", help="write the recording to this .rrd file")
+    p.add_argument("--alive", help="hold alive/NAME once subscribed (the launcher: the lockstep run waits for it)")
     p.add_argument("--serve", action="store_true", help="host a rerun web viewer on 127.0.0.1 (--port)")
     p.add_argument("--connect", help="stream to a running rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy)")
     p.add_argument("--port", type=int, default=9090, help="--serve: the web viewer's HTTP port")
@@ -355,6 +414,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     if not (a.rrd or a.serve or a.connect):
         a.serve = True
+    # the stop signals first: a SIGTERM during start-up (a short lockstep run ends before the bridge is up) would
+    # otherwise kill the process by default and leave the rrd without its footer
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     rec = rr.RecordingStream("uarr")
     sinks: list[rr.FileSink | rr.GrpcSink] = []
     server = None
@@ -365,7 +429,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         server = serve_web(grpc_port=a.grpc_port, web_port=a.port, memory_limit=a.memory_limit)
         time.sleep(0.5)
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{a.grpc_port}/proxy"))
-        log.info("rerun web viewer on http://127.0.0.1:%d (gRPC 127.0.0.1:%d)", a.port, a.grpc_port)
+        log.info("rerun web viewer on %s (gRPC 127.0.0.1:%d)", web_viewer_url(web_port=a.port, grpc_port=a.grpc_port),
+                 a.grpc_port)  # fmt: skip
     elif a.connect:
         sinks.append(rr.GrpcSink(a.connect))
     rec.set_sinks(*sinks, default_blueprint=blueprint())
@@ -375,15 +440,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                          reference_xy_m=None if ref is None else ref[0], reference_dirs=None if ref is None else ref[1],
                          target_passes=a.target_passes)  # fmt: skip
     feed = Feed(a.endpoint, bridge.handle, vehicle=a.vehicle, zenoh_config_file=a.zenoh_config)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     feed.start()
+    if a.alive:
+        feed.declare_alive(a.alive)
     log.info("subscribed to the viewers' keys of %s on %s (client mode)", feed.keys.all, a.endpoint)
     stop.wait(a.duration_s if a.duration_s > 0 else None)
-    feed.stop()
+    feed.stop(drain_s=2.0)  # the launcher allows the recording viewer 5 s (RECORD_GRACE_S) to close its rrd
     bridge.flush_compaction()
-    rec.flush(timeout_sec=10.0)
+    rec.flush(timeout_sec=2.0)
     rec.disconnect()
     if server is not None:
         stop_server(server)

@@ -295,6 +295,21 @@ class ControlNode:
                 return True, f"controller {self.controller}"
         return False, f"unknown action {action!r}; expected one of {', '.join(MISSION_ACTIONS)}"
 
+    def warm_up(self) -> None:
+        """Build this controller once on a throw-away straight path and drop it. The NMPC's functions and compiled
+        rollouts are built once per process, so the first ``load_path`` of a vehicle started without a path then
+        answers at once; built inside that mission call, they blocked control's loop for seconds and the caller's
+        wait ran out."""
+        if self._cascade is None:
+            straight = polyline(np.array([[0.0, 0.0], [10.0, 0.0]]))
+            make_cascade(
+                self.controller,
+                self.scenario,
+                self.params,
+                travel=straight,
+                command_delay_s=self.config.command_delay_s,
+            )
+
     def _build(self) -> None:
         if self.path is None:
             return

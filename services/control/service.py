@@ -68,6 +68,8 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         autostart=cfg.autostart,
         source=ctx.name,
     )
+    if path is None:
+        node.warm_up()  # before the mission queryable exists: the first load_path then answers at once
     keys, bus = ctx.keys, ctx.bus
     compute_ms: list[float] = []  # each period's own compute time, since the last health message
 

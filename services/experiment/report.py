@@ -6,19 +6,23 @@
 * ``results.json`` — the results dict (NaN as null);
 * ``report.md`` — the paper's numbers beside ours (step runs, Figs 16/18; line runs, Figs 17/19; the
   adhesion change, Tables 4-5 and Figs 20-22), the trend checks, and every figure with its caption;
-* ``lateral_<scenario>.png`` (lateral error vs distance, one line per controller, ±5 cm band),
+* ``lateral_<scenario>.png`` (lateral error vs distance, one line per controller, ±5 cm band; HCC (μ est.)
+  minus HCC in a panel of its own when both ran),
   ``distribution_<scenario>.png`` (1 cm histograms for line runs, steady-state boxplots for step runs,
   boxplots per region for the adhesion change), ``delta_<scenario>.png`` (articulation angle),
   ``torque_<scenario>.png`` (M_j* vs M_j for the HCC variants) and ``mu_<scenario>.png`` (adhesion: truth
   and what each controller used; adhesion-change runs only), ``track_<scenario>.png`` (the drum contact's
   track; compaction paths) and ``coverage_<scenario>.png`` (pass counts over the planned area; plans).
+  Every figure names its seeds in its title and caption.
 
 A banner at the top of report.md lists every run that did not complete and why; every figure of an entry
 with such runs is marked (``x (k/n completed)``: the mean over its completed runs only; ``NOT COMPLETED x``:
 no run completed). Scenarios other than the paper's five (``uarr experiment run``) get their legs, stops,
 end of path, time and compaction tables; the paper-only sections appear when a paper scenario ran.
 
-matplotlib is imported inside the plotting functions and draws on an Agg canvas (no pyplot, no display).
+The figures are :mod:`uarr.services.experiment.plots`, their captions :mod:`uarr.services.experiment.captions`;
+this module writes the files and report.md. ``display`` and ``COLOURS`` are re-exported from plots (other
+reports import them from here).
 """
 
 from __future__ import annotations
@@ -29,40 +33,23 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from uarr.services.control.adhesion import NOMINAL_MU
+from uarr.services.experiment.captions import caption
 from uarr.services.experiment.paper import (
     EXPECTATIONS,
     PAPER,
     PAPER_CROSS,
     PaperFigure,
     cross_figures,
-    distribution_sample_cm,
     group_logs,
     json_ready,
     lookup,
-    mu_windows,
     ours,
     trends,
 )
+from uarr.services.experiment.plots import COLOURS, KINDS, display, write_figures
 from uarr.services.experiment.runner import RunLog
-from uarr.shared.coverage import area_mask, contact_xy_m
-from uarr.shared.metrics import MU_BAND, compaction_progress
-from uarr.shared.model.dynamics import CONTACTS
-from uarr.shared.model.params import default_params
 
-NAMES = {"hcc": "HCC", "hcc_mu": "HCC (μ est.)", "lqr": "LQR", "pid": "PID"}
-COLOURS = {"hcc": "tab:blue", "hcc_mu": "tab:green", "lqr": "tab:orange", "pid": "tab:red"}
 ORDER = ("hcc", "hcc_mu", "lqr", "pid")  # column order of the tables
-DPI = 120
-
-
-def display(controller: str, scenario: str = "") -> str:
-    """Controller name as the paper writes it ("HCC (no μ)" on the adhesion change)."""
-    if controller == "hcc" and scenario == "mu_step":
-        return "HCC (no μ)"
-    return NAMES.get(controller, controller)
 
 
 def fmt(v: Any, digits: int = 2) -> str:
@@ -92,296 +79,6 @@ def _table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------------------------------------
-# figures
-# --------------------------------------------------------------------------------------------------------
-
-
-def _figure(nrows: int = 1, ncols: int = 1, *, height_in: float = 4.2, sharex: bool = True) -> tuple[Any, Any]:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9.0, height_in), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
-    return fig, axes
-
-
-def _save(fig: Any, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    return path
-
-
-def _colour(controller: str, i: int) -> str:
-    return COLOURS.get(controller, f"C{(i + 4) % 10}")
-
-
-def _regions(res: Mapping[str, Any], scenario: str) -> dict[str, list[float]]:
-    r = lookup(res, f"meta.scenario_levels.{scenario}.regions")
-    return dict(r) if isinstance(r, Mapping) else {}
-
-
-def _shade_regions(ax: Any, regions: Mapping[str, Sequence[float]]) -> None:
-    for name, (a, b) in regions.items():
-        if name == "low":
-            ax.axvspan(a, b, color="0.85", alpha=0.5, lw=0)
-        ax.axvline(a, color="0.4", lw=0.8, ls=":")
-
-
-ZOOM_CM = 20.0  # half-height of the zoomed lateral-error panel
-HIST_MIN_CM, HIST_MAX_CM = 25.0, 60.0  # half-width of the histogram window: from 25 cm up to 60 cm
-
-
-def plot_lateral(scenario: str, per: Mapping[str, list[RunLog]], res: Mapping[str, Any], out: Path) -> Path:
-    """Lateral error [cm] vs drum progress, one line per controller (first seed), the ±5 cm band; a second
-    panel zoomed to ±20 cm when any error leaves ±25 cm (every step run)."""
-    peak = max((float(np.max(np.abs(g[0].lateral_m))) for g in per.values() if g[0].lateral_m.size), default=0.0)
-    zoom = 100.0 * peak > 1.25 * ZOOM_CM
-    fig, axes = _figure(2 if zoom else 1, 1, height_in=6.5 if zoom else 4.2)
-    panels = [axes[0, 0], axes[1, 0]] if zoom else [axes[0, 0]]
-    for ax in panels:
-        ax.axhspan(-5.0, 5.0, color="tab:green", alpha=0.12, lw=0, label="±5 cm")
-        _shade_regions(ax, _regions(res, scenario))
-        for i, (c, logs) in enumerate(per.items()):
-            log = logs[0]
-            ax.plot(log.progress_m, 100.0 * log.lateral_m, lw=1.0, color=_colour(c, i), label=display(c, scenario))
-        ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_ylabel("lateral error [cm]")
-        ax.grid(alpha=0.3)
-    if zoom:
-        panels[1].set_ylim(-ZOOM_CM, ZOOM_CM)
-        panels[1].set_title(f"zoom: ±{ZOOM_CM:g} cm", fontsize=9)
-    panels[0].legend(loc="best", fontsize=8)
-    panels[-1].set_xlabel("drum progress x [m]")
-    panels[0].set_title(f"{scenario}: lateral error")
-    return _save(fig, out / f"lateral_{scenario}.png")
-
-
-def _pooled(logs: Sequence[RunLog], res: Mapping[str, Any], scenario: str) -> np.ndarray:
-    info = lookup(res, f"meta.scenario_levels.{scenario}") or {}
-    return np.concatenate([distribution_sample_cm(g, info) for g in logs]) if logs else np.zeros(0)
-
-
-def plot_distribution(scenario: str, per: Mapping[str, list[RunLog]], res: Mapping[str, Any], out: Path) -> Path:
-    """Step runs: boxplots of the steady state (after the reach point); line runs: 1 cm histograms over a
-    window of ±25 to ±60 cm (the 99.5th percentile of |e|; the share beyond it in the panel title);
-    adhesion change: boxplots per region. All seeds pooled."""
-    levels = lookup(res, f"meta.scenario_levels.{scenario}") or {}
-    regions = _regions(res, scenario)
-    path = out / f"distribution_{scenario}.png"
-    if regions:
-        fig, axes = _figure(1, len(regions), height_in=4.2, sharex=False)
-        for j, (name, (a, b)) in enumerate(regions.items()):
-            ax = axes[0, j]
-            data, labels = [], []
-            for c, logs in per.items():
-                v = np.concatenate([100.0 * g.lateral_m[(g.progress_m >= a) & (g.progress_m < b)] for g in logs])
-                if v.size:
-                    data.append(v)
-                    labels.append(display(c, scenario))
-            if data:
-                ax.boxplot(data, tick_labels=labels, showmeans=True, whis=1.5)
-            ax.set_title(f"{name} region: x in [{a:g}, {b:g}) m", fontsize=10)
-            ax.set_ylabel("lateral error [cm]")
-            ax.grid(alpha=0.3, axis="y")
-        return _save(fig, path)
-    if levels.get("step_m"):
-        fig, axes = _figure(1, 1)
-        ax = axes[0, 0]
-        data, labels = [], []
-        for c, logs in per.items():
-            v = _pooled(logs, res, scenario)
-            if v.size:
-                data.append(v)
-                labels.append(display(c, scenario))
-        if data:
-            ax.boxplot(data, tick_labels=labels, showmeans=True, whis=1.5)
-        ax.axhspan(-5.0, 5.0, color="tab:green", alpha=0.12, lw=0)
-        ax.set_ylabel("steady-state lateral error [cm]")
-        ax.set_title(f"{scenario}: error after reaching ±5 cm (box: quartiles; whiskers: 1.5 IQR; ▲ mean)")
-        ax.grid(alpha=0.3, axis="y")
-        return _save(fig, path)
-    n = max(len(per), 1)
-    fig, axes = _figure(n, 1, height_in=1.0 + 2.0 * n)
-    samples = {c: _pooled(logs, res, scenario) for c, logs in per.items()}
-    p99 = [float(np.percentile(np.abs(v), 99.5)) for v in samples.values() if v.size]
-    half = float(min(max(HIST_MIN_CM, math.ceil(max(p99, default=0.0))), HIST_MAX_CM))
-    edges = np.arange(-half - 0.5, half + 1.0, 1.0)  # 1 cm bins centred on whole centimetres
-    for i, (c, v) in enumerate(samples.items()):
-        ax = axes[i, 0]
-        title = display(c, scenario)
-        if v.size:
-            inside = v[(v >= edges[0]) & (v < edges[-1])]
-            ax.hist(inside, bins=edges, weights=np.full(inside.size, 100.0 / v.size), color=_colour(c, i), alpha=0.8)
-            if inside.size < v.size:
-                title += f" ({100.0 * (1.0 - inside.size / v.size):.1f} % of samples beyond ±{half:g} cm, not shown)"
-        for b in (-10.0, -5.0, 5.0, 10.0):
-            ax.axvline(b, color="0.3", lw=0.7, ls="--" if abs(b) == 5.0 else ":")
-        ax.set_xlim(edges[0], edges[-1])
-        ax.set_ylabel("% of samples")
-        ax.set_title(title, fontsize=10, loc="left")
-        ax.grid(alpha=0.3)
-    axes[-1, 0].set_xlabel("lateral error [cm] (1 cm bins)")
-    return _save(fig, path)
-
-
-def plot_delta(scenario: str, per: Mapping[str, list[RunLog]], res: Mapping[str, Any], out: Path) -> Path:
-    """Articulation angle [deg] vs drum progress, one line per controller (first seed)."""
-    fig, axes = _figure()
-    ax = axes[0, 0]
-    _shade_regions(ax, _regions(res, scenario))
-    for i, (c, logs) in enumerate(per.items()):
-        log = logs[0]
-        ax.plot(log.progress_m, np.degrees(log.column("delta_rad")), lw=1.0, color=_colour(c, i), label=display(c))
-    ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel("drum progress x [m]")
-    ax.set_ylabel("articulation angle δ [deg]")
-    ax.set_title(f"{scenario}: articulation angle")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / f"delta_{scenario}.png")
-
-
-def plot_torque(scenario: str, per: Mapping[str, list[RunLog]], out: Path) -> Path | None:
-    """M_j* (the upper layer's torque target) against M_j (the cylinders' true torque) for each HCC
-    variant (first seed). None if no HCC variant ran."""
-    hccs = [c for c in per if c.startswith("hcc")]
-    if not hccs:
-        return None
-    fig, axes = _figure(len(hccs), 1, height_in=1.2 + 3.0 * len(hccs))
-    for i, c in enumerate(hccs):
-        ax = axes[i, 0]
-        log = per[c][0]
-        ax.plot(log.progress_m, 1e-3 * log.mj_target_nm, lw=1.2, color="k", label="M_j* (target)")
-        ax.plot(log.progress_m, 1e-3 * log.mj_nm, lw=1.0, color=_colour(c, i), alpha=0.85, label="M_j (true)")
-        ax.set_ylabel("torque [kNm]")
-        ax.set_title(f"{display(c, scenario)} ({log.actuator})", fontsize=10, loc="left")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[-1, 0].set_xlabel("drum progress x [m]")
-    return _save(fig, out / f"torque_{scenario}.png")
-
-
-def _observer_runs(per: Mapping[str, list[RunLog]]) -> list[str]:
-    """The controllers whose runs fed an adhesion observer's estimate to the controller (e.g. hcc_mu)."""
-    return [c for c, logs in per.items() if logs and logs[0].mu_source != "nominal"]
-
-
-def plot_mu(scenario: str, per: Mapping[str, list[RunLog]], res: Mapping[str, Any], out: Path) -> Path:
-    """Adhesion under each contact against that contact's own X (paper Fig 20): the truth with the +-0.05
-    convergence band, the observer's estimate of each observer run (first seed) with its convergence points
-    (``mu.CONTACT.REGION.converge_m`` of that seed), and the nominal mu the other controllers assume."""
-    fig, axes = _figure(3, 1, height_in=7.5)
-    observed = _observer_runs(per)
-    ref = per[observed[0]][0] if observed else next(iter(per.values()))[0]
-    nominal = [c for c in per if c not in observed]
-    for j, contact in enumerate(CONTACTS):
-        ax = axes[j, 0]
-        _shade_regions(ax, _regions(res, scenario))
-        x, truth = ref.contact_x_m[:, j], ref.mu_true[:, j]
-        ax.fill_between(x, truth - MU_BAND, truth + MU_BAND, color="0.6", alpha=0.25, lw=0, label="μ true ± 0.05")
-        ax.plot(x, truth, color="0.25", lw=0.8, label="μ true")
-        if nominal:
-            names = ", ".join(display(c, scenario) for c in nominal)
-            ax.axhline(NOMINAL_MU, color="0.4", lw=0.9, ls=":", label=f"nominal μ ({names})")
-        for i, c in enumerate(observed):
-            log = per[c][0]
-            colour = _colour(c, i)
-            xc = log.contact_x_m[:, j]
-            ax.plot(xc, log.mu_used[:, j], lw=1.1, color=colour, label=f"μ estimate, {display(c, scenario)}")
-            entry = lookup(res, f"scenarios.{scenario}.{c}")
-            seed_entry = (entry.get("per_seed") or [entry])[0] if isinstance(entry, Mapping) else None
-            for region, (a, _) in mu_windows(xc, _region_bounds(res, scenario)).items():
-                d = lookup(seed_entry, f"mu.{contact}.{region}.converge_m")
-                if isinstance(d, int | float):
-                    k = min(int(np.searchsorted(xc, a + d)), xc.size - 1)
-                    ax.plot([xc[k]], [log.mu_used[k, j]], marker="v", ms=7, color=colour, ls="none")
-        ax.set_ylabel(f"μ {contact.replace('_', ' ')}")
-        ax.set_ylim(0.0, 1.15)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=7, ncols=2)
-    axes[-1, 0].set_xlabel("the contact's own X [m] (the rear wheels start 3.1 m behind the drum)")
-    axes[0, 0].set_title(f"{scenario}: adhesion estimate vs truth per contact (▼ convergence: stays within ±0.05)")
-    return _save(fig, out / f"mu_{scenario}.png")
-
-
-def plot_track(scenario: str, per: Mapping[str, list[RunLog]], out: Path) -> Path:
-    """The drum contact's track in the plane (first seed per controller), equal axes; where each run ended."""
-    body = default_params().body
-    fig, axes = _figure(height_in=5.0)
-    ax = axes[0, 0]
-    for i, (c, logs) in enumerate(per.items()):
-        log = logs[0]
-        if log.x.shape[0] == 0:
-            continue
-        cx, cy = contact_xy_m(log.column("x_m"), log.column("y_m"), log.column("yaw_rad"), contact_offset_m=body.lf1_m)
-        ax.plot(cx, cy, lw=1.0, color=_colour(c, i), label=display(c, scenario))
-        ax.plot([cx[-1]], [cy[-1]], marker="o", mfc="none", ms=8, color=_colour(c, i), ls="none")
-    area = next((g[0].area_xy_m for g in per.values() if g[0].area_xy_m is not None), None)
-    if area is not None:
-        a = np.vstack([area, area[:1]])
-        ax.plot(a[:, 0], a[:, 1], color="0.3", lw=0.8, ls="--", label="planned area")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("X [m]")
-    ax.set_ylabel("Y [m]")
-    ax.set_title(f"{scenario}: drum contact track (○ end of run)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / f"track_{scenario}.png")
-
-
-def plot_coverage(scenario: str, per: Mapping[str, list[RunLog]], out: Path) -> Path | None:
-    """Pass counts over the planned area, one panel per controller (first seed), from the same computation
-    as results.json's ``compaction`` (:func:`uarr.shared.metrics.compaction_progress`). None without a plan."""
-    runs = [(c, g[0]) for c, g in per.items() if g and g[0].area_xy_m is not None and g[0].target_passes > 0]
-    if not runs:
-        return None
-    body = default_params().body
-    fig, axes = _figure(len(runs), 1, height_in=1.0 + 2.6 * len(runs))
-    for i, (c, log) in enumerate(runs):
-        ax = axes[i, 0]
-        area = np.asarray(log.area_xy_m, dtype=float)
-        prog, cov = compaction_progress(
-            log.column("x_m"),
-            log.column("y_m"),
-            log.column("yaw_rad"),
-            area_xy_m=area,
-            target_passes=log.target_passes,
-            lf1_m=body.lf1_m,
-            drum_width_m=body.drum_width_m,
-        )
-        spec = cov.spec
-        shown = np.where(area_mask(spec, area), cov.passes, -1).astype(float)
-        shown[shown < 0] = np.nan
-        vmax = max(log.target_passes + 2, int(np.nanmax(shown)) if np.isfinite(shown).any() else 0)
-        im = ax.imshow(
-            shown.T,
-            origin="lower",
-            extent=(spec.x_min_m, spec.x_max_m, spec.y_min_m, spec.y_max_m),
-            cmap="viridis",
-            vmin=0,
-            vmax=vmax,
-            interpolation="nearest",
-        )
-        a = np.vstack([area, area[:1]])
-        ax.plot(a[:, 0], a[:, 1], color="k", lw=0.8)
-        fig.colorbar(im, ax=ax, label="passes")
-        ax.set_aspect("equal")
-        ax.set_ylabel("Y [m]")
-        ax.set_title(
-            f"{display(c, scenario)}: {prog.at_target_pct:.1f} % at ≥ {log.target_passes} passes, "
-            f"{prog.above_target_pct:.1f} % above",
-            fontsize=10,
-            loc="left",
-        )
-    axes[-1, 0].set_xlabel("X [m]")
-    return _save(fig, out / f"coverage_{scenario}.png")
-
-
-def _region_bounds(res: Mapping[str, Any], scenario: str) -> dict[str, tuple[float, float]]:
-    return {k: (float(a), float(b)) for k, (a, b) in _regions(res, scenario).items()}
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -835,13 +532,6 @@ def _figure_md(n: int, path: Path | None, caption: str) -> tuple[int, str]:
     return n + 1, f"![{path.stem}]({path.name})\n\n*Figure {n + 1}. {caption}*\n"
 
 
-def _torque_rms_knm(logs: Sequence[RunLog]) -> str:
-    log = logs[0]
-    if log.mj_nm.size == 0:
-        return "—"
-    return fmt(1e-3 * float(np.sqrt(np.mean((log.mj_nm - log.mj_target_nm) ** 2))))
-
-
 def _ours_table(res: Mapping[str, Any], scenario: str, rows: Sequence[tuple[str, str]]) -> str:
     """Our figures only (no paper column: the paper has no counterpart), one column per controller."""
     controllers = [c for c in _columns(res, scenario) if c in (lookup(res, f"scenarios.{scenario}") or {})]
@@ -953,49 +643,10 @@ def render_markdown(
             notes = _notes(s)
             md += ["", notes, ""] if notes else [""]
             f = figures.get(s, {})
-            band = "±5 cm band shaded"
-            ref = {"step_dry": "16b", "step_wet": "18b", "line_dry": "17b", "line_wet": "19b"}.get(s, "—")
-            caps = {
-                "lateral": f"{s}: lateral error of the drum CG vs drum progress, one line per controller (first seed), "
-                f"{band}"
-                + "; a lower panel zoomed to ±20 cm where errors leave ±25 cm"
-                + ("; low-adhesion region shaded" if kind == "mu_change" else "")
-                + ".",
-                "distribution": {
-                    "step": f"{s}: steady-state error after the reach point (box: quartiles; whiskers: 1.5 IQR; "
-                    f"triangle: mean), seeds pooled (cf. paper Fig {ref}).",
-                    "line": f"{s}: lateral-error histograms with 1 cm bins, % of samples, seeds pooled; dashed ±5 cm, "
-                    f"dotted ±10 cm; the window is at most ±{HIST_MAX_CM:g} cm, the share beyond it in the panel title "
-                    f"(cf. paper Fig {ref}).",
-                    "mu_change": f"{s}: lateral-error distribution per region and controller, seeds pooled "
-                    "(cf. paper Fig 22).",
-                    "path": f"{s}: lateral-error histograms over the whole run (every leg) with 1 cm bins, % of "
-                    f"samples, seeds pooled; dashed ±5 cm, dotted ±10 cm (window at most ±{HIST_MAX_CM:g} cm).",
-                }.get(kind, ""),
-                "delta": f"{s}: articulation angle δ vs drum progress (first seed).",
-                "torque": f"{s}: articulation torque asked of the lower layer (M_j*, black) and delivered by the "
-                "cylinders (M_j) for the HCC variants (first seed; cf. paper Fig 14a, there vs time); RMS tracking "
-                "error "
-                + ", ".join(
-                    f"{display(c, s)} {_torque_rms_knm(per[s][c])} kNm" for c in per.get(s, {}) if c.startswith("hcc")
-                )
-                + ".",
-                "mu": f"{s}: adhesion under the drum and each rear wheel against that contact's own X: the truth "
-                "(grey, with the ±0.05 band), the ST-UKF estimate fed to the NMPC by HCC (μ est.) (first seed; ▼ "
-                "where it stays within the band to the region's end: `converge_m`), the nominal 0.8 of the "
-                "other controllers (dotted); cf. paper Fig 20.",
-            }
-            caps["coverage"] = (
-                f"{s}: pass count per grid cell (size in the compaction note above) from the truth drum's swept area "
-                "(first seed per controller), the planned area outlined; "
-                "the share at and above the target in each panel's title."
-            )
-            caps["track"] = (
-                f"{s}: the drum contact's track in the plane, one line per controller (first seed); ○ where each "
-                "run ended."
-            )
-            for k in ("lateral", "distribution", "delta", "torque", "mu", "track", "coverage"):
-                n, block = _figure_md(n, f.get(k), caps[k])
+            for k in KINDS:
+                path = f.get(k)
+                text = caption(k, s, per.get(s, {}), res, scenario_kind=kind) if path is not None else ""
+                n, block = _figure_md(n, path, text)
                 if block:
                     md += [block]
     if not paper_ran:
@@ -1047,21 +698,22 @@ def write_report(logs: Sequence[RunLog], res: Mapping[str, Any], out_dir: str | 
     grouped = group_logs(logs)
     figures: dict[str, dict[str, Path | None]] = {}
     for s, per in grouped.items():
-        f: dict[str, Path | None] = {
-            "lateral": plot_lateral(s, per, res, out),
-            "distribution": plot_distribution(s, per, res, out),
-            "delta": plot_delta(s, per, res, out),
-            "torque": plot_torque(s, per, out),
-            "mu": plot_mu(s, per, res, out) if _regions(res, s) else None,
-            "track": plot_track(s, per, out) if lookup(res, f"meta.scenario_levels.{s}.kind") == "path" else None,
-            "coverage": plot_coverage(s, per, out),
-        }
-        figures[s] = f
-        written += [p for p in f.values() if p is not None]
+        figures[s] = write_figures(s, per, res, out)
+        written += [p for p in figures[s].values() if p is not None]
     md = out / "report.md"
     md.write_text(render_markdown(res, figures, grouped), encoding="utf-8")
     written.insert(1, md)
     return written
 
 
-__all__ = ["NOT_COMPLETED", "completion_banner", "display", "fmt", "render_markdown", "travel_tables", "write_report"]
+__all__ = [
+    "COLOURS",
+    "NOT_COMPLETED",
+    "ORDER",
+    "completion_banner",
+    "display",
+    "fmt",
+    "render_markdown",
+    "travel_tables",
+    "write_report",
+]

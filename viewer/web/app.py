@@ -15,15 +15,23 @@ switches.
 The panel: mission mode, armed / stopped, the travel direction (forward / reverse, leg i of n, phase, speed
 target), each service's health (age of its last report, degraded flags), the μ estimates, the lateral
 error, the **compaction progress** over the planned area (share at the target count, share above it:
-:func:`uarr.shared.coverage.progress`, the report's computation) and the legends. Any number of browsers
-may watch; nothing here publishes on zenoh and the page has no controls that act on the vehicle.
+:func:`uarr.shared.coverage.progress`, the report's computation; the number and a bar) and the legends
+(passes against the target, the μ scale as a bar). Any number of browsers may watch; nothing here publishes
+on zenoh and the page has no controls that act on the vehicle: its **View** controls move the camera only.
+
+**The camera** (:mod:`uarr.viewer.web.camera`) frames the **working area** — the paths and planned areas, and
+the rollers where they are (before any path: the scenario's, else the site grid) — filling the canvas left
+of the panel, from the south at 60°: for every browser when it connects and again when a path, an area or a
+roller's first pose changes it. "follow the roller" (a checkbox) keeps the first roller's surroundings in
+frame as it drives, the browser's own orbit and zoom kept; "whole area" returns to the working area (and
+stops following), "from above" looks straight down on it (or on the followed roller).
 
 **A site of several rollers** (``--vehicles r1,r2,r3``): every roller in one scene, each in its own body
 colour and labelled with its id; one **combined coverage map** (all drums' passes) with the **site
 progress** over the union of the rollers' planned areas (:class:`~uarr.viewer.web.site_model.SiteCoverage`);
 per roller a short status block in the panel (mode, travel, speed target, lateral error, and control's
-``separation`` hold, in bold, when it keeps the roller standing for another one). The camera frames the
-union of the rollers' paths and areas, again whenever a roller loads a path that changes that box.
+``separation`` hold, in bold, when it keeps the roller standing for another one). The working area is the
+union of the rollers' paths, areas and bodies.
 
 Threads: zenoh -> one :class:`~uarr.viewer.feed.Feed` per roller (bounded, drop-oldest; the first also takes
 the site's adhesion map) -> :meth:`Site.handle` updates the model under a lock; a render thread pushes the
@@ -44,13 +52,25 @@ from collections.abc import Sequence
 import numpy as np
 import viser
 
-from uarr.shared.bus import DEFAULT_ENDPOINT
 from uarr.shared.model.params import default_params
 from uarr.shared.topics import Keys
 from uarr.viewer.compaction import DEFAULT_GRID, grid_for
-from uarr.viewer.feed import Feed
+from uarr.viewer.feed import Feed, add_connection_arguments
 from uarr.viewer.geometry import BodyDims
-from uarr.viewer.web.coverage import colour_map, legend_rows
+from uarr.viewer.web.camera import (
+    ABOVE_RAD,
+    ASPECT,
+    FOV_RAD,
+    OBLIQUE_RAD,
+    Box,
+    View,
+    around,
+    followed,
+    frame_box,
+    panel_share,
+    working_box,
+)
+from uarr.viewer.web.coverage import AT_RGB, colour_map, legend_rows
 from uarr.viewer.web.layers import (
     AREA_RGB,
     FORWARD_ARROW_RGB,
@@ -66,17 +86,18 @@ from uarr.viewer.web.site_model import (
     MU_LOW_RGB,
     Site,
     SiteState,
-    camera_for,
     direction_text,
     health_rows,
+    health_summary,
     mu_colours,
-    paths_box,
+    roller_points,
     roller_rgb,
     status_lines,
 )
 
 log = logging.getLogger("uarr.viewer.web")
-FRAME_MARGIN_M = 5.0  # around the paths: the rear body and the arrow reach ~6 m behind the drum
+WORK_MARGIN_M = 3.0  # around the working area (its paths, areas and the rollers' bodies) when framed
+VIEW_OPTIONS = ("whole area", "from above")  # the camera buttons
 DRUM_RGB, REAR_RGB = roller_rgb(0)
 __all__ = ["DEFAULT_GRID", "MapFeed", "Site", "SiteState", "WebApp", "build_parser", "direction_text",
            "legend_html", "main", "mu_colours"]  # fmt: skip
@@ -85,27 +106,41 @@ SOURCE_TEXT = {"truth": "the simulator's truth", "state": "the estimated state",
 
 
 def _swatch(rgb: tuple[int, int, int], label: str, *, opacity: float = 1.0) -> str:
-    box = f"display:inline-block;width:0.9em;height:0.9em;margin-right:0.4em;background:rgb{rgb};opacity:{opacity};"
-    return f'<div style="font-size:0.85em"><span style="{box}"></span>{label}</div>'
+    box = (f"display:inline-block;width:0.9em;height:0.9em;margin-right:0.35em;vertical-align:-0.1em;"
+           f"background:rgb{rgb};opacity:{opacity};")  # fmt: skip
+    return f'<div><span style="{box}"></span>{label}</div>'
+
+
+def _columns(items: list[str]) -> str:
+    grid = "display:grid;grid-template-columns:1fr 1fr;column-gap:0.6em;row-gap:0.1em;font-size:0.8em"
+    return f'<div style="{grid}">{"".join(items)}</div>'
+
+
+def _mu_bar() -> str:
+    """The μ scale as a bar: μ 0.2 (red) .. 1.0 (green), linear in RGB as :func:`mu_colours` draws it."""
+    bar = (f"height:0.75em;border-radius:2px;"
+           f"background:linear-gradient(to right, rgb{MU_LOW_RGB}, rgb{MU_HIGH_RGB})")  # fmt: skip
+    ticks = "display:flex;justify-content:space-between;font-size:0.8em"
+    return (f'<div style="{bar}"></div><div style="{ticks}"><span>μ 0.2 and below</span><span>μ 0.6</span>'
+            f"<span>μ 1.0 and above</span></div>")  # fmt: skip
 
 
 def legend_html(*, target: int) -> str:
-    """The legends of the page: coverage colours against ``target``, the μ overlay, the adhesion map, the
-    path and arrow."""
+    """The legends of the page, compact (two columns, the μ scale as one bar): coverage colours against
+    ``target``, the μ overlay and the adhesion map, the path and arrow."""
     rows = [_swatch(rgb, label) for rgb, label in legend_rows(target=target)]
     mid = mu_colours(np.array([0.6]))[0]
     mid_rgb = (int(mid[0]), int(mid[1]), int(mid[2]))
-    mu = [_swatch(MU_LOW_RGB, "μ 0.2 and below"), _swatch(mid_rgb, "μ 0.6"), _swatch(MU_HIGH_RGB, "μ 1.0 and above")]
-    site_map = [_swatch(MU_LOW_RGB, "cell μ 0.2 and below"), _swatch(mid_rgb, "cell μ 0.6"),
-                _swatch(MU_HIGH_RGB, "cell μ 1.0 and above"),
+    site_map = [_swatch(mid_rgb, "cells in the μ colours"),
                 _swatch(mid_rgb, "faded: std above 0.05", opacity=MAP_FADED_ALPHA / 255)]  # fmt: skip
     path = [_swatch(REF_RGB, "path, forward legs"), _swatch(REVERSE_RGB, "path, reverse legs (dashed)"),
             _swatch(FORWARD_ARROW_RGB, "arrow: travel forward"), _swatch(REVERSE_RGB, "arrow: travel in reverse"),
             _swatch(AREA_RGB, "planned area")]  # fmt: skip
-    head = '<div style="font-size:0.85em;font-weight:600;margin-top:0.4em">{}</div>'
-    return "".join([head.format("passes per cell"), *rows, head.format("μ overlay (drum estimate)"), *mu,
-                    head.format("adhesion map (site, beneath the passes)"), *site_map,
-                    head.format("path and travel"), *path])  # fmt: skip
+    head = '<div style="font-size:0.8em;font-weight:600;margin-top:0.35em">{}</div>'
+    return "".join([head.format("passes per cell"), _columns(rows),
+                    head.format("μ overlay (drum estimate): red low, green high"), _mu_bar(),
+                    head.format("adhesion map (site, beneath the passes)"), _columns(site_map),
+                    head.format("path and travel"), _columns(path)])  # fmt: skip
 
 
 def _set(handle: viser.GuiMarkdownHandle, text: str) -> None:
@@ -127,8 +162,6 @@ class WebApp:
         g = site.coverage.grid
         cx, cy = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
         sc.set_up_direction("+z")
-        cam = self.server.initial_camera
-        cam.position, cam.look_at = camera_for((g.x_min_m, g.y_min_m, g.x_max_m, g.y_max_m))
         sc.add_grid("/ground", width=g.x_max_m - g.x_min_m, height=g.y_max_m - g.y_min_m, position=(cx, cy, -0.01),
                     cell_size=1.0, section_size=10.0)  # fmt: skip
         self.views = {
@@ -146,15 +179,28 @@ class WebApp:
         self._target_seen = -1
         self._seen = (-1, -1)
         self._map_seen = 0
-        self._box: tuple[float, float, float, float] | None = None  # the paths' box the camera frames
-        self._framed: set[int] = set()  # the clients moved to frame it
+        # the camera: the working area (the rollers' paths and areas, and the rollers), framed for every browser
+        # on connect and again when it changes; or the first roller followed
+        self._cam_lock = threading.Lock()  # the render thread against viser's (connects, the view controls)
+        # before a roller sends its path (or without one): the scenario's path, else the site grid
+        grid_corners = np.array([[g.x_min_m, g.y_min_m], [g.x_max_m, g.y_max_m]])
+        self._no_path_pts = reference_xy_m if reference_xy_m is not None and len(reference_xy_m) else grid_corners
+        self.work_box: Box = working_box([self._no_path_pts]) or (g.x_min_m, g.y_min_m, g.x_max_m, g.y_max_m)
+        self._work_key: tuple[tuple[int, bool, bool], ...] = ()
+        self._anchors: dict[int, np.ndarray] = {}  # following: per browser, its look-at point minus the roller's
+        self._follow_xy: tuple[float, float] | None = None  # the first roller's joint, where it was last drawn
+        self._set_initial_camera()
         gui = self.server.gui
         gui.configure_theme(dark_mode=False, control_width="medium")
         self.md_rollers: dict[str, viser.GuiMarkdownHandle] = {}
         if self.multi:
             with gui.add_folder(f"Site: {len(site.vehicles)} rollers"):
                 self.md_progress = gui.add_markdown("no planned area (a plan's `mission/path` carries one)")
+                self.progress_bar = gui.add_progress_bar(0.0, color=AT_RGB, visible=False)
                 self.md_cov = gui.add_markdown("—")
+            self._view_controls(gui)
+            with gui.add_folder("Legend"):
+                self.legend = gui.add_html(legend_html(target=site.coverage.target_passes))
             for v in site.vehicles:
                 with gui.add_folder(f"Roller {v}"):
                     self.md_rollers[v] = gui.add_markdown(f"**{v}** · waiting for the vehicle …")
@@ -162,20 +208,38 @@ class WebApp:
         else:
             with gui.add_folder("Status"):
                 self.md_status = self.md_rollers[site.vehicles[0]] = gui.add_markdown("waiting for the vehicle …")
-            with gui.add_folder("Services"):
-                self.md_health = gui.add_markdown("—")
+            self._view_controls(gui)
             with gui.add_folder("Compaction"):
                 self.md_progress = gui.add_markdown("no planned area (a plan's `mission/path` carries one)")
+                self.progress_bar = gui.add_progress_bar(0.0, color=AT_RGB, visible=False)
                 self.md_cov = gui.add_markdown("—")
+            with gui.add_folder("Legend"):
+                self.legend = gui.add_html(legend_html(target=site.coverage.target_passes))
+            with gui.add_folder("Services"):
+                self.md_health = gui.add_markdown("—")
         with gui.add_folder("Layers"):
             hint = "the site adhesion map (uarr/_site/adhesion_map) beneath the passes"
             self.show_map = gui.add_checkbox("adhesion map", initial_value=True, hint=hint)
             self.md_map = gui.add_markdown("adhesion map: none received")
         self.show_map.on_update(lambda _: setattr(self.map, "visible", bool(self.show_map.value)))
-        with gui.add_folder("Legend"):
-            self.legend = gui.add_html(legend_html(target=site.coverage.target_passes))
+        self.server.on_client_connect(self._on_connect)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._render_loop, name="viser-render", daemon=True)
+
+    def _view_controls(self, gui: viser.GuiApi) -> None:
+        """The camera's controls (they move this page's view only, nothing on the vehicle)."""
+        with gui.add_folder("View"):
+            self.follow = gui.add_checkbox(
+                "follow the roller",
+                initial_value=False,
+                visible=not self.multi,
+                hint="keep the roller in frame as it drives (your orbit and zoom kept)",
+            )
+            self.view_buttons = gui.add_button_group(
+                "camera", VIEW_OPTIONS, hint="the whole working area from the south, or from above"
+            )
+        self.follow.on_update(lambda _: self._follow_changed())
+        self.view_buttons.on_click(self._on_view_button)
 
     def start(self) -> None:
         self._thread.start()
@@ -203,13 +267,21 @@ class WebApp:
             self._seen = key
             snaps = {v: view.take(site.rollers[v]) for v, view in self.views.items()} if changed else {}
             passes = cov.passes if cov_changed else None  # a new array whenever the counts change
+            prog = cov.progress() if cov_changed else None
             prog_text = cov.progress_text() if cov_changed else ""
             target, source = cov.target_passes, cov.source
             layer = site.adhesion if site.adhesion_version != self._map_seen else None
             self._map_seen = site.adhesion_version
-            box = paths_box(list(site.rollers.values())) if self.multi else None
-        if self.multi:
-            self._frame(box)
+            rollers = list(site.rollers.values())
+            work_key = tuple((r.reference_version, r.compaction.area is not None, r.pose is not None) for r in rollers)
+            box = None
+            if work_key != self._work_key:
+                pts = [p for r in rollers for p in roller_points(r)]
+                if all(r.reference is None and r.compaction.area is None for r in rollers):
+                    pts.append(self._no_path_pts)
+                box = working_box(pts)
+            pose = site.s.pose
+        self._camera(work_key, box, None if pose is None else pose.joint_xy_m)
         if not changed:
             self._panels()
             return
@@ -226,10 +298,12 @@ class WebApp:
                                    + (f"{layer.mu.min():.2f} .. {layer.mu.max():.2f}" if len(layer.mu) else "—")
                                    + f" · {n_faded} faded (std > 0.05)")  # fmt: skip
         if passes is not None:
-            self._coverage(passes, target=target, source=source, prog_text=prog_text)
+            self._coverage(passes, target=target, source=source, prog_text=prog_text,
+                           at_target_pct=None if prog is None else prog.at_target_pct)  # fmt: skip
         self._panels()
 
-    def _coverage(self, passes: np.ndarray, *, target: int, source: str, prog_text: str) -> None:
+    def _coverage(self, passes: np.ndarray, *, target: int, source: str, prog_text: str,
+                  at_target_pct: float | None) -> None:  # fmt: skip
         g = self.site.coverage.grid
         img = viser_image(colour_map(passes, target=target))  # colour_map: row 0 at y max; viser: at y min
         cx, cy = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
@@ -247,6 +321,9 @@ class WebApp:
             f"max passes {int(passes.max())} · counted from {SOURCE_TEXT[source]}"
         )
         self.md_progress.content = prog_text
+        if at_target_pct is not None:
+            self.progress_bar.value = float(np.clip(at_target_pct, 0.0, 100.0))  # type: ignore[misc]
+        self.progress_bar.visible = at_target_pct is not None
 
     def _panels(self) -> None:
         """The status text: the single roller's panel, or a block per roller on a site page."""
@@ -257,31 +334,102 @@ class WebApp:
             return
         with site.lock:
             lines = status_lines(site.s)
-            rows = health_rows(dict(site.s.health), now_s=time.monotonic())
+            now_s, health, rose = time.monotonic(), dict(site.s.health), dict(site.s.errors_rose_s)
+            rows = health_rows(health, now_s=now_s, errors_rose_s=rose)
+            summary = health_summary(health, now_s=now_s, errors_rose_s=rose)
+        if summary:
+            lines.append(summary)
         if lines:
             _set(self.md_status, "  \n".join(lines))
         if rows:
             _set(self.md_health, "  \n".join(rows))
 
-    def _frame(self, box: tuple[float, float, float, float] | None) -> None:
-        """Frame the rollers' paths and areas: the initial camera, and every browser once per new box."""
-        if box is None:
-            return
-        position, look_at = camera_for(box, margin_m=FRAME_MARGIN_M)
-        if box != self._box:
-            self._box, self._framed = box, set()
-            cam = self.server.initial_camera
-            cam.position, cam.look_at = position, look_at
-        for cid, client in self.server.get_clients().items():
-            if cid in self._framed:
-                continue
-            try:
-                client.camera.update_timestamp  # noqa: B018 (raises until the browser has sent its camera)
-            except AssertionError:
-                continue
-            client.camera.position = position
-            client.camera.look_at = look_at
-            self._framed.add(cid)
+    # ------------------------------------------------------------------------------------------------ camera
+
+    def _set_initial_camera(self) -> None:
+        """The view a browser opens with (and "reset view" returns to): the working area, framed for a
+        1280 x 800 canvas."""
+        v = frame_box(self.work_box, panel=panel_share(1280))
+        cam = self.server.initial_camera
+        cam.fov, cam.position, cam.look_at = FOV_RAD, v.position, v.look_at
+
+    def _view_of(self, client: viser.ClientHandle, box: Box, *, elevation_rad: float, margin_m: float) -> View:
+        """``box`` framed for this browser's canvas (the page's field of view, :meth:`_put` sets it)."""
+        w, h = client.camera.image_width, client.camera.image_height
+        return frame_box(box, margin_m=margin_m, elevation_rad=elevation_rad, fov_rad=FOV_RAD,
+                         aspect=w / h if w > 0 and h > 0 else ASPECT, panel=panel_share(w))  # fmt: skip
+
+    @staticmethod
+    def _elevation(client: viser.ClientHandle) -> float:
+        """The browser's own angle of view (kept when the page reframes it), between 30° and from above."""
+        cam = client.camera
+        e = View(position=tuple(cam.position), look_at=tuple(cam.look_at)).elevation_rad  # type: ignore[arg-type]
+        return float(np.clip(e, np.radians(30.0), ABOVE_RAD))
+
+    @staticmethod
+    def _put(client: viser.ClientHandle, v: View) -> None:
+        client.camera.fov = FOV_RAD  # (what the views are framed for)
+        client.camera.position = v.position  # (moves the look-at point along)
+        client.camera.look_at = v.look_at
+
+    def _frame(self, client: viser.ClientHandle, *, elevation_rad: float | None = None) -> None:
+        """Frame one browser: the roller's surroundings when following it (and note its anchor), else the
+        working area. Call under ``_cam_lock``."""
+        e = self._elevation(client) if elevation_rad is None else elevation_rad
+        if self.follow.value and self._follow_xy is not None:
+            v = self._view_of(client, around(self._follow_xy), elevation_rad=e, margin_m=1.0)
+            self._anchors[client.client_id] = np.subtract(v.look_at, (*self._follow_xy, 0.0))
+        else:
+            v = self._view_of(client, self.work_box, elevation_rad=e, margin_m=WORK_MARGIN_M)
+        self._put(client, v)
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        with self._cam_lock:
+            self._frame(client, elevation_rad=OBLIQUE_RAD)
+
+    def _follow_changed(self) -> None:
+        with self._cam_lock:
+            self._anchors.clear()
+            if self.follow.value:
+                for client in self.server.get_clients().values():
+                    self._frame(client)
+
+    def _on_view_button(self, event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
+        """ "whole area": the working area from the south (following stops); "from above": straight down on it,
+        or on the roller's surroundings while following. For the browser that clicked."""
+        above = event.target.value == VIEW_OPTIONS[1]
+        if not above and self.follow.value:
+            self.follow.value = False  # type: ignore[misc]
+        clients = [event.client] if event.client is not None else list(self.server.get_clients().values())
+        with self._cam_lock:
+            for client in clients:
+                self._frame(client, elevation_rad=ABOVE_RAD if above else OBLIQUE_RAD)
+
+    def _camera(self, work_key: tuple[tuple[int, bool, bool], ...], box: Box | None,
+                roller_xy: tuple[float, float] | None) -> None:  # fmt: skip
+        """The working area again for every browser when it has changed (a path, an area, a roller's first
+        pose), unless following; following, every browser's look-at point to the roller (plus its anchor)."""
+        with self._cam_lock:
+            self._follow_xy = roller_xy
+            if work_key != self._work_key:
+                self._work_key = work_key
+                if box is not None:
+                    self.work_box = box
+                    self._set_initial_camera()
+                    if not self.follow.value:
+                        for client in self.server.get_clients().values():
+                            self._frame(client)
+            if not self.follow.value or roller_xy is None:
+                return
+            for cid, client in self.server.get_clients().items():
+                anchor = self._anchors.get(cid)
+                if anchor is None:
+                    self._frame(client)
+                    continue
+                cam = client.camera
+                target = (roller_xy[0] + anchor[0], roller_xy[1] + anchor[1], float(anchor[2]))
+                position, look_at = followed(position=cam.position, look_at=cam.look_at, target=target)
+                self._put(client, View(position=position, look_at=look_at))
 
 
 class MapFeed(Feed):
@@ -309,8 +457,7 @@ def vehicle_list(text: str) -> tuple[str, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uarr view web", description="the site, the roller and compaction in a browser")
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the vehicle's zenoh endpoint (joined as a client)")
-    p.add_argument("--vehicle", default="roller1")
+    add_connection_arguments(p)
     p.add_argument(
         "--vehicles",
         type=vehicle_list,
@@ -318,12 +465,6 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="R1,R2,...",
         help="a site of several rollers (comma separated ids) in one scene: each labelled, one combined coverage "
         "map, the site's progress over the union of their areas (default: --vehicle alone)",
-    )
-    p.add_argument(
-        "--zenoh-config",
-        default="",
-        help="zenoh JSON5 file with the TLS certificates and user/password for a site router "
-        "(deploy/zenoh/viewer-client.json5); --endpoint is then e.g. tls/router.site:7448",
     )
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080)

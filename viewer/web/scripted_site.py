@@ -1,5 +1,6 @@
-"""Scripted telemetry of a site (tests, demos): several rollers on shuttle plans side by side, and a site
-adhesion map. Pure: messages in time order, no zenoh."""
+"""Scripted telemetry of a site (tests, demos): several rollers on shuttle plans side by side, a site
+adhesion map, and one roller part way along a long straight path (the ``line_dry`` scenario's shape).
+Pure: messages in time order, no zenoh."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from uarr.shared.messages import (
     Truth,
 )
 from uarr.shared.model.dynamics import IPX
-from uarr.viewer.scripted import SCRIPT_SOURCE, shuttle_stream
+from uarr.viewer.scripted import SCRIPT_SOURCE, lanes_stream, shuttle_stream
 
 
 def shifted(msgs: Iterable[tuple[str, Message]], *, dy_m: float) -> Iterator[tuple[str, Message]]:
@@ -67,3 +68,27 @@ def adhesion_map(
     layer = AdhesionMapLayer(cells=cells, mu=mu, std=std, visits=[1] * len(cells))
     return SiteAdhesionMap(stamp_ns=stamp_ns, source="mapper", site=SCRIPT_SOURCE, x0_m=x0_m, y0_m=y0_m, nx=nx, ny=ny,
                            cell_m=cell_m, all=layer, settled=layer)  # fmt: skip
+
+
+def line_stream(
+    *, path_length_m: float = 80.0, driven_m: float = 32.0, start_m: float = 0.0, speed_mps: float = 2.0
+) -> Iterator[tuple[str, Message]]:
+    """A roller on a straight path along y = 0 from x = 0 to ``path_length_m`` (as control publishes it on
+    ``mission/path``, without a planned area), driving from ``start_m`` to ``driven_m``
+    (:func:`~uarr.viewer.scripted.lanes_stream`'s messages, shifted in x; stamps from ``start_m``)."""
+    pts = tuple(PathPoint(x_m=x, y_m=0.0) for x in (0.0, 0.5 * path_length_m, path_length_m))
+    yield "mission/path", MissionPath(stamp_ns=0, source=SCRIPT_SOURCE, name="line", length_m=path_length_m,
+                                      points=pts)  # fmt: skip
+    rep = msgspec.structs.replace
+    dt_ns = round(start_m / speed_mps * 1e9)
+    for key, q in lanes_stream(lanes=1, length_m=driven_m - start_m, speed_mps=speed_mps):
+        match q:
+            case State():
+                q = rep(q, x_m=q.x_m + start_m)
+            case Truth():
+                x = list(q.x)
+                x[IPX["x_m"]] += start_m
+                q = rep(q, x=tuple(x))
+            case Plan():
+                q = rep(q, x_m=tuple(v + start_m for v in q.x_m))
+        yield key, rep(q, stamp_ns=q.stamp_ns + dt_ns)

@@ -50,6 +50,7 @@ FloatArray = npt.NDArray[np.float64]
 MU_LOW_RGB, MU_HIGH_RGB = (220, 40, 40), (40, 200, 60)
 CONFIDENT_STD = MapConfig().confident_std  # an adhesion-map cell less certain than this is drawn faded
 STALE_S = 3.0  # a service silent this long is stale
+RECENT_ERRORS_S = 10.0  # a service whose error counters rose this recently is shown with errors, not ok
 # (drum, rear body) per roller, in the order of --vehicles: the first is the single roller's blue pair; the
 # others stay apart from the coverage palette (orange .. yellow, green, blue-green), the μ reds and greens,
 # the crimson of reverse travel and the grey path
@@ -89,6 +90,7 @@ class SiteState:
     reference_points: tuple[PathPoint, ...] = ()  # as received (what the repeats are compared with)
     reference_version: int = 0
     health: dict[str, tuple[Health, float]] = field(default_factory=dict)
+    errors_rose_s: dict[str, float] = field(default_factory=dict)  # per service: when a counter last rose
     trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4000))
     mu_points: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=4000))
     version: int = 0
@@ -242,36 +244,70 @@ def status_lines(r: SiteState, *, short: bool = False) -> list[str]:
     return lines
 
 
-def health_rows(health: dict[str, tuple[Health, float]], *, now_s: float) -> list[str]:
-    """Per service: ok / stale / degraded, the age of its last report [s] and its degraded flags."""
+def _verdict(h: Health, *, age_s: float, rose_ago_s: float) -> str:
+    """A service's state as the page names it: stale, degraded, errors (counters rising) or ok."""
+    if age_s >= STALE_S:
+        return "stale"
+    if h.degraded:
+        return "degraded"
+    if any(h.errors.values()) and rose_ago_s < RECENT_ERRORS_S:
+        return "errors"
+    return "ok"
+
+
+def health_summary(
+    health: dict[str, tuple[Health, float]], *, now_s: float, errors_rose_s: dict[str, float] | None = None
+) -> str:
+    """One line for the status block: ``services: 4 ok``, or the ones that are not first
+    (``services: **sim degraded** · 3 ok``); "" before any report."""
+    if not health:
+        return ""
+    rose = errors_rose_s or {}
+    verdicts = {n: _verdict(h, age_s=now_s - t, rose_ago_s=now_s - rose.get(n, -1e9)) for n, (h, t) in health.items()}
+    bad = [f"{n} {v}" for n, v in sorted(verdicts.items()) if v != "ok"]
+    n_ok = len(verdicts) - len(bad)
+    return "services: " + " · ".join([f"**{', '.join(bad)}**"] * bool(bad) + [f"{n_ok} ok"] * bool(n_ok))
+
+
+def health_rows(
+    health: dict[str, tuple[Health, float]], *, now_s: float, errors_rose_s: dict[str, float] | None = None
+) -> list[str]:
+    """Per service: ok / stale / degraded / errors, the age of its last report [s], its degraded flags and
+    its error counters.
+
+    **degraded** is the service's own verdict now (its degraded flags). The error counters (overruns, stale
+    or refused inputs, ...) count from the service's start: a service is shown with **errors** only while they
+    rise (within :data:`RECENT_ERRORS_S` of ``errors_rose_s[name]``, when a report's counts exceeded the one
+    before), and ok again after; the counts stay in its row. (Counted errors once made a service degraded
+    for good: one overrun at start-up and the page said so for the rest of the run.)"""
+    rose = errors_rose_s or {}
     rows = []
     for name, (h, t) in sorted(health.items()):
         age = now_s - t
-        ok = age < STALE_S and not h.degraded and not any(h.errors.values())
-        flag = "ok" if ok else ("**stale**" if age >= STALE_S else "**degraded**")
+        counted = {k: v for k, v in h.errors.items() if v}
+        verdict = _verdict(h, age_s=age, rose_ago_s=now_s - rose.get(name, -1e9))
+        flag = verdict if verdict == "ok" else f"**{verdict}**"
         extra = ", ".join(h.degraded)
-        rows.append(f"{name}: {flag} ({age:.0f} s){' — ' + extra if extra else ''}")
+        row = f"{name}: {flag} ({age:.0f} s){' — ' + extra if extra else ''}"
+        if counted:
+            top = sorted(counted.items(), key=lambda kv: -kv[1])
+            more = f", +{len(top) - 3} more" if len(top) > 3 else ""
+            row += " · counted: " + ", ".join(f"{k} {v}" for k, v in top[:3]) + more
+        rows.append(row)
     return rows
 
 
-def paths_box(rollers: Sequence[SiteState]) -> tuple[float, float, float, float] | None:
-    """The bounding box ``(x0, y0, x1, y1)`` [m] of the rollers' paths and planned areas (None: none yet)."""
-    pts = [r.reference for r in rollers if r.reference is not None]
-    pts += [r.compaction.area.polygon_xy_m for r in rollers if r.compaction.area is not None]
-    if not pts:
-        return None
-    xy = np.vstack(pts)
-    return (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
-
-
-def camera_for(
-    box: tuple[float, float, float, float], *, margin_m: float = 0.0
-) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """(camera position, look-at point) framing ``box`` (x0, y0, x1, y1) [m] from the south, above."""
-    x0, y0, x1, y1 = box
-    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-    span = max(x1 - x0, y1 - y0) + 2.0 * margin_m
-    return (cx, cy - 0.35 * span, 0.75 * span), (cx, cy, 0.0)
+def roller_points(r: SiteState) -> list[FloatArray]:
+    """What a roller works on, as point sets (each (N, 2) [m]) for the camera to frame: its path, its planned
+    area and the roller itself (drum, joint, rear body) where it is."""
+    pts: list[FloatArray] = []
+    if r.reference is not None:
+        pts.append(np.asarray(r.reference, dtype=float))
+    if r.compaction.area is not None:
+        pts.append(r.compaction.area.polygon_xy_m)
+    if r.pose is not None:
+        pts.append(np.array([r.pose.drum_xy_m, r.pose.joint_xy_m, r.pose.rear_xy_m], dtype=float))
+    return pts
 
 
 class Site:
@@ -354,7 +390,12 @@ class Site:
             case MuEstimate():
                 s.mu = msg
             case Health():
-                s.health[msg.service] = (msg, time.monotonic())
+                now_s = time.monotonic()
+                before = s.health.get(msg.service)
+                prev = before[0].errors if before is not None else {}
+                if any(v > prev.get(k, 0) for k, v in msg.errors.items()):
+                    s.errors_rose_s[msg.service] = now_s
+                s.health[msg.service] = (msg, now_s)
             case _:
                 return False
         return True
@@ -365,7 +406,8 @@ class Site:
         with self.lock:
             r = self.rollers[vehicle]
             lines = status_lines(r, short=True) or ["waiting for the vehicle …"]
-            rows = health_rows(dict(r.health), now_s=time.monotonic() if now_s is None else now_s)
+            rows = health_rows(dict(r.health), now_s=time.monotonic() if now_s is None else now_s,
+                               errors_rose_s=dict(r.errors_rose_s))  # fmt: skip
         if not lines[0].startswith(f"**{vehicle}: HOLD"):
             lines[0] = f"**{vehicle}** · {lines[0]}"
         return "  \n".join([*lines, *(["services: " + " · ".join(rows)] if rows else [])])

@@ -14,9 +14,10 @@ from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
 from uarr.viewer.geometry import BodyDims
 from uarr.viewer.web.app import WebApp, build_parser, legend_html
+from uarr.viewer.web.camera import frame_box, panel_share, working_box
 from uarr.viewer.web.layers import MAP_ALPHA, MAP_FADED_ALPHA, adhesion_image
 from uarr.viewer.web.scripted_site import adhesion_map, site_stream
-from uarr.viewer.web.site_model import MU_HIGH_RGB, MU_LOW_RGB, Site, camera_for, mu_colours, paths_box
+from uarr.viewer.web.site_model import MU_HIGH_RGB, MU_LOW_RGB, Site, mu_colours, roller_points
 
 DIMS = BodyDims.from_body(default_params().body)
 GRID = GridSpec.around(np.array([-3.0, 13.0]), np.array([-3.0, 15.0]), margin_m=0.0)
@@ -136,9 +137,10 @@ def test_the_site_page_draws_every_roller_the_map_layer_and_frames_the_paths() -
         assert "adhesion map" in app.legend.content and "faded: std above 0.05" in app.legend.content
         app.map.visible = False
         assert not app.map.image.visible
-        box = paths_box(list(site.rollers.values()))
+        box = working_box([p for r in site.rollers.values() for p in roller_points(r)])
         assert box is not None and box[1] < -0.5 and box[3] > 5.5  # both rollers' areas
-        assert np.allclose(app.server.initial_camera.look_at, camera_for(box)[1])
+        assert app.work_box == box  # the camera frames the rollers' paths, areas and bodies
+        assert np.allclose(app.server.initial_camera.look_at, frame_box(box, panel=panel_share(1280)).look_at)
     finally:
         app.server.stop()
     assert "adhesion map" in legend_html(target=3)
