@@ -38,6 +38,8 @@ def readme_text(fig: dict[str, Any]) -> str:
             f"the production closed loop stays within **{100 * rti['max_dev_m']:.3f} cm** of the IPOPT-converged "
             f"closed loop (goal 1 cm: {'met' if rti['max_dev_m'] <= 0.01 else '**not met**'})"
         )
+    if rti.get("max_dev_vs_sqp_m") is not None:
+        parts.append(f"within {100 * rti['max_dev_vs_sqp_m']:.3f} cm of the converged Gauss–Newton SQP closed loop")
     for solver in ("sqp", "ipopt"):
         if isinstance(fig.get(solver), dict):
             parts.append(f"`{solver}` median {fig[solver]['median_ms']:.1f} ms")

@@ -69,7 +69,7 @@ class _FakeWatch:
     def close(self) -> None:
         pass
 
-    def mission(self, action: str, req: MissionRequest) -> MissionReply:
+    def mission(self, action: str, req: MissionRequest, *, timeout_s: float = 5.0) -> MissionReply:
         self.requests.append((action, req))
         return MissionReply(stamp_ns=0, source="fake", ok=True, action=action, message="loaded", mode="idle")
 

@@ -91,13 +91,15 @@ def segment_distance(a: Segment, b: Segment) -> float:
     p2, q2 = b
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     aa, ee, ff = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
-    if aa <= 1e-12 and ee <= 1e-12:
+    # only a segment of no length is a point: one of a micrometre is still a segment (treated as a point, the
+    # distance came out up to its length too long)
+    if aa == 0.0 and ee == 0.0:
         return float(np.hypot(*(p1 - p2)))
-    if aa <= 1e-12:
+    if aa == 0.0:
         s, t = 0.0, min(max(ff / ee, 0.0), 1.0)
     else:
         c = float(d1 @ r)
-        if ee <= 1e-12:
+        if ee == 0.0:
             s, t = min(max(-c / aa, 0.0), 1.0), 0.0
         else:
             bb = float(d1 @ d2)
