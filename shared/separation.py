@@ -85,32 +85,37 @@ def envelope(pose: Pose, direction: int, params: VehicleParams, config: Separati
     return lead, lead + config.ahead_m * u
 
 
+def _point_segment_distance(p: np.ndarray, seg: Segment) -> float:
+    a, b = seg
+    d = b - a
+    dd = float(d @ d)
+    t = 0.0 if dd == 0.0 else min(max(float((p - a) @ d) / dd, 0.0), 1.0)
+    return float(np.hypot(*(p - (a + t * d))))
+
+
+def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
 def segment_distance(a: Segment, b: Segment) -> float:
-    """The shortest distance between two segments in the plane."""
+    """The shortest distance between two segments in the plane.
+
+    Zero where they cross, else the least of the four endpoint-to-segment distances (in the plane the
+    nearest points of two segments that do not cross include an endpoint). No parallel test: the closed-form
+    solution's ``den > eps`` decides "parallel" on an absolute scale and got a micrometre segment meeting a
+    metre one wrong by the metre (found by hypothesis, twice)."""
     p1, q1 = a
     p2, q2 = b
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    aa, ee, ff = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
-    # only a segment of no length is a point: one of a micrometre is still a segment (treated as a point, the
-    # distance came out up to its length too long)
-    if aa == 0.0 and ee == 0.0:
-        return float(np.hypot(*(p1 - p2)))
-    if aa == 0.0:
-        s, t = 0.0, min(max(ff / ee, 0.0), 1.0)
-    else:
-        c = float(d1 @ r)
-        if ee == 0.0:
-            s, t = min(max(-c / aa, 0.0), 1.0), 0.0
-        else:
-            bb = float(d1 @ d2)
-            den = aa * ee - bb * bb
-            s = min(max((bb * ff - c * ee) / den, 0.0), 1.0) if den > 1e-12 else 0.0
-            t = (bb * s + ff) / ee
-            if t < 0.0:
-                s, t = min(max(-c / aa, 0.0), 1.0), 0.0
-            elif t > 1.0:
-                s, t = min(max((bb - c) / aa, 0.0), 1.0), 1.0
-    return float(np.hypot(*((p1 + s * d1) - (p2 + t * d2))))
+    o1, o2 = _cross(p1, q1, p2), _cross(p1, q1, q2)
+    o3, o4 = _cross(p2, q2, p1), _cross(p2, q2, q1)
+    if ((o1 > 0.0 > o2) or (o1 < 0.0 < o2)) and ((o3 > 0.0 > o4) or (o3 < 0.0 < o4)):
+        return 0.0  # a proper crossing; touching and collinear cases come out 0 below
+    return min(
+        _point_segment_distance(p1, b),
+        _point_segment_distance(q1, b),
+        _point_segment_distance(p2, a),
+        _point_segment_distance(q2, a),
+    )
 
 
 def gap_m(a: Pose, b: Pose, params: VehicleParams, config: SeparationConfig) -> float:

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from uarr.shared.model.params import default_params
@@ -88,6 +88,9 @@ def test_a_roller_lost_from_sight_while_near_holds_until_heard_of_again() -> Non
 @given(
     st.lists(st.floats(-20, 20), min_size=8, max_size=8),
 )
+@example([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.960464477539063e-08])  # a 60 nm segment at a 1 m one's end
+@example([0.0, 0.0, 2.0, 0.0, 1.0, 0.0, 3.0, 0.0])  # collinear, overlapping
+@example([0.0, 0.0, 2.0, 2.0, 0.0, 2.0, 2.0, 0.0])  # crossing
 def test_segment_distance_is_the_minimum_over_the_segments(v: list[float]) -> None:
     a = (np.array(v[0:2]), np.array(v[2:4]))
     b = (np.array(v[4:6]), np.array(v[6:8]))
