@@ -333,7 +333,6 @@ def readme_latency(r: Mapping[str, Results]) -> str:
 
 
 COMPACTION_SCENARIOS = ("shuttle_dry", "shuttle_wet", "site_wet")
-LOST_LANE_CM = 100.0  # a lateral excursion of half a lane pitch and more: the roller is no longer on its lane
 
 
 def readme_compaction(r: Mapping[str, Results]) -> str:
@@ -348,10 +347,9 @@ def readme_compaction(r: Mapping[str, Results]) -> str:
         "RMSE forward / reverse [cm]: " + ", ".join(CONTROLLERS): [],
         "lowest / highest RMSE, forward; reverse": [],
         "area at its target passes [%] (above it)": [],
-        f"runs that left the lane (max |e| > {LOST_LANE_CM:.0f} cm): " + ", ".join(CONTROLLERS): [],
+        "runs that left the lane (stopped beyond the lane limit): " + ", ".join(CONTROLLERS): [],
     }
     missed: list[str] = []
-    lost_runs: list[str] = []
     seeds = set()
     for act, s in cols:
         res = r[f"compaction_{act}"]
@@ -393,13 +391,8 @@ def readme_compaction(r: Mapping[str, Results]) -> str:
         lost = []
         for e in es.values():
             per = e.get("per_seed") or [e]
-            lost.append(f"{sum((p.get('lateral_max_abs_cm') or 0.0) > LOST_LANE_CM for p in per)}/{len(per)}")
-            lost_runs.extend(
-                f"{act} {s} {c} seed {p.get('seed')} ({float(p['lateral_max_abs_cm']) / 100.0:.1f} m)"
-                for c, p in ((c, p) for c, e2 in es.items() if e2 is e for p in per)
-                if p.get("completed") and (p.get("lateral_max_abs_cm") or 0.0) > LOST_LANE_CM
-            )
-        rows[f"runs that left the lane (max |e| > {LOST_LANE_CM:.0f} cm): " + ", ".join(CONTROLLERS)].append(
+            lost.append(f"{sum(p.get('end_reason') == 'left_lane' for p in per)}/{len(per)}")
+        rows["runs that left the lane (stopped beyond the lane limit): " + ", ".join(CONTROLLERS)].append(
             ", ".join(lost)
         )
     out = [
@@ -413,16 +406,6 @@ def readme_compaction(r: Mapping[str, Results]) -> str:
         ("Runs that did not complete (left out of the figures): " + "; ".join(missed) + ".")
         if missed
         else "Every run completed.",
-        "",
-        (
-            f"Runs that completed their path but left the lane on the way (max |e| > {LOST_LANE_CM / 100:.0f} m; "
-            "their largest excursion): "
-            + "; ".join(lost_runs)
-            + ". A completed run is one that came to rest at its path's end; "
-            "these did, after sliding off the lane, so their RMSE says more than their completion does."
-        )
-        if lost_runs
-        else f"No run left the lane (max |e| ≤ {LOST_LANE_CM / 100:.0f} m everywhere).",
     ]
     return "\n".join(out)
 

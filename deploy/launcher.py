@@ -61,7 +61,8 @@ SIM_EXIT = {
     2: "lockstep stalled",
     3: "time limit reached",
     4: "came to rest past the end of the path",
-    5: "mission stopped (latched: the CAN gate or an operator's stop)",  # the launcher's own, from mission/state
+    5: "mission stopped (latched: the CAN gate, an operator's stop or the roller leaving its lane)",  # the launcher's
+    6: "the drum left its lane (further from the path than the scenario's lane limit)",
 }
 EXIT_MISSION_STOPPED = 5
 

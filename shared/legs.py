@@ -11,6 +11,12 @@ same rule in both, so they end a run on the same tick) and measures what the goa
 where the roller stopped at each cusp and at the end, and whether it finished its path. It switches legs
 when the roller moves off in the next leg's direction — the turning point of its motion is where it
 stopped — so it needs nothing from the controller.
+
+**Leaving the lane.** A compaction run whose drum strays further than :data:`LANE_DEPARTURE_M` from its path
+has failed, however it ends: it is compacting the neighbouring lane (or running into the roller there), and
+its pass counts are wrong. The monitor ends such a run as ``"left_lane"`` (never ``"completed"``); the
+vehicle's own travel logic (:mod:`uarr.services.control.travel`) stops the roller at the same limit on its
+estimated errors, as an operator would stop a machine that left its lane.
 """
 
 from __future__ import annotations
@@ -19,6 +25,10 @@ import math
 from dataclasses import dataclass, field
 
 from uarr.shared.paths import Path, PathErrors
+
+# Half the lane pitch (drum 2.13 m - overlap 0.15 m = 1.98 m), rounded: a drum this far off its lane's centre
+# line covers more of the next lane than of its own.
+LANE_DEPARTURE_M = 1.0
 
 __all__ = ["Leg", "RunMonitor", "plan_time_s", "split_legs"]
 
@@ -98,7 +108,7 @@ class MonitorStep:
     leg: int
     errors: PathErrors  # against the leg's path (progress along the leg)
     progress_m: float  # along the whole path
-    ended: str  # "" while the run goes on; "completed" | "overran" | "window" when it has ended
+    ended: str  # "" while the run goes on; "completed" | "overran" | "window" | "left_lane" when it has ended
 
 
 class RunMonitor:
@@ -118,6 +128,9 @@ class RunMonitor:
         The roller is at rest below this speed [m/s].
     move_mps : float
         Moving off in the next leg's direction faster than this [m/s] starts that leg.
+    max_lateral_m : float or None
+        The run ends as ``"left_lane"`` once the drum is further than this from its leg (None: no limit; the
+        paper's step paths start 2 m off by design).
     """
 
     def __init__(
@@ -128,6 +141,7 @@ class RunMonitor:
         end_tol_m: float = 0.3,
         rest_mps: float = 0.01,
         move_mps: float = 0.02,
+        max_lateral_m: float | None = None,
     ) -> None:
         self.path = path
         self.legs = split_legs(path)
@@ -135,6 +149,8 @@ class RunMonitor:
         self.end_tol_m = end_tol_m
         self.rest_mps = rest_mps
         self.move_mps = move_mps
+        self.max_lateral_m = max_lateral_m
+        self.departure: tuple[float, float] | None = None  # (progress along the path [m], lateral error [m])
         self.leg = 0
         self._hint: int | None = None
         self._start_m: float | None = None
@@ -178,6 +194,9 @@ class RunMonitor:
         return MonitorStep(self.leg, e, progress, self.ended)
 
     def _ended(self, leg: Leg, e: PathErrors, x_m: float, y_m: float, progress_m: float, speed_mps: float) -> str:
+        if self.max_lateral_m is not None and abs(e.lateral_m) > self.max_lateral_m:
+            self.departure = (progress_m, e.lateral_m)
+            return "left_lane"
         if self.window_m is not None:
             assert self._start_m is not None
             return "window" if progress_m - self._start_m >= self.window_m else ""

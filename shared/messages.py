@@ -344,8 +344,9 @@ class Plan(Message, frozen=True, tag="Plan/1"):
 
 Mode = Literal["idle", "armed", "running", "paused", "stopped", "done"]
 # Where the roller is in its travel along the path (services/control/travel.py): driving a leg, slowing for
-# the stop at its end (a cusp or the end of the path), dwelling at a cusp while the drive reverses, done.
-Phase = Literal["", "drive", "stopping", "dwell", "done"]
+# the stop at its end (a cusp or the end of the path), dwelling at a cusp while the drive reverses, done; or
+# stopped for good after leaving the lane (the mission is then ``stopped`` with the reason).
+Phase = Literal["", "drive", "stopping", "dwell", "done", "off_lane"]
 Direction = Literal[1, -1]
 Count = Annotated[int, msgspec.Meta(ge=0, le=1_000_000)]
 

@@ -87,3 +87,18 @@ def test_a_window_ends_the_run_by_progress_from_the_start_pose() -> None:
     xs = np.linspace(0.0, 6.0, 601)
     ended = [mon.update(float(x), 0.0, 0.0, speed_mps=1.0).ended for x in xs[1:]]
     assert ended.index("window") == int(np.argmax(xs[1:] >= 5.0))
+
+
+def test_a_drum_further_than_the_lane_limit_from_its_path_ends_the_run_as_left_lane() -> None:
+    p = paths.line(length_m=20.0)
+    xs = np.linspace(0.0, 10.0, 1001)
+    ys = np.clip((xs - 2.0) * 0.2, 0.0, None)  # drifts off to the left, 1 m at x = 7
+    mon = RunMonitor(p, max_lateral_m=1.0)
+    ended = [mon.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True)]
+    first = ended.index("left_lane")
+    assert ys[first] > 1.0 >= ys[first - 1]  # on the first sample beyond the limit, not before
+    assert mon.departure is not None and mon.departure[1] == pytest.approx(ys[first], abs=1e-6)
+    assert mon.departure[0] == pytest.approx(xs[first], abs=1e-6)
+    assert set(ended[first:]) == {"left_lane"}, "a run that left its lane never completes afterwards"
+    free = RunMonitor(p)  # no limit (the paper's step paths): the same drive goes on
+    assert all(not free.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True))

@@ -51,3 +51,13 @@ def test_a_run_that_ends_on_its_time_limit_is_not_completed(shuttle: Path) -> No
     log = run_closed_loop(load_scenario(short), "lqr")
     assert not log.completed and log.end_reason == "time_limit"
     assert log.end_error_m is not None and math.isnan(log.end_error_m), "never at rest at the end"
+
+
+def test_a_run_that_leaves_its_lane_stops_there_and_is_not_completed(shuttle: Path) -> None:
+    text = shuttle.read_text().replace("speed_mps = 1.0\n", "speed_mps = 1.0\nmax_lateral_m = 0.5\n", 1)
+    off = shuttle.with_name("shuttle_off_lane.toml")
+    off.write_text(text.replace("[initial]\n", "[initial]\nyaw_deg = 30.0\n", 1))  # heading off the lane
+    log = run_closed_loop(load_scenario(off), "lqr")
+    assert not log.completed and log.end_reason == "left_lane", log.end_reason
+    assert np.max(np.abs(log.lateral_m)) == pytest.approx(0.5, abs=0.02), "it ends where it crossed the limit"
+    assert log.t_s[-1] < 10.0

@@ -3,7 +3,8 @@
 - lockstep: a shuttle lane (forward, reverse) through ``uarr up --lockstep`` ends with exit 0 at the same tick
   as the in-process runner, the drum path within 1 cm of it;
 - real time: a path with a reverse leg loaded with the mission call ``load_path`` is driven, the roller stops
-  at its end and the mission goes ``done``.
+  at its end and the mission goes ``done``;
+- lockstep: a roller heading off its lane stops at the lane limit and the run ends non-zero, saying so.
 """
 
 from __future__ import annotations
@@ -69,6 +70,22 @@ def test_lockstep_shuttle_turns_back_stops_at_the_end_and_equals_the_in_process_
     # the run ends as the truth comes to rest: mission/state (published on every change) says done
     states = [s for s in watch.of("mission/state") if isinstance(s, m.MissionState)]
     assert states[-1].mode == "done" and states[-1].phase == "done", states[-1]
+
+
+def test_lockstep_roller_leaving_its_lane_stops_and_the_run_fails_saying_where(tmp_path: Path) -> None:
+    sc = tmp_path / "shuttle_off_lane.toml"
+    sc.write_text(
+        SHUTTLE.replace("speed_mps = 1.0\n", "speed_mps = 1.0\nmax_lateral_m = 0.5\n", 1).replace(
+            "[initial]\n", "[initial]\nyaw_deg = 30.0\n", 1
+        )
+    )
+    rc, out, watch = harness.run_watched(["--scenario", str(sc), "--lockstep", "--controller", "lqr"], timeout_s=120)
+    assert rc in (5, 6), out[-3000:]  # the vehicle's stop (5) or the simulator's judgement on the truth (6)
+    assert "left the lane" in out or "left its lane" in out, out[-3000:]
+    states = [s for s in watch.of("mission/state") if isinstance(s, m.MissionState)]
+    assert states and states[-1].mode == "stopped" and "left the lane" in states[-1].latched_stop
+    truth = [t for t in watch.of("sim/truth") if isinstance(t, m.Truth)]
+    assert abs(truth[-1].x[1]) < 1.0, "stopped near the limit, not driven on"
 
 
 def test_real_time_mission_path_with_a_reverse_leg_is_driven_and_ends_done(tmp_path: Path) -> None:

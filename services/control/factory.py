@@ -13,7 +13,7 @@ from uarr.services.control.lqr import LqrController
 from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.control.pid import PidController
 from uarr.services.control.sosmc import RateTrackerS2, SosmcS1
-from uarr.services.control.travel import Travel
+from uarr.services.control.travel import Travel, TravelConfig
 from uarr.services.control.types import LowerLayer, UpperController
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path
@@ -64,5 +64,6 @@ def make_cascade(
         site, actuator=scenario.actuator, tyre=scenario.tyre, tick_s=tick_s, config=DelayConfig(command_delay_s=d)
     )
     up = upper if upper is not None else make_upper(name, scenario, params, nmpc=nmpc)
-    tr = travel if isinstance(travel, Travel) else Travel(travel)
+    lane = TravelConfig(max_lateral_m=scenario.lane_limit_m)
+    tr = travel if isinstance(travel, Travel) else Travel(travel, config=lane)
     return Cascade(up, make_lower(scenario, site, tick_s=tick_s), tr, tick_s, delay=delay)

@@ -23,11 +23,12 @@ import numpy as np
 from uarr.services.control.adhesion import NOMINAL_MU, prediction_mu
 from uarr.services.control.cascade import Cascade
 from uarr.services.control.factory import CONTROLLERS, make_cascade
-from uarr.services.control.travel import Travel, TravelStep
+from uarr.services.control.travel import Travel, TravelConfig, TravelStep
 from uarr.services.control.types import UpperOutput
 from uarr.shared import messages as m
 from uarr.shared.adhesion_map import MapFeed
 from uarr.shared.codec import message_to_state
+from uarr.shared.legs import LANE_DEPARTURE_M
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.paths import Path, polyline
 from uarr.shared.scenarios import Scenario
@@ -139,6 +140,7 @@ class ControlNode:
         self.travel: TravelStep | None = None  # where the roller is along the path's legs (last tick)
         self.area: tuple[m.AreaPoint, ...] = ()  # the planned area of a plan's path (for the viewers)
         self.target_passes = 0
+        self.lane_limit_m = scenario.lane_limit_m  # lane departure: the mission stops beyond it (None: no limit)
         self._cascade: Cascade | None = None
         self._started = False
         self._hold_steer: float | None = None
@@ -260,6 +262,8 @@ class ControlNode:
                     return False, f"bad path: {err}"
                 self.path_name = req.path_name or f"{len(req.path)} points"
                 self.area, self.target_passes = req.area, req.target_passes
+                # a compaction plan's lanes have the lane-departure stop; another path only if the scenario says
+                self.lane_limit_m = LANE_DEPARTURE_M if req.target_passes > 0 else self.scenario.max_lateral_m
                 self.travel = None
                 self.progress_m = 0.0
                 self._build()
@@ -271,7 +275,7 @@ class ControlNode:
                 if self.mode not in ("idle", "done"):
                     return False, f"cannot arm while {self.mode}"
                 if self.mode == "done" and self._cascade is not None:  # the path again, from its start
-                    self._cascade.travel = Travel(self.path)
+                    self._cascade.travel = self._new_travel(self.path)
                     self.travel, self.progress_m = None, 0.0
                 self.mode = "armed"
                 return True, "armed"
@@ -310,13 +314,16 @@ class ControlNode:
                 command_delay_s=self.config.command_delay_s,
             )
 
+    def _new_travel(self, path: Path) -> Travel:
+        return Travel(path, config=TravelConfig(max_lateral_m=self.lane_limit_m))
+
     def _build(self) -> None:
         if self.path is None:
             return
         # as the runner: the upper layer on the vehicle's parameters, the lower on the site's (soil overrides)
         old = self._cascade
         # a new controller on the same path goes on from the leg it is on; a new path starts at its first leg
-        travel = old.travel if old is not None and old.travel.path is self.path else Travel(self.path)
+        travel = old.travel if old is not None and old.travel.path is self.path else self._new_travel(self.path)
         self._cascade = make_cascade(
             self.controller, self.scenario, self.params, travel=travel, command_delay_s=self.config.command_delay_s
         )
@@ -370,6 +377,13 @@ class ControlNode:
             self.progress_m = tr.progress_m
             if tr.phase == "done":  # at rest at the end of the path
                 self.mode = "done"
+            elif tr.phase == "off_lane" and cascade.travel.departure is not None:  # stopped, latched as a stop
+                at_m, lat_m = cascade.travel.departure
+                self.mode = "stopped"
+                self.latched = (
+                    f"left the lane: {abs(lat_m):.2f} m {'left' if lat_m > 0 else 'right'} of the path at "
+                    f"{at_m:.1f} m along it (limit {self.lane_limit_m:.2f} m)"
+                )
         self._command(
             out, steer_rad=res.steer_wheel_cmd_rad, speed_mps=res.speed_cmd_mps, input_ns=st.stamp_ns, tick=tick,
             now_ns=now_ns,

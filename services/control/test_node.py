@@ -260,3 +260,31 @@ def test_the_roller_stands_for_another_one_and_moves_on_once_clear(scenario) -> 
     assert speed(node.tick(k + 1030 * MS)) > 0
     node.on_state(state(k + 2100 * MS))
     assert speed(node.tick(k + 2100 * MS)) == 0.0 and "not heard of" in node.degraded["separation"]
+
+
+def test_a_roller_that_leaves_its_compaction_lane_stops_the_mission_and_says_where() -> None:
+    shuttle = load_scenario("shuttle_dry")  # a compaction plan: the lane-departure limit is on
+    assert shuttle.lane_limit_m == pytest.approx(1.0)
+    node = ControlNode(shuttle, default_params(), config=NodeConfig(controller="pid"), path=build_path(shuttle),
+                       autostart=True)  # fmt: skip
+    t = 10_000 * MS
+    for k in range(5):  # on the lane (its centre line is y = 0): driving
+        node.on_state(state(t + k * 10 * MS, y_m=0.2))
+        assert node.tick(t + k * 10 * MS).commanded and node.mode == "running"
+    node.on_state(state(t + 50 * MS, y_m=1.3))  # 1.3 m to the left of it
+    out = node.tick(t + 50 * MS)
+    st = node.mission_state(t + 50 * MS)
+    assert st.mode == "stopped" and "left the lane: 1.30 m left" in st.latched_stop
+    assert "limit 1.00 m" in st.latched_stop
+    speeds = [c.speed_mps for c in commands(out) if isinstance(c, m.SpeedCommand)]
+    assert speeds == [0.0]
+    node.on_state(state(t + 60 * MS, y_m=0.0))  # back on the lane: it stays stopped until cleared
+    assert node.tick(t + 60 * MS) and node.mode == "stopped"
+    assert not node.mission("start", m.MissionRequest(stamp_ns=0, source="op"), now_ns=0).ok
+
+
+def test_a_path_that_is_no_plan_has_no_lane_limit(scenario) -> None:  # type: ignore[no-untyped-def]
+    node = running(scenario)  # step_dry: the step puts the drum 2 m off by design
+    node.on_state(state(10_000 * MS, y_m=2.5))
+    node.tick(10_000 * MS)
+    assert node.mode == "running"

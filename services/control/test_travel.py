@@ -88,3 +88,21 @@ def test_a_bad_config_is_refused_naming_the_field() -> None:
         TravelConfig(decel_mps2=0.0)
     with pytest.raises(ValueError, match="dwell_s"):
         TravelConfig(dwell_s=-1.0)
+
+
+def test_beyond_the_lane_limit_the_roller_stops_for_good_and_holds_the_articulation() -> None:
+    travel = Travel(paths.line(length_m=30.0), config=TravelConfig(max_lateral_m=1.0))
+    free = Travel(paths.line(length_m=30.0))
+    rows = []
+    for k in range(1200):
+        t = k * 0.01
+        y = 0.0 if t < 5.0 else 0.5 * (t - 5.0)  # leaves the lane to the left from t = 5 s, 1 m at t = 7 s
+        st = VehicleState(t, t, y, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+        rows.append((t, y, travel.step(st, speed_mps=1.0), free.step(st, speed_mps=1.0)))
+    first = next(i for i, r in enumerate(rows) if r[2].phase == "off_lane")
+    assert rows[first][1] > 1.0 >= rows[first - 1][1]
+    assert all(r[2].phase == "off_lane" and r[2].speed_mps == 0.0 and r[2].hold for r in rows[first:])
+    assert travel.departure is not None and travel.departure[1] == pytest.approx(rows[first][1], abs=1e-9)
+    assert all(r[3].phase == "drive" and r[3].speed_mps == 1.0 for r in rows), "no limit: it drives on"
+    with pytest.raises(ValueError, match="max_lateral_m"):
+        TravelConfig(max_lateral_m=0.0)

@@ -17,6 +17,12 @@ Below ``hold_below_mps`` (target and measured speed) the upper layer does not ru
 held: at a crawl the path errors barely respond to steering, and steering a roller at rest scuffs the mat.
 
 The speed magnitude comes from the mission (``speed_mps``); its sign from the path.
+
+**Leaving the lane** (``max_lateral_m``, :data:`uarr.shared.legs.LANE_DEPARTURE_M` on a compaction plan):
+once the lateral error against the leg exceeds it while driving, the travel ends in ``off_lane``: speed 0,
+the articulation held, for good (the mission stops; an operator clears it). Driving on would compact the
+neighbouring lane and head for the roller there; steering back at speed from a metre off on slippery ground
+is what took the runs that did not stop there further off still.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from uarr.shared.legs import Leg, split_legs
 from uarr.shared.paths import Path, PathErrors
 from uarr.shared.state import VehicleState
 
-TravelPhase = Literal["drive", "stopping", "dwell", "done"]
+TravelPhase = Literal["drive", "stopping", "dwell", "done", "off_lane"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,12 +50,15 @@ class TravelConfig:
     rest_mps: float = 0.02  # at rest below this measured speed
     dwell_s: float = 1.5  # at a cusp, at rest, before leaving in the new direction
     hold_below_mps: float = 0.1  # below this (target and measured) the upper layer holds the articulation
+    max_lateral_m: float | None = None  # lane departure: stop for good beyond this lateral error (None: no limit)
 
     def __post_init__(self) -> None:
         for name in ("decel_mps2", "accel_mps2", "creep_mps", "rest_mps", "hold_below_mps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"TravelConfig.{name} must be positive, got {v!r}")
+        if self.max_lateral_m is not None and not (math.isfinite(self.max_lateral_m) and self.max_lateral_m > 0.0):
+            raise ValueError(f"TravelConfig.max_lateral_m must be positive or None, got {self.max_lateral_m!r}")
         for name in ("stop_tol_m", "dwell_s", "lead_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
@@ -83,6 +92,7 @@ class Travel:
         self._dwell_until_s = 0.0
         self._ramp_mps: float | None = None  # None: no ramp (the first leg starts at the mission speed)
         self._last_t_s: float | None = None
+        self.departure: tuple[float, float] | None = None  # (progress along the path [m], lateral error [m])
 
     @property
     def current(self) -> Leg:
@@ -116,6 +126,9 @@ class Travel:
         self._hint = e.index
         to_stop = leg.remaining_m(e, state.x_m, state.y_m)
         v = 0.0
+        if self.phase in ("drive", "stopping") and c.max_lateral_m is not None and abs(e.lateral_m) > c.max_lateral_m:
+            self.phase = "off_lane"
+            self.departure = (leg.s_start_m + e.progress_m, e.lateral_m)
         if self.phase in ("drive", "stopping"):
             v = self._profile(to_stop, v_nom)
             if self._ramp_mps is not None:
@@ -131,7 +144,8 @@ class Travel:
                     self._dwell_until_s = state.t_s + c.dwell_s
                 else:
                     self.phase = "done"
-        hold = self.phase in ("dwell", "done") or (v < c.hold_below_mps and abs(state.vx_mps) < c.hold_below_mps)
+        crawl = v < c.hold_below_mps and abs(state.vx_mps) < c.hold_below_mps
+        hold = self.phase in ("dwell", "done", "off_lane") or crawl
         return TravelStep(
             errors=e,
             progress_m=leg.s_start_m + e.progress_m,

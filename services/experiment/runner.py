@@ -69,7 +69,9 @@ class RunLog:
     #  (positive: past it), NaN where it never stopped there
     end_error_m: float | None = None  # the same at the path's end; None: the run ends at a progress window
     #  (length_m, the paper's runs), NaN: it never came to rest at the end
-    end_reason: str = "completed"  # "completed" | "overran" (at rest > 0.3 m past the end) | "time_limit"
+    end_reason: str = "completed"  # "completed" | "overran" (at rest > 0.3 m past the end) | "time_limit" |
+    #  "left_lane" (the drum further than the scenario's lane_limit_m from the path: judged on the truth, or the
+    #  vehicle stopped itself on its estimate)
     plan_time_s: float = float("nan")  # the plan's own time: path length / speed + the dwells at the cusps
     area_xy_m: np.ndarray | None = None  # (K, 2) planned area polygon (plan scenarios), else None
     target_passes: int = 0  # passes per cell the plan asks (0: no plan)
@@ -94,6 +96,14 @@ class RunLog:
 
 
 TickHook = Callable[[SimCore, Sensing, list[Delivery]], None]
+
+
+def _end_reason(ended: str, phase: str) -> str:
+    if ended == "window":
+        return "completed"
+    if ended:
+        return ended
+    return "left_lane" if phase == "off_lane" else "time_limit"
 
 
 def run_closed_loop(
@@ -153,7 +163,7 @@ def run_closed_loop(
         cascade.upper.site_map = site_map  # type: ignore[attr-defined]
     next_settle_s = 0.0
     started = False
-    monitor = RunMonitor(path, window_m=scenario.length_m)
+    monitor = RunMonitor(path, window_m=scenario.length_m, max_lateral_m=scenario.lane_limit_m)
     monitor.begin(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]))
     leg = np.empty(n_max, dtype=int)
     start = path.project(float(sim.x[0]), float(sim.x[1]), float(sim.x[2])).progress_m
@@ -217,6 +227,8 @@ def run_closed_loop(
         if ms.ended:
             completed = ms.ended in ("completed", "window")
             break
+        if cascade.travel.phase == "off_lane":  # the vehicle stopped itself (its estimate saw the lane left)
+            break
     wall = time.perf_counter() - t0
     if site_map is not None:
         site_map.end_visits(sources)
@@ -252,7 +264,7 @@ def run_closed_loop(
         leg_length_m=monitor.lengths_m,
         stops_m=tuple(monitor.stops_m),
         end_error_m=None if scenario.length_m is not None else monitor.end_error_m,
-        end_reason={"window": "completed"}.get(monitor.ended, monitor.ended) or "time_limit",
+        end_reason=_end_reason(monitor.ended, cascade.travel.phase),
         plan_time_s=plan_time,
         area_xy_m=None if plan is None else plan.area_xy_m.copy(),
         target_passes=0 if plan is None else plan.target_passes,

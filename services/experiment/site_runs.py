@@ -61,7 +61,7 @@ class SiteRun:
 def judge(truth: list[m.Truth], scenario_ref: str) -> tuple[bool, float, float, np.ndarray]:
     """A roller's run on its truth: completed, lateral RMSE [cm], end error [m], the drum path (n, 2)."""
     sc = load_scenario(scenario_ref)
-    mon = RunMonitor(build_path(sc), window_m=sc.length_m)
+    mon = RunMonitor(build_path(sc), window_m=sc.length_m, max_lateral_m=sc.lane_limit_m)
     lat = []
     if truth:
         x0 = truth[0].x

@@ -61,7 +61,8 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
     plan = scenario_plan(scenario)
     path_ = plan.path if plan is not None else build_path(scenario)
     start = path_.project(float(x[0, 0]), float(x[0, 1]), float(x[0, 2])).progress_m
-    monitor = RunMonitor(path_, window_m=scenario.length_m)  # the runner's legs, stops and end of the run
+    # the runner's legs, stops and end of the run
+    monitor = RunMonitor(path_, window_m=scenario.length_m, max_lateral_m=scenario.lane_limit_m)
     monitor.begin(float(x[0, 0]), float(x[0, 1]), float(x[0, 2]))
     lat, head, prog = (np.empty(len(x)) for _ in range(3))
     leg = np.empty(len(x), dtype=int)
@@ -87,7 +88,7 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
     else:
         mu_used = np.full((len(x), 3), NOMINAL_MU)
     if scenario.length_m is not None:
-        length_ok = bool(prog[-1] >= scenario.length_m - 0.05)
+        length_ok = bool(prog[-1] >= scenario.length_m - 0.05) and monitor.ended != "left_lane"
     else:
         length_ok = monitor.ended == "completed"
     plan_time = plan_time_s(path_, speed_mps=scenario.speed_mps, dwell_s=TravelConfig().dwell_s)
@@ -127,7 +128,9 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
         leg_length_m=monitor.lengths_m,
         stops_m=tuple(monitor.stops_m),
         end_error_m=None if scenario.length_m is not None else monitor.end_error_m,
-        end_reason="completed" if length_ok else (monitor.ended if monitor.ended == "overran" else "time_limit"),
+        end_reason="completed"
+        if length_ok
+        else (monitor.ended if monitor.ended in ("overran", "left_lane") else "time_limit"),
         plan_time_s=plan_time,
         area_xy_m=None if plan is None else plan.area_xy_m.copy(),
         target_passes=0 if plan is None else plan.target_passes,

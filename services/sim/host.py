@@ -80,7 +80,8 @@ class RollerHost:
         self.by_tick: dict[str, dict[int, SteeringCommand | SpeedCommand]] = {k: {} for k in COMMANDS}
         self.handed = -1  # lockstep: the newest tick whose command is in the command path
         self.held = Command(0.0, scenario.speed_mps)
-        self.monitor = RunMonitor(self.path, window_m=scenario.length_m)  # the in-process runner's end of a run
+        # the in-process runner's end of a run
+        self.monitor = RunMonitor(self.path, window_m=scenario.length_m, max_lateral_m=scenario.lane_limit_m)
         x = self.sim.x
         self.monitor.begin(float(x[0]), float(x[1]), float(x[2]))
         self.ended = ""

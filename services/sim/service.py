@@ -69,7 +69,7 @@ from uarr.shared.topics import Keys
 log = logging.getLogger("uarr.sim")
 
 
-EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT, EXIT_OVERRAN = 0, 1, 2, 3, 4
+EXIT_COMPLETED, EXIT_ERROR, EXIT_STALL, EXIT_TIME_LIMIT, EXIT_OVERRAN, EXIT_LEFT_LANE = 0, 1, 2, 3, 4, 6
 # Real time: further behind the schedule than this, the simulator realigns (half control's 100 ms staleness
 # limit, so a caught-up burst never hands control a state it must refuse).
 REALIGN_S = 0.05
@@ -235,6 +235,9 @@ async def _run(cfg: SimConfig, ctx: Context, can_bus: can.BusABC | None) -> int:
             if violations is not None:
                 ctx.note += f"; {violations.summary()}"
             await asyncio.sleep(0.3)  # let the last samples reach the subscribers
+            if any(h.ended == "left_lane" for h in hosts):
+                log.error("%s %s: the drum left its lane", _what(cfg, hosts), ctx.note)
+                return EXIT_LEFT_LANE
             if any(h.ended == "overran" for h in hosts):
                 log.error("%s %s: came to rest past the end of the path", _what(cfg, hosts), ctx.note)
                 return EXIT_OVERRAN
@@ -256,6 +259,9 @@ def _what(cfg: SimConfig, hosts: Sequence[RollerHost]) -> str:
 def _ended_note(h: RollerHost) -> str:
     err = h.monitor.end_error_m
     at_end = "" if math.isnan(err) else f", {err:+.3f} m from the end"
+    if h.monitor.departure is not None:
+        at_m, lat_m = h.monitor.departure
+        at_end = f", {abs(lat_m):.2f} m off the path at {at_m:.1f} m along it"
     return f"{h.prefix}{h.ended} at t={h.ended_t_s:.2f} s{at_end}"
 
 

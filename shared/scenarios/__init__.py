@@ -23,6 +23,7 @@ from msgspec import Meta
 from uarr.shared import paths
 from uarr.shared import plan as plans
 from uarr.shared.config import ConfigError, load_toml
+from uarr.shared.legs import LANE_DEPARTURE_M
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.model.steering import Actuator
 from uarr.shared.model.tyres import TyreForm
@@ -241,6 +242,10 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     length_m: Pos | None = None
     # default: 3 x length / |speed| + 10 s (+ 10 s per turn-back point), length = the window or the whole path
     time_limit_s: Pos | None = None
+    # Lane departure (shared/legs.py): the roller stops and the run fails ("left_lane") once the drum is further
+    # than this from its path. None: LANE_DEPARTURE_M on a compaction plan (path kind "plan"), no limit on
+    # other paths (the paper's step paths put the roller 2 m off at the step by design). See lane_limit_m.
+    max_lateral_m: Pos | None = None
     actuator: Actuator = "S1"
     tyre: TyreForm = "mu_scaled"
     dt_s: Annotated[float, Meta(gt=0.0, le=0.002)] = 0.002  # integration step: >= 500 Hz
@@ -258,6 +263,13 @@ class Scenario(_S, frozen=True, kw_only=True, forbid_unknown_fields=True):
     @property
     def tick_s(self) -> float:
         return self.dt_s * self.substeps
+
+    @property
+    def lane_limit_m(self) -> float | None:
+        """The lane-departure limit of this scenario's runs [m], None: none."""
+        if self.max_lateral_m is not None:
+            return self.max_lateral_m
+        return LANE_DEPARTURE_M if isinstance(self.path, PlanPath) else None
 
     @property
     def max_time_s(self) -> float:
