@@ -22,6 +22,7 @@ BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (scri
     "latency": ("latency.py", "latency.json", "readme_text"),
     "pipeline": ("latency.py", "latency.json", "readme_pipeline"),
     "reverse": ("reverse.py", "reverse.json", "readme_text"),
+    "reverse_limit": ("reverse_limit.py", ("reverse_limit.json", "reverse.json"), "readme_text"),
     "sim_speed": ("sim_speed.py", "sim_speed.json", "readme_text"),
     "nmpc": ("nmpc.py", "nmpc.json", "readme_text"),
     "ukf": ("ukf.py", "ukf.json", "readme_text"),

@@ -25,7 +25,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 JOBS = {  # name -> pytest arguments (the README's command first; then what .ci/run adds)
     "readme": ["-q"],
-    "marked": ["-q", "-m", "closed_loop or fuzz"],
+    "marked": ["-q", "-m", "closed_loop or fuzz or viewers"],
 }
 GOAL_S = 300.0
 
@@ -62,7 +62,7 @@ def readme_text(out: dict[str, Any]) -> str:
     return (
         f"- The README's test command: **{r['wall_s']:.0f} s** ({counts(r)}; CPU {r['cpu_s']:.0f} s; exit "
         f"{r['exit_code']}). Goal ≤ {GOAL_S:.0f} s: {met}.\n"
-        f'- The marked jobs `.ci/run` adds (`-m "closed_loop or fuzz"`): {mk["wall_s"]:.0f} s ({counts(mk)}; '
+        f'- The marked jobs `.ci/run` adds (`-m "{" ".join(mk["args"][2:])}"`): {mk["wall_s"]:.0f} s ({counts(mk)}; '
         f"CPU {mk['cpu_s']:.0f} s; exit {mk['exit_code']}{fails}).\n"
         f"- {out['cores']} cores, load average {out['load_avg_1min']:.1f} at the start."
     )

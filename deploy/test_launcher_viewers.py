@@ -16,6 +16,8 @@ import pytest
 from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
 from uarr.deploy.test_launcher import alive, wait_up
 
+pytestmark = pytest.mark.viewers  # the whole stack with rerun, three times: the marked job .ci/run runs
+
 
 def descendants(pid: int) -> dict[int, str]:
     """Every process below ``pid`` (Linux ``/proc``): pid -> command line."""

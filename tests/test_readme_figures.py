@@ -53,6 +53,7 @@ STATED: list[tuple[str, str]] = [
     ("Strong tracking against the plain UKF", "the caption of a generated block"),
     ("Checked by `tests/test_sim_can.py`", "the tolerances the test asserts"),
     ("**The model** is the simulator's own plant (`build_plant`", "the test's tolerance and the drive's length"),
+    ("Why reverse is harder: from articulation", "the caption of a generated block; 40 ms: the configured dead time"),
 ]
 
 # (a unique piece of the paragraph's text, the measurement still typed by hand and what would source it)

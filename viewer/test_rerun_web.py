@@ -58,6 +58,7 @@ def drawn(c: dict[str, int]) -> bool:
     return c["area"] > 500 and c["reverse"] > 300 and c["plots_coloured"] > 2000 and c["passes_coloured"] > 500
 
 
+@pytest.mark.viewers  # a minute or more of chromium on two cores: the marked job .ci/run runs
 def test_the_rerun_web_viewer_draws_the_live_recording_in_chromium() -> None:
     if not os.path.exists(CHROMIUM):
         why = "chromium is not installed (apt-get install -y chromium; .ci/run does it)"

@@ -65,7 +65,7 @@ import numpy.typing as npt
 import scipy.linalg
 import scipy.optimize
 
-from uarr.shared.model.dynamics import IX, N_X, build_plant, nominal_q, nominal_w
+from uarr.shared.model.dynamics import IX, N_X, W_NAMES, build_plant, nominal_q, nominal_w
 from uarr.shared.model.params import VehicleParams
 from uarr.shared.model.steering import bumper_torque
 from uarr.shared.model.tyres import TyreForm
@@ -92,6 +92,7 @@ _IDX_TORQUE = (IX["y_m"], IX["yaw_rad"], IX["vy_mps"], IX["yaw_rate_radps"], IX[
 _IDX_RATE = _IDX_TORQUE[:5]
 _I_DD = IX["delta_rate_radps"]
 _I_VX = IX["vx_mps"]
+_I_DIST = W_NAMES.index("dist_drum_n")  # then dist_rear_n
 
 ModelKind = Literal["torque", "rate"]
 
@@ -125,6 +126,10 @@ class LateralModel:
     torque_gains : numpy.ndarray, shape (n + 2,)
         Rate model only (zeros for the torque model): the linearised cylinder torque the motion needs,
         ``M_j = torque_gains[:n] . z + torque_gains[n] u + torque_gains[n + 1] u'`` [N m per unit].
+    disturbance : numpy.ndarray, shape (n, 2)
+        ``x' = A x + B u + E d``: the columns of E for the lateral disturbance forces (D1, ``dynamics.W_NAMES``
+        ``dist_drum_n``, ``dist_rear_n``) at the drum CG and at the rear axle [per N]; on the rate model with the
+        joint rate imposed (the torque they take from the cylinders is the cylinders').
     """
 
     kind: ModelKind
@@ -137,6 +142,7 @@ class LateralModel:
     drive_speed_mps: float
     state_offset: FloatArray
     torque_gains: FloatArray
+    disturbance: FloatArray
 
     @property
     def n_states(self) -> int:
@@ -195,11 +201,14 @@ class _Symbolic:
         self.x = ca.SX.sym("x", N_X)
         self.mj = ca.SX.sym("mj_nm")
         self.vw = ca.SX.sym("vw_mps")
-        w = nominal_w(mu)
+        self.d = ca.SX.sym("dist_n", 2)  # lateral disturbance forces at the drum CG and the rear axle (D1)
+        w0 = nominal_w(mu)
+        w = ca.vertcat(ca.DM(w0[:_I_DIST]), self.d, ca.DM(w0[_I_DIST + 2 :]))
         qv = nominal_q(params) if q is None else np.asarray(q, dtype=float)
         joint = self.mj + bumper_torque(self.x[IX["delta_rad"]], self.x[_I_DD], params)
         self.xdot = plant.body(self.x, joint, self.vw, w, qv)[0]
-        self.vx_dot = ca.Function("vx_dot", [self.x, self.mj, self.vw], [self.xdot[_I_VX]])
+        vx_dot = ca.substitute(self.xdot[_I_VX], self.d, ca.DM.zeros(2))  # the operating point: no disturbance
+        self.vx_dot = ca.Function("vx_dot", [self.x, self.mj, self.vw], [vx_dot])
 
 
 def _operating_state(speed_mps: float) -> FloatArray:
@@ -305,9 +314,9 @@ def torque_model(
     p = _with_joint_losses(params, joint_losses)
     sym = _Symbolic(p, mu=mu, tyre=tyre, q=q)
     vw = _solve_drive_speed(sym, speed_mps)
-    outs = [ca.jacobian(sym.xdot, sym.x), ca.jacobian(sym.xdot, sym.mj)]
-    jac = ca.Function("lateral_jacobian", [sym.x, sym.mj, sym.vw], outs)
-    jx, ju = (np.asarray(m, dtype=float) for m in jac(_operating_state(speed_mps), 0.0, vw))
+    outs = [ca.jacobian(sym.xdot, sym.x), ca.jacobian(sym.xdot, sym.mj), ca.jacobian(sym.xdot, sym.d)]
+    jac = ca.Function("lateral_jacobian", [sym.x, sym.mj, sym.vw, sym.d], outs)
+    jx, ju, jd = (np.asarray(m, dtype=float) for m in jac(_operating_state(speed_mps), 0.0, vw, np.zeros(2)))
     idx = list(_IDX_TORQUE)
     n = len(idx)
     return LateralModel(
@@ -321,6 +330,7 @@ def torque_model(
         drive_speed_mps=vw,
         state_offset=np.zeros(n),
         torque_gains=np.zeros(n + 2),
+        disturbance=jd[idx].reshape(n, 2),
     )
 
 
@@ -371,8 +381,9 @@ def rate_model(
     mj_needed = (dd_dot - a0[_I_DD]) / a1[_I_DD]
     xdot_c = ca.substitute(sym.xdot, sym.mj, mj_needed)
     outs = [ca.jacobian(e, v) for e in (xdot_c, mj_needed) for v in (sym.x, dd_dot)]
-    jac = ca.Function("rate_jacobian", [sym.x, dd_dot, sym.vw], outs)
-    jx, jdd, tx, tdd = (np.asarray(m, dtype=float) for m in jac(_operating_state(speed_mps), 0.0, vw))
+    outs.append(ca.jacobian(xdot_c, sym.d))
+    jac = ca.Function("rate_jacobian", [sym.x, dd_dot, sym.vw, sym.d], outs)
+    jx, jdd, tx, tdd, jd = (np.asarray(m, dtype=float) for m in jac(_operating_state(speed_mps), 0.0, vw, np.zeros(2)))
     idx = list(_IDX_RATE)
     n = len(idx)
     f = jx[np.ix_(idx, idx)]  # x5' = F x5 + G u + H u'
@@ -392,6 +403,7 @@ def rate_model(
         drive_speed_mps=vw,
         state_offset=-h,
         torque_gains=np.concatenate([k_z, [k_u, float(tdd[0, 0])]]),
+        disturbance=jd[idx].reshape(n, 2),
     )
 
 

@@ -14,8 +14,9 @@ import math
 import numpy as np
 import pytest
 import scipy.integrate
+import scipy.linalg
 
-from uarr.shared.model.dynamics import IX, N_X, build_plant, nominal_q, nominal_w
+from uarr.shared.model.dynamics import IX, N_X, W_NAMES, build_plant, nominal_q, nominal_w
 from uarr.shared.model.linear import (
     LateralModel,
     discretize,
@@ -32,10 +33,12 @@ Q = nominal_q(P)
 LAT = [IX["y_m"], IX["yaw_rad"], IX["vy_mps"], IX["yaw_rate_radps"], IX["delta_rad"], IX["delta_rate_radps"]]
 
 
-def _xdot(x: np.ndarray, mj: float, vw: float, mu: float) -> np.ndarray:
+def _xdot(x: np.ndarray, mj: float, vw: float, mu: float, dist_n: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Nonlinear body derivative with the passive joint torque, numerically."""
     joint = mj + float(bumper_torque(x[IX["delta_rad"]], x[IX["delta_rate_radps"]], P))
-    return np.asarray(PLANT.body(x, joint, vw, nominal_w(mu), Q)[0], dtype=float).ravel()
+    w = nominal_w(mu)
+    w[W_NAMES.index("dist_drum_n")], w[W_NAMES.index("dist_rear_n")] = dist_n
+    return np.asarray(PLANT.body(x, joint, vw, w, Q)[0], dtype=float).ravel()
 
 
 def _x0(v: float) -> np.ndarray:
@@ -81,10 +84,39 @@ def test_torque_model_matches_finite_differences(v: float, mu: float) -> None:
     assert np.allclose(m.b.ravel(), b_fd, rtol=1e-7, atol=1e-14)
     # the error kinematics of the module docstring
     assert m.a[0, 1] == pytest.approx(v) and m.a[0, 2] == pytest.approx(1.0) and m.a[1, 3] == pytest.approx(1.0)
+    # the lateral disturbance forces at the drum CG and the rear axle (D1): the plant is affine in them
+    for j, d in enumerate(((1.0, 0.0), (0.0, 1.0))):
+        e_fd = (_xdot(x0, 0.0, vw, mu, d) - _xdot(x0, 0.0, vw, mu, (-d[0], -d[1])))[LAT] / 2.0
+        assert np.allclose(m.disturbance[:, j], e_fd, rtol=1e-7, atol=1e-14)
     # the line losses are in: d(delta'')/d(delta') with and without them differ by c_v * b_mj
     m0 = torque_model(P, speed_mps=v, mu=mu, joint_losses=False)
     c_v = P.joint.viscous_damping_nmsprad
     assert m.a[:, 5] - m0.a[:, 5] == pytest.approx(-c_v * m.b.ravel(), rel=1e-9, abs=1e-12)
+
+
+def _lateral_zeros(m: LateralModel) -> np.ndarray:
+    """Finite zeros of the input -> drum lateral error transfer (invariant zeros of (A, B, e_y, 0))."""
+    n = m.n_states
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0
+    big = np.block([[m.a, m.b], [c, np.zeros((1, 1))]])
+    e = np.zeros((n + 1, n + 1))
+    e[:n, :n] = np.eye(n)
+    z = scipy.linalg.eigvals(big, e)
+    return np.sort(np.real(z[np.isfinite(z)]))
+
+
+@pytest.mark.parametrize("mu", [0.8, 0.35])
+def test_in_reverse_the_trailing_drum_has_a_slow_right_half_plane_zero(mu: float) -> None:
+    """The plant property that caps reverse tracking (bench/reverse_limit.py): articulation rate -> drum
+    lateral error has a right-half-plane zero near |v| / 1.6 m in reverse, five times slower than forward's."""
+    fwd = _lateral_zeros(rate_model(P, speed_mps=1.0, mu=mu))
+    rev = _lateral_zeros(rate_model(P, speed_mps=-1.0, mu=mu))
+    (z_f,) = fwd[fwd > 0]
+    (z_r,) = rev[rev > 0]
+    assert 2.5 < z_f < 4.0 and 0.5 < z_r < 0.7 and z_f > 4.5 * z_r
+    slow = _lateral_zeros(rate_model(P, speed_mps=-0.5, mu=mu))
+    assert slow[slow > 0][0] == pytest.approx(0.5 * z_r, rel=0.05), "the slow zero scales with the speed"
 
 
 def test_free_joint_folding_mode_with_and_without_line_losses() -> None:

@@ -34,6 +34,7 @@ ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"
         "--disable-component-update", "--disable-sync", "--disable-quic", "--no-first-run"]  # fmt: skip
 
 playwright = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.viewers  # minutes of chromium on two cores: the marked job .ci/run runs
 # how long a page may take to show a text: with software WebGL on two shared cores (load ~6-12) a page was
 # measured not to answer for up to ~40 s after its first data arrived (inner_text blocked; 20 s timed out)
 WAIT_MS = 90_000
