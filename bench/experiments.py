@@ -373,7 +373,9 @@ def readme_compaction(r: Mapping[str, Results]) -> str:
         rows["stops at the turn-back points [cm]"].append(_span(stops, 1))
         rows["end error [cm]"].append(_span(ends, 1))
         e0 = es["hcc_mu"]
-        rows["total / plan time [s] (mean)"].append(f"{_f(e0.get('total_time_s'), 1)} / {_f(e0.get('plan_time_s'), 1)}")
+        rows["total / plan time [s] (mean)"].append(
+            f"{_f(e0.get('total_time_s'), 1)} / {_f(e0.get('plan_time_s'), 1)}{_completed(e0)}"
+        )
         fr = []
         for e in es.values():
             fr.append(

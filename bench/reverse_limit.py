@@ -156,7 +156,7 @@ def _goal(fig: dict[str, Any], lane: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", type=float, default=1.0, help="|speed| [m/s]")
-    ap.add_argument("--scenarios", default="line_wet,line_dry", help="whose ground and D1 field")
+    ap.add_argument("--scenarios", default="line_wet,shuttle_wet,line_dry", help="whose ground and D1 field (and patch)")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     a = ap.parse_args()
     params = default_params()
@@ -169,12 +169,17 @@ def main() -> None:
             rhp = [z for z in zs if z > 0]
             print(f"mu {mu} {key:7s}: zeros {', '.join(f'{z:+.3f}' for z in zs)} 1/s (right half plane: {rhp})")
     out["cases"] = {}
+    grounds: list[tuple[str, dict[str, float]]] = []
     for name in [s for s in a.scenarios.split(",") if s]:
         sc = load_scenario(name)
-        kw = {"mu": sc.ground.mu_nominal, "sigma_g": sc.disturbance.lateral_sigma,
-              "correlation_m": sc.disturbance.lateral_correlation_m}  # fmt: skip
-        if kw["sigma_g"] <= 0.0:
+        if sc.disturbance.lateral_sigma <= 0.0:
             continue
+        base = {"sigma_g": sc.disturbance.lateral_sigma, "correlation_m": sc.disturbance.lateral_correlation_m}
+        grounds.append((name, {"mu": sc.ground.mu_nominal, **base}))
+        low = min((r.mu for r in sc.ground.regions), default=sc.ground.mu_nominal)
+        if low < sc.ground.mu_nominal:  # its most slippery patch (shuttle_wet's 0.25)
+            grounds.append((f"{name} patch", {"mu": low, **base}))
+    for name, kw in grounds:
         case: dict[str, Any] = dict(kw)
         for d, key in ((1.0, "forward"), (-1.0, "reverse")):
             row: dict[str, float] = {}
