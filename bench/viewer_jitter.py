@@ -235,6 +235,8 @@ def main() -> int:
         "p99_ms_runs_with": p99["with"], "status_p99_ms_runs_without": st99["without"],
         "status_p99_ms_runs_with": st99["with"], "browsers": [r["browsers"] for r in runs["with"]],
         "rrd_verify_ok": all(verified) and bool(verified), "rt_priority": a.rt_priority,
+        "cpu_s_runs_with": [r["cpu_s"] for r in runs["with"]],
+        "cpu_s_runs_without": [r["cpu_s"] for r in runs["without"]],
     }  # fmt: skip
     print(json.dumps(fig))
     return 0
@@ -242,3 +244,41 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def readme_text(files: dict[str, Any]) -> str:
+    """The README's figures (generated from ``viewer_jitter.json``, the default SCHED_FIFO run, and
+    ``viewer_jitter_rt0.json``, the normal policy; a test keeps them equal)."""
+    fifo, normal = files["viewer_jitter"], files.get("viewer_jitter_rt0")
+
+    def span(v: list[float]) -> str:
+        return f"{min(v):.2f}–{max(v):.2f}"
+
+    text = (
+        f"**As deployed** (`uarr up --rt-priority {fifo['rt_priority']}`, the default of the benchmark: the zenoh "
+        "hub and the control path under SCHED_FIFO, viewers, recorder and browsers at the normal policy; "
+        f"{len(fifo['p99_ms_runs_without'])} pairs): `cmd/steering` period p99 jitter **without viewers "
+        f"{span(fifo['p99_ms_runs_without'])} ms (median {fifo['cmd_jitter_p99_ms_without']:.2f}), with both viewers "
+        f"+ {max(fifo['browsers'])} browsers {span(fifo['p99_ms_runs_with'])} ms (median "
+        f"{fifo['cmd_jitter_p99_ms_with']:.2f}): ratio {fifo['ratio']:.2f}** (goal ≤ 1.10: "
+        f"{'met' if fifo['goal_met'] else '**not met**'}; the spread between the runs without viewers, "
+        f"{fifo['noise_ratio_without']:.2f}×, is the machine's noise; the NMPC period's p99 jitter "
+        f"{span(fifo['status_p99_ms_runs_without'])} vs {span(fifo['status_p99_ms_runs_with'])} ms). Every run's "
+        f"`session.rrd` passes `rerun rrd verify`: {'yes' if fifo['rrd_verify_ok'] else '**no**'}."
+    )
+    if normal is not None:
+        text += (
+            f" At the **normal policy** (`--rt-priority {normal['rt_priority']}`: the viewers only at nice +10) the "
+            f"same benchmark measured {span(normal['p99_ms_runs_without'])} ms without and "
+            f"{span(normal['p99_ms_runs_with'])} ms with viewers and browsers (ratio of the medians "
+            f"**{normal['ratio']:.1f}×**)."
+        )
+        cpu = normal.get("cpu_s_runs_with")
+        if cpu:
+            names = sorted({k for r in cpu for k in r}, key=lambda k: -float(np.mean([r.get(k, 0.0) for r in cpu])))
+            text += (
+                " CPU per run with viewers [s]: "
+                + ", ".join(f"{k} {np.mean([r.get(k, 0.0) for r in cpu]):.0f}" for k in names[:6])
+                + "."
+            )
+    return text
