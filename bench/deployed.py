@@ -15,6 +15,7 @@ import argparse
 import json
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from uarr.services.experiment.deployed import compare
 
@@ -57,3 +58,40 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def readme_text(fig: dict[str, Any]) -> str:
+    """The README's figures of the runs (generated from ``bench/results/deployed.json``; a test keeps them equal).
+    Goal (issue 15): the drum path within 2 cm of the in-process run and the overshoot within 1 cm of it."""
+
+    def span(v: list[float], digits: int = 2) -> str:
+        return f"{min(v):.{digits}f}–{max(v):.{digits}f}" if v else "—"
+
+    def lat(runs: list[dict[str, Any]], key: str) -> list[float]:
+        return [float(r["latency_ms"][key]) for r in runs if key in r.get("latency_ms", {})]
+
+    runs = fig["runs"]
+    every = [r for rs in runs.values() for r in rs]
+    parts = []
+    met = 0
+    for profile, rs in runs.items():
+        ok = [r for r in rs if r["completed"]]
+        met += sum(r["deviation_max_cm"] <= 2.0 and r["overshoot_diff_cm"] <= 1.0 for r in ok)
+        parts.append(
+            f"**{profile} {span([r['deviation_max_cm'] for r in rs])} cm** ({len(rs)} runs"
+            + ("" if len(ok) == len(rs) else f", {len(rs) - len(ok)} **not completed**")
+            + f"); overshoot {span([r['overshoot_rt_cm'] for r in rs])} vs "
+            f"{span([r['overshoot_in_process_cm'] for r in rs])} cm in-process"
+        )
+    echo = lat(every, "canbridge.command_to_motor_ms")
+    return (
+        f"Controller {fig['controller']}. Control measured a state age of "
+        f"{span(lat(every, 'control.state_age_ms_mean'), 1)} ms (mean; p95 "
+        f"{span(lat(every, 'control.state_age_ms_p95'), 0)} ms) and its own compute at "
+        f"{span(lat(every, 'control.compute_ms_mean'), 1)} ms (mean)"
+        + (f"; the bridge's echo gave {span(echo, 0)} ms for the whole command path (a round trip)" if echo else "")
+        + ". Max deviation of the drum path from the in-process run: "
+        + "; ".join(parts)
+        + f". The goal (within 2 cm and 1 cm): met in {met} of {len(every)} runs"
+        + (" — **not met** in general." if met < len(every) else ".")
+    )

@@ -22,6 +22,8 @@ BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (scri
     "latency": ("latency.py", "latency.json", "readme_text"),
     "pipeline": ("latency.py", "latency.json", "readme_pipeline"),
     "reverse": ("reverse.py", "reverse.json", "readme_text"),
+    "deployed": ("deployed.py", "deployed.json", "readme_text"),
+    "viewer_jitter": ("viewer_jitter.py", ("viewer_jitter.json", "viewer_jitter_rt0.json"), "readme_text"),
     "reverse_limit": ("reverse_limit.py", ("reverse_limit.json", "reverse.json"), "readme_text"),
     "sim_speed": ("sim_speed.py", "sim_speed.json", "readme_text"),
     "nmpc": ("nmpc.py", "nmpc.json", "readme_text"),

@@ -202,9 +202,10 @@ def main() -> int:
             rec = tmp / f"session-{cond}-{i}"
             r, out = run(sc, viewers=cond == "with", record=rec, browsers=a.browsers if cond == "with" else 0,
                          rt_priority=a.rt_priority)  # fmt: skip
-            if r["rc"] != 0:
-                print(out[-3000:], file=sys.stderr)
-                return 1
+            if r["rc"] != 0:  # kept: a run the stack could not finish is the figure, not a reason to stop
+                tail = [ln for ln in out.splitlines() if " ERROR " in ln or "ended:" in ln][-3:]
+                r["failed"] = " / ".join(tail) or f"exit {r['rc']}"
+                print(f"pair {i} {cond} viewers: exit {r['rc']}: {r['failed']}", file=sys.stderr)
             runs[cond].append(r)
             if cond == "with":
                 rrds.append(rec / "session.rrd")
@@ -237,6 +238,8 @@ def main() -> int:
         "rrd_verify_ok": all(verified) and bool(verified), "rt_priority": a.rt_priority,
         "cpu_s_runs_with": [r["cpu_s"] for r in runs["with"]],
         "cpu_s_runs_without": [r["cpu_s"] for r in runs["without"]],
+        "exit_runs_with": [r["rc"] for r in runs["with"]], "exit_runs_without": [r["rc"] for r in runs["without"]],
+        "failed_runs": [f"{c}: {r['failed']}" for c, v in runs.items() for r in v if r.get("failed")],
     }  # fmt: skip
     print(json.dumps(fig))
     return 0
@@ -254,6 +257,17 @@ def readme_text(files: dict[str, Any]) -> str:
     def span(v: list[float]) -> str:
         return f"{min(v):.2f}–{max(v):.2f}"
 
+    def failed(fig: dict[str, Any]) -> str:
+        bad = {k: sum(rc != 0 for rc in fig.get(f"exit_runs_{k}", [])) for k in ("without", "with")}
+        if not any(bad.values()):
+            return ""
+        n = len(fig["p99_ms_runs_with"])
+        return (
+            f" **{bad['with']} of {n} runs with viewers and {bad['without']} of {n} without did not finish their "
+            f"40 m** (exit codes {fig['exit_runs_with']} / {fig['exit_runs_without']}: the control loop starved, "
+            "its commands went stale and the actuators latched)."
+        )
+
     text = (
         f"**As deployed** (`uarr up --rt-priority {fifo['rt_priority']}`, the default of the benchmark: the zenoh "
         "hub and the control path under SCHED_FIFO, viewers, recorder and browsers at the normal policy; "
@@ -264,14 +278,14 @@ def readme_text(files: dict[str, Any]) -> str:
         f"{'met' if fifo['goal_met'] else '**not met**'}; the spread between the runs without viewers, "
         f"{fifo['noise_ratio_without']:.2f}×, is the machine's noise; the NMPC period's p99 jitter "
         f"{span(fifo['status_p99_ms_runs_without'])} vs {span(fifo['status_p99_ms_runs_with'])} ms). Every run's "
-        f"`session.rrd` passes `rerun rrd verify`: {'yes' if fifo['rrd_verify_ok'] else '**no**'}."
+        f"`session.rrd` passes `rerun rrd verify`: {'yes' if fifo['rrd_verify_ok'] else '**no**'}." + failed(fifo)
     )
     if normal is not None:
         text += (
             f" At the **normal policy** (`--rt-priority {normal['rt_priority']}`: the viewers only at nice +10) the "
             f"same benchmark measured {span(normal['p99_ms_runs_without'])} ms without and "
             f"{span(normal['p99_ms_runs_with'])} ms with viewers and browsers (ratio of the medians "
-            f"**{normal['ratio']:.1f}×**)."
+            f"**{normal['ratio']:.1f}×**)." + failed(normal)
         )
         cpu = normal.get("cpu_s_runs_with")
         if cpu:

@@ -7,7 +7,7 @@ speaks of a measurement (measured, RMSE, median, p99, jitter, overshoot, …) mu
 * ``STATED``: design values, assumptions, tolerances and bounds that tests assert, the paper's own numbers —
   figures that are not measurements of this code, each with the reason;
 * ``UNSOURCED``: measurements still typed by hand (a one-off run whose command writes no file yet). This is a
-  known gap, not an exemption: ``test_no_unsourced_figures`` fails (strict xfail) while the list is not empty.
+  known gap, not an exemption: ``test_no_unsourced_figures`` fails while the list is not empty.
 
 A new measured paragraph, or one whose figures were edited into a stated one, fails the scan; an entry whose text
 is no longer in the README fails as stale.
@@ -57,13 +57,7 @@ STATED: list[tuple[str, str]] = [
 ]
 
 # (a unique piece of the paragraph's text, the measurement still typed by hand and what would source it)
-UNSOURCED: list[tuple[str, str]] = [
-    (
-        "**Deployed = tested** (`bench/deployed.py`",
-        "real-time runs of bench/deployed.py; its JSON not kept as a file yet",
-    ),
-    ("`bench/viewer_jitter.py` (issue 7:", "real-time runs of bench/viewer_jitter.py; its JSON not kept as a file yet"),
-]
+UNSOURCED: list[tuple[str, str]] = []
 
 
 def prose_units(text: str) -> list[str]:
@@ -128,7 +122,6 @@ def test_listed_pieces_are_unique() -> None:
     assert not many, f"each listed piece must name one paragraph: {many}"
 
 
-@pytest.mark.xfail(strict=True, reason="measured figures still typed by hand: the UNSOURCED list")
 def test_no_unsourced_figures() -> None:
     assert not UNSOURCED, "\n".join(f"{key!r}: {why}" for key, why in UNSOURCED)
 

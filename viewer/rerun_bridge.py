@@ -447,7 +447,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop.wait(a.duration_s if a.duration_s > 0 else None)
     feed.stop(drain_s=2.0)  # the launcher allows the recording viewer 5 s (RECORD_GRACE_S) to close its rrd
     bridge.flush_compaction()
-    rec.flush(timeout_sec=2.0)
+    try:
+        rec.flush(timeout_sec=2.0)
+    except RuntimeError as err:  # the viewer went first (the launcher stops everything at once): say so, once
+        log.warning("the last messages did not reach the viewer: %s", err)
     rec.disconnect()
     if server is not None:
         stop_server(server)
