@@ -65,7 +65,10 @@ def readme_text(fig: dict[str, Any]) -> str:
     Goal (issue 15): the drum path within 2 cm of the in-process run and the overshoot within 1 cm of it."""
 
     def span(v: list[float], digits: int = 2) -> str:
-        return f"{min(v):.{digits}f}–{max(v):.{digits}f}" if v else "—"
+        if not v:
+            return "—"
+        lo, hi = f"{min(v):.{digits}f}", f"{max(v):.{digits}f}"
+        return lo if lo == hi else f"{lo}–{hi}"
 
     def lat(runs: list[dict[str, Any]], key: str) -> list[float]:
         return [float(r["latency_ms"][key]) for r in runs if key in r.get("latency_ms", {})]
@@ -92,6 +95,6 @@ def readme_text(fig: dict[str, Any]) -> str:
         + (f"; the bridge's echo gave {span(echo, 0)} ms for the whole command path (a round trip)" if echo else "")
         + ". Max deviation of the drum path from the in-process run: "
         + "; ".join(parts)
-        + f". The goal (within 2 cm and 1 cm): met in {met} of {len(every)} runs"
-        + (" — **not met** in general." if met < len(every) else ".")
+        + f". The goal (within 2 cm and 1 cm): {'met' if met == len(every) else '**not met**'} ({met} of "
+        f"{len(every)} runs)."
     )

@@ -156,7 +156,9 @@ def _goal(fig: dict[str, Any], lane: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", type=float, default=1.0, help="|speed| [m/s]")
-    ap.add_argument("--scenarios", default="line_wet,shuttle_wet,line_dry", help="whose ground and D1 field (and patch)")
+    ap.add_argument(
+        "--scenarios", default="line_wet,shuttle_wet,line_dry", help="whose ground and D1 field (and patch)"
+    )
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     a = ap.parse_args()
     params = default_params()

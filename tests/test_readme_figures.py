@@ -18,8 +18,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 FIGURE = re.compile(r"(?<![\w.])[−+-]?\d[\d,.]*\s?(?:cm|%|×|ms|µs|s|m|m/s|m/s²|°|°/s|kNm|Hz|kB|MB|GB|rad|m g)(?![\w])")
@@ -54,6 +52,9 @@ STATED: list[tuple[str, str]] = [
     ("Checked by `tests/test_sim_can.py`", "the tolerances the test asserts"),
     ("**The model** is the simulator's own plant (`build_plant`", "the test's tolerance and the drive's length"),
     ("Why reverse is harder: from articulation", "the caption of a generated block; 40 ms: the configured dead time"),
+    ("**Deployed = tested** (`bench/deployed.py`;", "the caption of a generated block: the scenario's dead time"),
+    ("A known part of the gap, not measured separately", "the tick and the configured dead time, by construction"),
+    ("`bench/viewer_jitter.py` (issue 7:", "the caption of a generated block: the benchmark's run length"),
 ]
 
 # (a unique piece of the paragraph's text, the measurement still typed by hand and what would source it)
