@@ -248,6 +248,8 @@ class ControlNode:
                 if not req.reason.strip():
                     return False, "clear_stop needs a reason"
                 self.mode, self.latched = "idle", ""
+                if self._cascade is not None:  # a lane stop: the leg goes on from where the roller stands
+                    self._cascade.travel.resume()
                 return True, f"stop cleared: {req.reason.strip()}"
             case "load_path":
                 if self.mode in ("running", "paused"):

@@ -280,7 +280,15 @@ def test_a_roller_that_leaves_its_compaction_lane_stops_the_mission_and_says_whe
     assert speeds == [0.0]
     node.on_state(state(t + 60 * MS, y_m=0.0))  # back on the lane: it stays stopped until cleared
     assert node.tick(t + 60 * MS) and node.mode == "stopped"
-    assert not node.mission("start", m.MissionRequest(stamp_ns=0, source="op"), now_ns=0).ok
+    op = m.MissionRequest(stamp_ns=0, source="op", reason="moved back onto the lane")
+    assert not node.mission("start", op, now_ns=0).ok
+    for action in ("clear_stop", "arm", "start"):  # cleared: the leg goes on from where it stands
+        assert node.mission(action, op, now_ns=0).ok, action
+    for k in range(7, 60):
+        node.on_state(state(t + k * 10 * MS, y_m=0.0))
+        out = node.tick(t + k * 10 * MS)
+    assert node.mode == "running" and node.travel is not None and node.travel.phase != "off_lane"
+    assert node.travel.speed_mps > 0.0 and commands(out), "driving the leg again (the target ramps up from rest)"
 
 
 def test_a_path_that_is_no_plan_has_no_lane_limit(scenario) -> None:  # type: ignore[no-untyped-def]

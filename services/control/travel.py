@@ -103,6 +103,15 @@ class Travel:
         self._hint = None
         self._last_t_s = None
 
+    def resume(self) -> None:
+        """After a lane stop was cleared (the operator's call): the same leg again, driving; beyond the limit it
+        stops again at the next step."""
+        if self.phase == "off_lane":
+            self.phase = "drive"
+            self.departure = None
+            self._ramp_mps = 0.0  # from rest: the ramp, as after a cusp
+        self.restart()
+
     def _profile(self, to_stop_m: float, speed_mps: float) -> float:
         c = self.config
         if to_stop_m <= c.stop_tol_m:
