@@ -55,6 +55,7 @@ STATED: list[tuple[str, str]] = [
     ("**Deployed = tested** (`bench/deployed.py`;", "the caption of a generated block: the scenario's dead time"),
     ("A known part of the gap, not measured separately", "the tick and the configured dead time, by construction"),
     ("`bench/viewer_jitter.py` (issue 7:", "the caption of a generated block: the benchmark's run length"),
+    ("- **Tests.** `shared/test_site.py` checks the split", "the bounds the site tests assert"),
 ]
 
 # (a unique piece of the paragraph's text, the measurement still typed by hand and what would source it)
