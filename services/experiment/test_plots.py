@@ -25,6 +25,7 @@ from uarr.services.experiment.plots import (
 )
 from uarr.services.experiment.report import write_report
 from uarr.services.experiment.runner import RunLog
+from uarr.services.experiment.test_report import _log as report_log
 from uarr.shared.model.dynamics import IPX, N_PLANT_X
 from uarr.shared.model.params import default_params
 from uarr.shared.scenarios import PolylinePath, Scenario
@@ -47,39 +48,14 @@ def _log(
     mu_source: str = "nominal",
     info: dict[str, Any] | None = None,
 ) -> RunLog:
-    n = e.size
-    x = np.zeros((n, N_PLANT_X))
-    x[:, IPX["delta_rad"]] = 0.05 * np.sin(np.arange(n) * DX)
-    z = np.zeros(n)
     meta: dict[str, object] = {"seed": base_seed + seed_index, "seed_index": seed_index}
     if info is not None:
         meta["scenario_info"] = info
-    return RunLog(
-        scenario=scenario,
-        controller=controller,
-        actuator="S1",
-        t_s=np.arange(1, n + 1) * 0.01,
-        x=x,
-        mu_true=mu_true if mu_true is not None else np.full((n, 3), 0.8),
-        mu_used=np.broadcast_to(np.asarray(mu_used, dtype=float), (n, 3)).copy(),
-        contact_x_m=contact_x_m if contact_x_m is not None else np.repeat((np.arange(n) * DX)[:, None], 3, axis=1),
-        lateral_m=e,
-        heading_rad=z,
-        progress_m=np.arange(n) * DX,
-        steer_cmd_rad=z,
-        speed_cmd_mps=z + 1.0,
-        mj_nm=1e3 * np.sin(np.arange(n) * DX),
-        mj_target_nm=1.1e3 * np.sin(np.arange(n) * DX),
-        rate_target_radps=z,
-        upper_t_s=np.zeros(0),
-        solve_time_s=np.zeros(0),
-        status=np.zeros(0, dtype=int),
-        iterations=np.zeros(0, dtype=int),
-        completed=True,
-        wall_s=1.0,
-        meta=meta,
-        mu_source=mu_source,
-    )
+    wave = np.sin(np.arange(e.size) * DX)
+    return report_log(
+        scenario, controller, e, mu_true=mu_true, mu_used=mu_used, contact_x_m=contact_x_m, mu_source=mu_source,
+        delta_rad=0.05 * wave, meta=meta, dx=DX, mj_nm=1e3 * wave, mj_target_nm=1.1e3 * wave,
+    )  # fmt: skip
 
 
 def _step_set(seeds: int = 1) -> list[RunLog]:

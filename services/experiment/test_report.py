@@ -196,11 +196,15 @@ def _log(
     mu_used: float | np.ndarray = 0.8,
     contact_x_m: np.ndarray | None = None,
     mu_source: str = "nominal",
-    delta_rad: float = 0.1,
+    delta_rad: float | np.ndarray = 0.1,
     solve_s: tuple[float, ...] = (),
     status: tuple[int, ...] = (),
     meta: dict[str, object] | None = None,
+    dx: float = DX,
+    mj_nm: np.ndarray | None = None,
+    mj_target_nm: np.ndarray | None = None,
 ) -> RunLog:
+    """A run's log with lateral errors ``e`` at ``dx`` spacing (the other columns plain; test_plots.py's too)."""
     n = e.size
     x = np.zeros((n, N_PLANT_X))
     x[:, IPX["delta_rad"]] = delta_rad
@@ -213,14 +217,14 @@ def _log(
         x=x,
         mu_true=mu_true if mu_true is not None else np.full((n, 3), 0.8),
         mu_used=np.broadcast_to(np.asarray(mu_used, dtype=float), (n, 3)).copy(),
-        contact_x_m=contact_x_m if contact_x_m is not None else np.repeat((np.arange(n) * DX)[:, None], 3, axis=1),
+        contact_x_m=contact_x_m if contact_x_m is not None else np.repeat((np.arange(n) * dx)[:, None], 3, axis=1),
         lateral_m=e,
         heading_rad=z,
-        progress_m=np.arange(n) * DX,
+        progress_m=np.arange(n) * dx,
         steer_cmd_rad=z,
         speed_cmd_mps=z + 1.0,
-        mj_nm=z,
-        mj_target_nm=z,
+        mj_nm=z if mj_nm is None else mj_nm,
+        mj_target_nm=z if mj_target_nm is None else mj_target_nm,
         rate_target_radps=z,
         upper_t_s=np.arange(len(solve_s)) * 0.1,
         solve_time_s=np.array(solve_s, dtype=float),
