@@ -17,6 +17,12 @@ has failed, however it ends: it is compacting the neighbouring lane (or running 
 its pass counts are wrong. The monitor ends such a run as ``"left_lane"`` (never ``"completed"``); the
 vehicle's own travel logic (:mod:`uarr.services.control.travel`) stops the roller at the same limit on its
 estimated errors, as an operator would stop a machine that left its lane.
+
+Both judge departure with one :class:`LaneGuard`. The limit holds once the drum has been within it; a roller
+started beside its lane (placed by hand next to a loaded plan: the first lane's centre line is half a drum
+from the area's edge) is *approaching* it and may not get further from it than the closest it has come plus
+the limit. Without that, a stop would latch on the first tick of every mission whose roller was not already
+within a metre of the line; with no bound at all, a roller that never found its lane could wander freely.
 """
 
 from __future__ import annotations
@@ -30,10 +36,43 @@ from uarr.shared.paths import Path, PathErrors
 # line covers more of the next lane than of its own.
 LANE_DEPARTURE_M = 1.0
 
-__all__ = ["Leg", "RunMonitor", "plan_time_s", "split_legs"]
+__all__ = ["LaneGuard", "Leg", "RunMonitor", "plan_time_s", "split_legs"]
 
 #: Past the end of a leg by at most this much [m] the roller is still on it (a projection clamps there).
 _EPS_M = 1e-9
+
+
+@dataclass(slots=True)
+class LaneGuard:
+    """Lane departure, the same rule for the vehicle (on its estimate) and the judge (on the truth).
+
+    ``limit_m`` holds once ``|lateral|`` has been within it ("acquired"); before that the bound is the
+    closest approach so far plus ``limit_m``, so a roller driving onto its lane from beside it is not
+    stopped, and one moving away from it is.
+    """
+
+    limit_m: float
+    closest_m: float = math.inf  # the smallest |lateral error| seen [m]
+
+    @property
+    def acquired(self) -> bool:
+        return self.closest_m <= self.limit_m
+
+    @property
+    def bound_m(self) -> float:
+        """The lateral error beyond which the roller has left its lane [m]."""
+        return self.limit_m if self.acquired else self.closest_m + self.limit_m
+
+    def departed(self, lateral_m: float) -> bool:
+        """One sample; True once it is beyond the bound (the bound before this sample counts)."""
+        a = abs(lateral_m)
+        out = math.isfinite(self.closest_m) and a > self.bound_m
+        self.closest_m = min(self.closest_m, a)
+        return out
+
+    def reset(self) -> None:
+        """Approach again from wherever the roller is (an operator cleared a lane stop)."""
+        self.closest_m = math.inf
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,8 +168,9 @@ class RunMonitor:
     move_mps : float
         Moving off in the next leg's direction faster than this [m/s] starts that leg.
     max_lateral_m : float or None
-        The run ends as ``"left_lane"`` once the drum is further than this from its leg (None: no limit; the
-        paper's step paths start 2 m off by design).
+        The run ends as ``"left_lane"`` once the drum is further than this from its leg (a :class:`LaneGuard`:
+        measured from the closest approach until the drum has been within it; None: no limit, the paper's
+        step paths start 2 m off by design).
     """
 
     def __init__(
@@ -150,6 +190,7 @@ class RunMonitor:
         self.rest_mps = rest_mps
         self.move_mps = move_mps
         self.max_lateral_m = max_lateral_m
+        self._lane = None if max_lateral_m is None else LaneGuard(max_lateral_m)
         self.departure: tuple[float, float] | None = None  # (progress along the path [m], lateral error [m])
         self.leg = 0
         self._hint: int | None = None
@@ -194,7 +235,7 @@ class RunMonitor:
         return MonitorStep(self.leg, e, progress, self.ended)
 
     def _ended(self, leg: Leg, e: PathErrors, x_m: float, y_m: float, progress_m: float, speed_mps: float) -> str:
-        if self.max_lateral_m is not None and abs(e.lateral_m) > self.max_lateral_m:
+        if self._lane is not None and self._lane.departed(e.lateral_m):
             self.departure = (progress_m, e.lateral_m)
             return "left_lane"
         if self.window_m is not None:

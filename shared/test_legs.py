@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from uarr.shared import paths
-from uarr.shared.legs import RunMonitor, split_legs
+from uarr.shared.legs import LaneGuard, RunMonitor, split_legs
 
 
 def _shuttle() -> paths.Path:
@@ -102,3 +102,35 @@ def test_a_drum_further_than_the_lane_limit_from_its_path_ends_the_run_as_left_l
     assert set(ended[first:]) == {"left_lane"}, "a run that left its lane never completes afterwards"
     free = RunMonitor(p)  # no limit (the paper's step paths): the same drive goes on
     assert all(not free.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True))
+
+
+def test_a_roller_started_beside_its_lane_may_drive_onto_it_but_not_away_from_it() -> None:
+    """The first lane of a plan is half a drum (1.065 m) from the area's edge: a roller placed at the edge is
+    beyond the 1 m limit on its first tick. Approaching, it is not stopped; once within the limit, the limit
+    is absolute; moving away by more than the limit from its closest approach stops it."""
+    onto = LaneGuard(1.0)
+    ys = np.linspace(1.065, 0.0, 200)  # drives onto the lane
+    assert not any(onto.departed(float(y)) for y in ys) and onto.acquired
+    assert not onto.departed(0.99) and onto.departed(1.01), "acquired: the plain limit"
+    away = LaneGuard(1.0)
+    ys = np.concatenate([np.linspace(1.065, 1.2, 50), np.linspace(1.2, 2.2, 100)])  # drifts off from the edge
+    flags = [away.departed(float(y)) for y in ys]
+    first = flags.index(True)
+    assert ys[first] > 2.065 >= ys[first - 1], "bound: closest approach (the start, 1.065 m) + the limit"
+    never_near = LaneGuard(1.0)
+    assert [never_near.departed(y) for y in (-3.0, -2.0, -1.5, -2.4, -2.6)] == [False] * 4 + [True]
+    never_near.reset()
+    assert not never_near.departed(-2.6) and not never_near.departed(-3.5), "reset: approach again from here"
+    assert never_near.departed(-3.7)
+
+
+def test_the_monitor_lets_a_roller_started_beside_its_lane_drive_onto_it() -> None:
+    p = paths.line(length_m=20.0)
+    xs = np.linspace(0.0, 10.0, 1001)
+    onto = RunMonitor(p, max_lateral_m=1.0)
+    ys = 1.065 * np.exp(-xs / 2.0)
+    assert not any(onto.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True))
+    away = RunMonitor(p, max_lateral_m=1.0)
+    ys = 1.065 + 0.2 * xs
+    ended = [away.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True)]
+    assert "left_lane" in ended and ys[ended.index("left_lane")] > 2.065

@@ -381,10 +381,14 @@ class ControlNode:
                 self.mode = "done"
             elif tr.phase == "off_lane" and cascade.travel.departure is not None:  # stopped, latched as a stop
                 at_m, lat_m = cascade.travel.departure
+                lane = cascade.travel.lane
+                limit = f"limit {self.lane_limit_m:.2f} m"
+                if lane is not None and not lane.acquired:  # never on its lane: moving away from it
+                    limit += f" beyond its closest approach, {lane.closest_m:.2f} m"
                 self.mode = "stopped"
                 self.latched = (
                     f"left the lane: {abs(lat_m):.2f} m {'left' if lat_m > 0 else 'right'} of the path at "
-                    f"{at_m:.1f} m along it (limit {self.lane_limit_m:.2f} m)"
+                    f"{at_m:.1f} m along it ({limit})"
                 )
         self._command(
             out, steer_rad=res.steer_wheel_cmd_rad, speed_mps=res.speed_cmd_mps, input_ns=st.stamp_ns, tick=tick,

@@ -296,3 +296,24 @@ def test_a_path_that_is_no_plan_has_no_lane_limit(scenario) -> None:  # type: ig
     node.on_state(state(10_000 * MS, y_m=2.5))
     node.tick(10_000 * MS)
     assert node.mode == "running"
+
+
+def test_a_plan_loaded_beside_the_roller_is_driven_onto_not_stopped_at_once(scenario) -> None:  # type: ignore[no-untyped-def]
+    """`uarr plan`'s first lane lies half a drum (1.065 m) from the area's edge; a roller standing at the edge is
+    beyond the 1 m lane limit before it moves. Started there, it drives; moving away from the lane stops it."""
+    node = ControlNode(scenario, default_params(), config=NodeConfig(controller="pid"))
+    pts = tuple(m.PathPoint(x_m=x, y_m=1.065) for x in (0.0, 10.0, 20.0))
+    req = m.MissionRequest(stamp_ns=0, source="op", path=pts, path_name="lanes", target_passes=2)
+    assert node.mission("load_path", req, now_ns=0).ok and node.lane_limit_m == pytest.approx(1.0)
+    op = m.MissionRequest(stamp_ns=0, source="op")
+    assert node.mission("arm", op, now_ns=0).ok and node.mission("start", op, now_ns=0).ok
+    t = 10_000 * MS
+    for k in range(5):  # at the area's edge (y = 0), converging slowly: 1.065 .. 1.025 m off
+        node.on_state(state(t + k * 10 * MS, y_m=0.01 * k))
+        node.tick(t + k * 10 * MS)
+        assert node.mode == "running", k
+    node.on_state(state(t + 50 * MS, y_m=-1.0))  # 2.065 m off: further than the closest approach + the limit
+    node.tick(t + 50 * MS)
+    stop = node.mission_state(t + 50 * MS).latched_stop
+    assert node.mode == "stopped" and "left the lane: 2.07 m right" in stop, stop
+    assert "limit 1.00 m beyond its closest approach, 1.03 m" in stop, stop

@@ -106,3 +106,16 @@ def test_beyond_the_lane_limit_the_roller_stops_for_good_and_holds_the_articulat
     assert all(r[3].phase == "drive" and r[3].speed_mps == 1.0 for r in rows), "no limit: it drives on"
     with pytest.raises(ValueError, match="max_lateral_m"):
         TravelConfig(max_lateral_m=0.0)
+
+
+def test_a_roller_started_beside_its_lane_drives_onto_it_and_after_a_cleared_stop_drives_back() -> None:
+    travel = Travel(paths.line(length_m=30.0), config=TravelConfig(max_lateral_m=1.0))
+    for k in range(300):  # 1.065 m off at the start (a plan's first lane from the area's edge), converging
+        t = k * 0.01
+        st = VehicleState(t, t, 1.065 * (1.0 - t / 3.0), 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+        assert travel.step(st, speed_mps=1.0).phase == "drive", t
+    st = VehicleState(3.0, 3.0, 1.3, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    assert travel.step(st, speed_mps=1.0).phase == "off_lane", "on its lane once: the plain limit"
+    travel.resume()  # cleared by the operator: back onto the lane from 1.3 m
+    st = VehicleState(3.01, 3.01, 1.25, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    assert travel.step(st, speed_mps=1.0).phase != "off_lane"

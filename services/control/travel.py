@@ -19,7 +19,9 @@ held: at a crawl the path errors barely respond to steering, and steering a roll
 The speed magnitude comes from the mission (``speed_mps``); its sign from the path.
 
 **Leaving the lane** (``max_lateral_m``, :data:`uarr.shared.legs.LANE_DEPARTURE_M` on a compaction plan):
-once the lateral error against the leg exceeds it while driving, the travel ends in ``off_lane``: speed 0,
+once the lateral error against the leg exceeds it while driving (:class:`uarr.shared.legs.LaneGuard`: from a
+roller started beside its lane, measured from its closest approach until it has been within the limit),
+the travel ends in ``off_lane``: speed 0,
 the articulation held, for good (the mission stops; an operator clears it). Driving on would compact the
 neighbouring lane and head for the roller there; steering back at speed from a metre off on slippery ground
 is what took the runs that did not stop there further off still.
@@ -31,7 +33,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from uarr.shared.legs import Leg, split_legs
+from uarr.shared.legs import LaneGuard, Leg, split_legs
 from uarr.shared.paths import Path, PathErrors
 from uarr.shared.state import VehicleState
 
@@ -93,6 +95,8 @@ class Travel:
         self._ramp_mps: float | None = None  # None: no ramp (the first leg starts at the mission speed)
         self._last_t_s: float | None = None
         self.departure: tuple[float, float] | None = None  # (progress along the path [m], lateral error [m])
+        limit = self.config.max_lateral_m
+        self.lane = None if limit is None else LaneGuard(limit)  # lane departure (None: no limit)
 
     @property
     def current(self) -> Leg:
@@ -104,11 +108,13 @@ class Travel:
         self._last_t_s = None
 
     def resume(self) -> None:
-        """After a lane stop was cleared (the operator's call): the same leg again, driving; beyond the limit it
-        stops again at the next step."""
+        """After a lane stop was cleared (the operator's call): the same leg again, driving back onto the lane
+        from where it stands (the guard's approach rule: moving further away stops it again)."""
         if self.phase == "off_lane":
             self.phase = "drive"
             self.departure = None
+            if self.lane is not None:
+                self.lane.reset()
             self._ramp_mps = 0.0  # from rest: the ramp, as after a cusp
         self.restart()
 
@@ -135,7 +141,7 @@ class Travel:
         self._hint = e.index
         to_stop = leg.remaining_m(e, state.x_m, state.y_m)
         v = 0.0
-        if self.phase in ("drive", "stopping") and c.max_lateral_m is not None and abs(e.lateral_m) > c.max_lateral_m:
+        if self.phase in ("drive", "stopping") and self.lane is not None and self.lane.departed(e.lateral_m):
             self.phase = "off_lane"
             self.departure = (leg.s_start_m + e.progress_m, e.lateral_m)
         if self.phase in ("drive", "stopping"):
