@@ -35,8 +35,11 @@ from uarr.shared.paths import Path, PathErrors
 # Half the lane pitch (drum 2.13 m - overlap 0.15 m = 1.98 m), rounded: a drum this far off its lane's centre
 # line covers more of the next lane than of its own.
 LANE_DEPARTURE_M = 1.0
+# Beyond the limit this long [s] before it counts (LaneGuard): state arrives at 50-100 Hz, so a single sample
+# is 10-20 ms; 0.2 s is 10-20 samples, and 0.2-0.3 m of travel at compaction speed.
+LANE_PERSIST_S = 0.2
 
-__all__ = ["LaneGuard", "Leg", "RunMonitor", "plan_time_s", "split_legs"]
+__all__ = ["LANE_DEPARTURE_M", "LANE_PERSIST_S", "LaneGuard", "Leg", "RunMonitor", "plan_time_s", "split_legs"]
 
 #: Past the end of a leg by at most this much [m] the roller is still on it (a projection clamps there).
 _EPS_M = 1e-9
@@ -48,11 +51,16 @@ class LaneGuard:
 
     ``limit_m`` holds once ``|lateral|`` has been within it ("acquired"); before that the bound is the
     closest approach so far plus ``limit_m``, so a roller driving onto its lane from beside it is not
-    stopped, and one moving away from it is.
+    stopped, and one moving away from it is. The roller has left its lane once it has been beyond the bound
+    for ``persist_s``: one state sample (a glitch, or a hostile publisher) is one or two hundredths of a
+    second and must not stop a mission; a roller really drifting off gets at most a few centimetres further
+    in :data:`LANE_PERSIST_S` (lateral drift is tenths of a metre per second at the worst).
     """
 
     limit_m: float
+    persist_s: float = 0.0
     closest_m: float = math.inf  # the smallest |lateral error| seen [m]
+    beyond_since_s: float | None = None  # beyond the bound since (None: within it)
 
     @property
     def acquired(self) -> bool:
@@ -60,19 +68,26 @@ class LaneGuard:
 
     @property
     def bound_m(self) -> float:
-        """The lateral error beyond which the roller has left its lane [m]."""
+        """The lateral error beyond which the roller is off its lane [m]."""
         return self.limit_m if self.acquired else self.closest_m + self.limit_m
 
-    def departed(self, lateral_m: float) -> bool:
-        """One sample; True once it is beyond the bound (the bound before this sample counts)."""
+    def departed(self, lateral_m: float, *, t_s: float) -> bool:
+        """One sample at time ``t_s``; True once it has been beyond the bound (the bound before this sample)
+        for ``persist_s``."""
         a = abs(lateral_m)
-        out = math.isfinite(self.closest_m) and a > self.bound_m
-        self.closest_m = min(self.closest_m, a)
-        return out
+        beyond = math.isfinite(self.closest_m) and not a <= self.bound_m  # NaN is beyond
+        self.closest_m = min(self.closest_m, a) if math.isfinite(a) else self.closest_m
+        if not beyond:
+            self.beyond_since_s = None
+            return False
+        if self.beyond_since_s is None or t_s < self.beyond_since_s:
+            self.beyond_since_s = t_s
+        return t_s - self.beyond_since_s >= self.persist_s
 
     def reset(self) -> None:
         """Approach again from wherever the roller is (an operator cleared a lane stop)."""
         self.closest_m = math.inf
+        self.beyond_since_s = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,7 +205,7 @@ class RunMonitor:
         self.rest_mps = rest_mps
         self.move_mps = move_mps
         self.max_lateral_m = max_lateral_m
-        self._lane = None if max_lateral_m is None else LaneGuard(max_lateral_m)
+        self._lane = None if max_lateral_m is None else LaneGuard(max_lateral_m, persist_s=LANE_PERSIST_S)
         self.departure: tuple[float, float] | None = None  # (progress along the path [m], lateral error [m])
         self.leg = 0
         self._hint: int | None = None
@@ -212,8 +227,8 @@ class RunMonitor:
     def lengths_m(self) -> tuple[float, ...]:
         return tuple(leg.length_m for leg in self.legs)
 
-    def update(self, x_m: float, y_m: float, yaw_rad: float, *, speed_mps: float) -> MonitorStep:
-        """One tick: the true drum-CG pose and its forward speed (negative when reversing)."""
+    def update(self, x_m: float, y_m: float, yaw_rad: float, *, speed_mps: float, t_s: float) -> MonitorStep:
+        """One tick at time ``t_s``: the true drum-CG pose and its forward speed (negative when reversing)."""
         leg = self.legs[self.leg]
         if self.leg + 1 < len(self.legs) and speed_mps * self.legs[self.leg + 1].direction > self.move_mps:
             # moving off the other way: the last point of this leg's motion is where it stopped
@@ -231,11 +246,13 @@ class RunMonitor:
         if self._start_m is None:
             self._start_m = progress
         if not self.ended:
-            self.ended = self._ended(leg, e, x_m, y_m, progress, speed_mps)
+            self.ended = self._ended(leg, e, x_m, y_m, progress, speed_mps, t_s)
         return MonitorStep(self.leg, e, progress, self.ended)
 
-    def _ended(self, leg: Leg, e: PathErrors, x_m: float, y_m: float, progress_m: float, speed_mps: float) -> str:
-        if self._lane is not None and self._lane.departed(e.lateral_m):
+    def _ended(
+        self, leg: Leg, e: PathErrors, x_m: float, y_m: float, progress_m: float, speed_mps: float, t_s: float
+    ) -> str:
+        if self._lane is not None and self._lane.departed(e.lateral_m, t_s=t_s):
             self.departure = (progress_m, e.lateral_m)
             return "left_lane"
         if self.window_m is not None:

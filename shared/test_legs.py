@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from uarr.shared import paths
-from uarr.shared.legs import LaneGuard, RunMonitor, split_legs
+from uarr.shared.legs import LANE_PERSIST_S, LaneGuard, RunMonitor, split_legs
 
 
 def _shuttle() -> paths.Path:
@@ -51,9 +51,9 @@ def _drive(monitor: RunMonitor, xs: np.ndarray, ys: np.ndarray, *, rest_ticks: i
     legs = []
     for k in range(xs.size):
         v = 0.0 if k == 0 else (xs[k] - xs[k - 1]) / 0.01
-        legs.append(monitor.update(float(xs[k]), float(ys[k]), 0.0, speed_mps=v).leg)
-    for _ in range(rest_ticks):
-        legs.append(monitor.update(float(xs[-1]), float(ys[-1]), 0.0, speed_mps=0.0).leg)
+        legs.append(monitor.update(float(xs[k]), float(ys[k]), 0.0, speed_mps=v, t_s=0.01 * k).leg)
+    for j in range(rest_ticks):
+        legs.append(monitor.update(float(xs[-1]), float(ys[-1]), 0.0, speed_mps=0.0, t_s=0.01 * (xs.size + j)).leg)
     return legs
 
 
@@ -85,7 +85,7 @@ def test_a_window_ends_the_run_by_progress_from_the_start_pose() -> None:
     mon = RunMonitor(p, window_m=5.0)
     mon.begin(0.0, 0.0, 0.0)
     xs = np.linspace(0.0, 6.0, 601)
-    ended = [mon.update(float(x), 0.0, 0.0, speed_mps=1.0).ended for x in xs[1:]]
+    ended = [mon.update(float(x), 0.0, 0.0, speed_mps=1.0, t_s=float(x)).ended for x in xs[1:]]
     assert ended.index("window") == int(np.argmax(xs[1:] >= 5.0))
 
 
@@ -94,14 +94,35 @@ def test_a_drum_further_than_the_lane_limit_from_its_path_ends_the_run_as_left_l
     xs = np.linspace(0.0, 10.0, 1001)
     ys = np.clip((xs - 2.0) * 0.2, 0.0, None)  # drifts off to the left, 1 m at x = 7
     mon = RunMonitor(p, max_lateral_m=1.0)
-    ended = [mon.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True)]
+    ended = [
+        mon.update(float(x), float(y), 0.0, speed_mps=1.0, t_s=float(x)).ended for x, y in zip(xs, ys, strict=True)
+    ]
     first = ended.index("left_lane")
-    assert ys[first] > 1.0 >= ys[first - 1]  # on the first sample beyond the limit, not before
+    beyond = int(np.argmax(ys > 1.0))  # the first sample beyond the limit; at 1 m/s time is x
+    assert xs[first] - xs[beyond] == pytest.approx(LANE_PERSIST_S, abs=0.011), "beyond it for LANE_PERSIST_S"
     assert mon.departure is not None and mon.departure[1] == pytest.approx(ys[first], abs=1e-6)
     assert mon.departure[0] == pytest.approx(xs[first], abs=1e-6)
     assert set(ended[first:]) == {"left_lane"}, "a run that left its lane never completes afterwards"
     free = RunMonitor(p)  # no limit (the paper's step paths): the same drive goes on
-    assert all(not free.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True))
+    assert all(
+        not free.update(float(x), float(y), 0.0, speed_mps=1.0, t_s=float(x)).ended for x, y in zip(xs, ys, strict=True)
+    )
+
+
+def test_one_sample_beyond_the_limit_is_not_a_departure() -> None:
+    """A glitch (or a hostile publisher's sample) 3 m off among samples on the lane: no departure, however
+    often it comes, as long as it does not last LANE_PERSIST_S. A spell beyond is broken only by a sample
+    within the bound; NaN counts as beyond."""
+    mon = RunMonitor(paths.line(length_m=20.0), max_lateral_m=1.0)
+    for k in range(1000):
+        y = 3.0 if k % 7 == 3 else 0.1
+        assert not mon.update(0.01 * k, y, 0.0, speed_mps=1.0, t_s=0.01 * k).ended, k
+    g = LaneGuard(1.0, persist_s=0.2)
+    assert [g.departed(y, t_s=t) for t, y in ((0.0, 0.0), (0.1, 1.5), (0.2, 1.5), (0.29, 1.5), (0.31, 1.5))] == [
+        False, False, False, False, True]  # fmt: skip
+    g = LaneGuard(1.0, persist_s=0.2)
+    assert not any(g.departed(y, t_s=t) for t, y in ((0.0, 0.0), (0.1, 1.5), (0.25, 0.5), (0.3, 1.5), (0.45, 1.5)))
+    assert g.departed(math.nan, t_s=0.5), "NaN is beyond: it continues the 0.3 s spell"
 
 
 def test_a_roller_started_beside_its_lane_may_drive_onto_it_but_not_away_from_it() -> None:
@@ -110,18 +131,20 @@ def test_a_roller_started_beside_its_lane_may_drive_onto_it_but_not_away_from_it
     is absolute; moving away by more than the limit from its closest approach stops it."""
     onto = LaneGuard(1.0)
     ys = np.linspace(1.065, 0.0, 200)  # drives onto the lane
-    assert not any(onto.departed(float(y)) for y in ys) and onto.acquired
-    assert not onto.departed(0.99) and onto.departed(1.01), "acquired: the plain limit"
+    assert not any(onto.departed(float(y), t_s=0.0) for y in ys) and onto.acquired
+    assert not onto.departed(0.99, t_s=0.0) and onto.departed(1.01, t_s=0.0), "acquired: the plain limit"
     away = LaneGuard(1.0)
     ys = np.concatenate([np.linspace(1.065, 1.2, 50), np.linspace(1.2, 2.2, 100)])  # drifts off from the edge
-    flags = [away.departed(float(y)) for y in ys]
+    flags = [away.departed(float(y), t_s=0.0) for y in ys]
     first = flags.index(True)
     assert ys[first] > 2.065 >= ys[first - 1], "bound: closest approach (the start, 1.065 m) + the limit"
     never_near = LaneGuard(1.0)
-    assert [never_near.departed(y) for y in (-3.0, -2.0, -1.5, -2.4, -2.6)] == [False] * 4 + [True]
+    assert [never_near.departed(y, t_s=0.0) for y in (-3.0, -2.0, -1.5, -2.4, -2.6)] == [False] * 4 + [True]
     never_near.reset()
-    assert not never_near.departed(-2.6) and not never_near.departed(-3.5), "reset: approach again from here"
-    assert never_near.departed(-3.7)
+    assert not never_near.departed(-2.6, t_s=0.0) and not never_near.departed(-3.5, t_s=0.0), (
+        "reset: approach again from here"
+    )
+    assert never_near.departed(-3.7, t_s=0.0)
 
 
 def test_the_monitor_lets_a_roller_started_beside_its_lane_drive_onto_it() -> None:
@@ -129,8 +152,12 @@ def test_the_monitor_lets_a_roller_started_beside_its_lane_drive_onto_it() -> No
     xs = np.linspace(0.0, 10.0, 1001)
     onto = RunMonitor(p, max_lateral_m=1.0)
     ys = 1.065 * np.exp(-xs / 2.0)
-    assert not any(onto.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True))
+    assert not any(
+        onto.update(float(x), float(y), 0.0, speed_mps=1.0, t_s=float(x)).ended for x, y in zip(xs, ys, strict=True)
+    )
     away = RunMonitor(p, max_lateral_m=1.0)
     ys = 1.065 + 0.2 * xs
-    ended = [away.update(float(x), float(y), 0.0, speed_mps=1.0).ended for x, y in zip(xs, ys, strict=True)]
-    assert "left_lane" in ended and ys[ended.index("left_lane")] > 2.065
+    ended = [
+        away.update(float(x), float(y), 0.0, speed_mps=1.0, t_s=float(x)).ended for x, y in zip(xs, ys, strict=True)
+    ]
+    assert "left_lane" in ended and ys[ended.index("left_lane")] > 2.065 + 0.2 * LANE_PERSIST_S - 1e-9

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from uarr.services.experiment.runner import run_closed_loop
+from uarr.shared.legs import LANE_PERSIST_S
 from uarr.shared.scenarios import load_scenario
 
 from .test_compaction_stack import SHUTTLE
@@ -59,5 +60,6 @@ def test_a_run_that_leaves_its_lane_stops_there_and_is_not_completed(shuttle: Pa
     off.write_text(text.replace("[initial]\n", "[initial]\nyaw_deg = 30.0\n", 1))  # heading off the lane
     log = run_closed_loop(load_scenario(off), "lqr")
     assert not log.completed and log.end_reason == "left_lane", log.end_reason
-    assert np.max(np.abs(log.lateral_m)) == pytest.approx(0.5, abs=0.02), "it ends where it crossed the limit"
+    # it ends LANE_PERSIST_S after it crossed the limit: heading 30 deg off at 1 m/s, 0.1 m further at most
+    assert 0.5 < np.max(np.abs(log.lateral_m)) <= 0.5 + np.sin(np.radians(30.0)) * LANE_PERSIST_S + 0.01
     assert log.t_s[-1] < 10.0

@@ -271,8 +271,15 @@ def test_a_roller_that_leaves_its_compaction_lane_stops_the_mission_and_says_whe
     for k in range(5):  # on the lane (its centre line is y = 0): driving
         node.on_state(state(t + k * 10 * MS, y_m=0.2))
         assert node.tick(t + k * 10 * MS).commanded and node.mode == "running"
-    node.on_state(state(t + 50 * MS, y_m=1.3))  # 1.3 m to the left of it
-    out = node.tick(t + 50 * MS)
+    node.on_state(state(t + 50 * MS, y_m=1.3))  # one sample 1.3 m to the left of it: a glitch, not a departure
+    assert node.tick(t + 50 * MS).commanded and node.mode == "running"
+    node.on_state(state(t + 60 * MS, y_m=0.2))
+    node.tick(t + 60 * MS)
+    t += 20 * MS
+    for k in range(5, 27):  # 1.3 m to the left for 0.2 s
+        node.on_state(state(t + k * 10 * MS, y_m=1.3))
+        out = node.tick(t + k * 10 * MS)
+    t += 200 * MS
     st = node.mission_state(t + 50 * MS)
     assert st.mode == "stopped" and "left the lane: 1.30 m left" in st.latched_stop
     assert "limit 1.00 m" in st.latched_stop
@@ -312,8 +319,9 @@ def test_a_plan_loaded_beside_the_roller_is_driven_onto_not_stopped_at_once(scen
         node.on_state(state(t + k * 10 * MS, y_m=0.01 * k))
         node.tick(t + k * 10 * MS)
         assert node.mode == "running", k
-    node.on_state(state(t + 50 * MS, y_m=-1.0))  # 2.065 m off: further than the closest approach + the limit
-    node.tick(t + 50 * MS)
-    stop = node.mission_state(t + 50 * MS).latched_stop
+    for k in range(5, 27):  # 2.065 m off for 0.2 s: further than the closest approach + the limit
+        node.on_state(state(t + k * 10 * MS, y_m=-1.0))
+        node.tick(t + k * 10 * MS)
+    stop = node.mission_state(t + 260 * MS).latched_stop
     assert node.mode == "stopped" and "left the lane: 2.07 m right" in stop, stop
     assert "limit 1.00 m beyond its closest approach, 1.03 m" in stop, stop

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from uarr.services.control.travel import Travel, TravelConfig
+from uarr.shared.legs import LANE_PERSIST_S
 from uarr.shared import paths
 from uarr.shared.state import VehicleState
 
@@ -100,7 +101,8 @@ def test_beyond_the_lane_limit_the_roller_stops_for_good_and_holds_the_articulat
         st = VehicleState(t, t, y, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
         rows.append((t, y, travel.step(st, speed_mps=1.0), free.step(st, speed_mps=1.0)))
     first = next(i for i, r in enumerate(rows) if r[2].phase == "off_lane")
-    assert rows[first][1] > 1.0 >= rows[first - 1][1]
+    beyond = next(i for i, r in enumerate(rows) if r[1] > 1.0)
+    assert rows[first][0] - rows[beyond][0] == pytest.approx(LANE_PERSIST_S, abs=0.011), "beyond it for 0.2 s"
     assert all(r[2].phase == "off_lane" and r[2].speed_mps == 0.0 and r[2].hold for r in rows[first:])
     assert travel.departure is not None and travel.departure[1] == pytest.approx(rows[first][1], abs=1e-9)
     assert all(r[3].phase == "drive" and r[3].speed_mps == 1.0 for r in rows), "no limit: it drives on"
@@ -114,8 +116,9 @@ def test_a_roller_started_beside_its_lane_drives_onto_it_and_after_a_cleared_sto
         t = k * 0.01
         st = VehicleState(t, t, 1.065 * (1.0 - t / 3.0), 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
         assert travel.step(st, speed_mps=1.0).phase == "drive", t
-    st = VehicleState(3.0, 3.0, 1.3, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-    assert travel.step(st, speed_mps=1.0).phase == "off_lane", "on its lane once: the plain limit"
+    phases = [travel.step(VehicleState(t, t, 1.3, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0), speed_mps=1.0).phase
+              for t in 3.0 + 0.01 * np.arange(25)]  # fmt: skip
+    assert phases[-1] == "off_lane" and "off_lane" not in phases[:20], "on its lane once: the plain limit, 0.2 s"
     travel.resume()  # cleared by the operator: back onto the lane from 1.3 m
-    st = VehicleState(3.01, 3.01, 1.25, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    st = VehicleState(3.3, 3.3, 1.25, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     assert travel.step(st, speed_mps=1.0).phase != "off_lane"

@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from uarr.shared.legs import LaneGuard, Leg, split_legs
+from uarr.shared.legs import LANE_PERSIST_S, LaneGuard, Leg, split_legs
 from uarr.shared.paths import Path, PathErrors
 from uarr.shared.state import VehicleState
 
@@ -53,6 +53,7 @@ class TravelConfig:
     dwell_s: float = 1.5  # at a cusp, at rest, before leaving in the new direction
     hold_below_mps: float = 0.1  # below this (target and measured) the upper layer holds the articulation
     max_lateral_m: float | None = None  # lane departure: stop for good beyond this lateral error (None: no limit)
+    lane_persist_s: float = LANE_PERSIST_S  # ... for this long (one sample must not stop the mission)
 
     def __post_init__(self) -> None:
         for name in ("decel_mps2", "accel_mps2", "creep_mps", "rest_mps", "hold_below_mps"):
@@ -61,7 +62,7 @@ class TravelConfig:
                 raise ValueError(f"TravelConfig.{name} must be positive, got {v!r}")
         if self.max_lateral_m is not None and not (math.isfinite(self.max_lateral_m) and self.max_lateral_m > 0.0):
             raise ValueError(f"TravelConfig.max_lateral_m must be positive or None, got {self.max_lateral_m!r}")
-        for name in ("stop_tol_m", "dwell_s", "lead_s"):
+        for name in ("stop_tol_m", "dwell_s", "lead_s", "lane_persist_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"TravelConfig.{name} must be >= 0, got {v!r}")
@@ -96,7 +97,9 @@ class Travel:
         self._last_t_s: float | None = None
         self.departure: tuple[float, float] | None = None  # (progress along the path [m], lateral error [m])
         limit = self.config.max_lateral_m
-        self.lane = None if limit is None else LaneGuard(limit)  # lane departure (None: no limit)
+        self.lane = (
+            None if limit is None else LaneGuard(limit, persist_s=self.config.lane_persist_s)
+        )  # lane departure (None: no limit)
 
     @property
     def current(self) -> Leg:
@@ -141,7 +144,11 @@ class Travel:
         self._hint = e.index
         to_stop = leg.remaining_m(e, state.x_m, state.y_m)
         v = 0.0
-        if self.phase in ("drive", "stopping") and self.lane is not None and self.lane.departed(e.lateral_m):
+        if (
+            self.phase in ("drive", "stopping")
+            and self.lane is not None
+            and self.lane.departed(e.lateral_m, t_s=state.t_s)
+        ):
             self.phase = "off_lane"
             self.departure = (leg.s_start_m + e.progress_m, e.lateral_m)
         if self.phase in ("drive", "stopping"):

@@ -210,7 +210,9 @@ def run_closed_loop(
             if mapping and site_map is not None and sim.t_s >= next_settle_s:
                 site_map.settle(sim.t_s)
                 next_settle_s = sim.t_s + 1.0
-        ms = monitor.update(float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), speed_mps=float(sim.x[IPX["vx_mps"]]))
+        ms = monitor.update(
+            float(sim.x[0]), float(sim.x[1]), float(sim.x[2]), speed_mps=float(sim.x[IPX["vx_mps"]]), t_s=sim.t_s
+        )
         pe = ms.errors
         leg[n] = ms.leg
         x[n] = sim.x

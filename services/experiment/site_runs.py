@@ -67,7 +67,7 @@ def judge(truth: list[m.Truth], scenario_ref: str) -> tuple[bool, float, float, 
         x0 = truth[0].x
         mon.begin(x0[0], x0[1], x0[2])
     for t in truth:
-        st = mon.update(t.x[0], t.x[1], t.x[2], speed_mps=t.x[IPX["vx_mps"]])
+        st = mon.update(t.x[0], t.x[1], t.x[2], speed_mps=t.x[IPX["vx_mps"]], t_s=t.stamp_ns * 1e-9)
         lat.append(st.errors.lateral_m)
         if st.ended:  # standing at its end while the others finish is not tracking
             break

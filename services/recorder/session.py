@@ -67,7 +67,9 @@ def runlog_from_recording(path: str | os.PathLike[str]) -> RunLog:
     lat, head, prog = (np.empty(len(x)) for _ in range(3))
     leg = np.empty(len(x), dtype=int)
     for i, row in enumerate(x):
-        ms = monitor.update(float(row[0]), float(row[1]), float(row[2]), speed_mps=float(row[IPX["vx_mps"]]))
+        ms = monitor.update(
+            float(row[0]), float(row[1]), float(row[2]), speed_mps=float(row[IPX["vx_mps"]]), t_s=float(t_ns[i]) * 1e-9
+        )
         pe = ms.errors
         lat[i], head[i], prog[i], leg[i] = pe.lateral_m, pe.heading_rad, ms.progress_m - start, ms.leg
 

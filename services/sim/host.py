@@ -213,7 +213,9 @@ class RollerHost:
                 speed_mps=float(x[IPX["drive_speed_mps"]]),
                 now_ns=now_ns,
             )
-        ms = self.monitor.update(float(x[0]), float(x[1]), float(x[2]), speed_mps=float(x[IPX["vx_mps"]]))
+        ms = self.monitor.update(
+            float(x[0]), float(x[1]), float(x[2]), speed_mps=float(x[IPX["vx_mps"]]), t_s=self.sim.t_s
+        )
         if ms.ended and not self.ended:
             self.ended, self.ended_t_s = ms.ended, self.sim.t_s
         return self.ended
