@@ -90,6 +90,7 @@ HOSTILE_KEYS = (
 RATE_HZ = {"sensors/ins": 50.0, "sensors/wheels": 50.0}  # the rest 100 Hz, health/* 1 Hz (shared/topics.py)
 FOREIGN = ("intruder", "control2", "replay", "sim ", "")
 U64_MAX = 2**64 - 1
+BIG_N = 5  # at most this many 1 MB samples in a row
 DWELL_S = 3.0  # simulated time lost at a turn-back point (stop, reverse) ...
 START_S = 5.0  # ... and by the start and the stop at the end: shuttle_dry (108 m, 3 turn-backs) took 121.5 s
 LANE_M = 50.0
@@ -296,6 +297,7 @@ class Injector:
     sent: int = 0
     errors: list[str] = field(default_factory=list)
     put_ids: set[tuple[str, Any, Any, Any]] = field(default_factory=set)
+    primed_sim_s: float = math.nan  # simulated time when the priming round (prime) was through
 
     def __post_init__(self) -> None:
         self.hostile = fi.Hostile(self.endpoint)
@@ -324,7 +326,38 @@ class Injector:
             self.counts[kind] += 1
         log("fault " + " ".join(f"{k}={v}" for k, v in ev.items()))
 
+    def prime(self, *, timeout_s: float = 60.0) -> None:
+        """The warm-up's first faults: the largest samples the run will put (BIG_N x 1 MB) once on every hostile
+        key, so each service's receive side reaches its high-water mark before the growth is measured. A
+        subscriber's RSS rises ~20 MB on its first burst of 1 MB samples and stays there, burst after burst
+        (zenoh's and the allocator's buffers; ``python bench/rss_burst.py`` measures it): a step, not a leak,
+        which a warm-up of simulated time alone left to chance."""
+        deadline = time.monotonic() + timeout_s
+        todo = list(HOSTILE_KEYS)
+        while todo and time.monotonic() < deadline and not self._stop.is_set():
+            for key in list(todo):
+                template = self._template(key)
+                if template is None:
+                    continue
+                todo.remove(key)
+                self._big(key, template, "old", BIG_N, prime=True)
+            if todo:
+                self._stop.wait(0.5)
+        self.primed_sim_s = self.watcher.sim_ns * 1e-9
+        self._note("primed", keys=len(HOSTILE_KEYS) - len(todo), missing=todo)
+
+    def _big(self, key: str, template: bytes, sub: str, n: int, *, prime: bool = False) -> None:
+        self._note("big", key=key, payload=sub, n=n, bytes=1_000_000, **({"prime": True} if prime else {}))
+        for i in range(n):
+            body = msgpack.unpackb(self._payload(sub, key, template, self.rng, i), raw=False, strict_map_key=False)
+            body["pad"] = bytes(1_000_000)
+            self._put(key, msgpack.packb(body, use_bin_type=True))
+
     def _hostile_loop(self) -> None:
+        try:
+            self.prime()
+        except Exception as err:  # the injector's own bug: noted, never the stack's fault
+            self.errors.append(f"prime: {type(err).__name__}: {err}")
         while not self._stop.wait(self.rng.expovariate(1.0 / self.hostile_interval_s)):
             try:
                 self._one_hostile()
@@ -419,13 +452,7 @@ class Injector:
             self.sent += n
             return
         if kind == "big":
-            sub = rng.choice(("future", "foreign", "old"))
-            n = rng.randrange(1, 6)
-            self._note("big", key=key, payload=sub, n=n, bytes=1_000_000)
-            for i in range(n):
-                body = msgpack.unpackb(self._payload(sub, key, template, rng, i), raw=False, strict_map_key=False)
-                body["pad"] = bytes(1_000_000)
-                self._put(key, msgpack.packb(body, use_bin_type=True))
+            self._big(key, template, rng.choice(("future", "foreign", "old")), rng.randrange(1, BIG_N + 1))
             return
         copies = rng.randrange(1, 4)
         self._note(kind, key=key, n=copies)
@@ -468,6 +495,16 @@ class RssSample:
     pids: dict[str, int]
 
 
+def _slope(pts: list[tuple[float, int]]) -> float:
+    """Least-squares slope of RSS [kB] over simulated time [s]: a leak grows with the work done."""
+    if len(pts) < 2:
+        return math.nan
+    mt = sum(t for t, _ in pts) / len(pts)
+    mk = sum(k for _, k in pts) / len(pts)
+    den = sum((t - mt) ** 2 for t, _ in pts)
+    return sum((t - mt) * (k - mk) for t, k in pts) / den if den > 0 else math.nan
+
+
 def growth(samples: list[RssSample], warmup_sim_s: float) -> dict[str, dict[str, Any]]:
     """Per process: mean RSS over the first and the last 10 % of the samples after the warm-up, growth %."""
     after = [s for s in samples if s.sim_s >= warmup_sim_s]
@@ -482,8 +519,10 @@ def growth(samples: list[RssSample], warmup_sim_s: float) -> dict[str, dict[str,
         if not first or not last:
             continue
         a, b = sum(first) / len(first), sum(last) / len(last)
+        pts = [(s.sim_s, s.kb[n]) for s in after if n in s.kb]
         out[n] = {"warm_kb": round(a), "end_kb": round(b), "growth_pct": round(100.0 * (b - a) / a, 2),
-                  "max_kb": max(s.kb[n] for s in after if n in s.kb), "samples": len(after)}  # fmt: skip
+                  "max_kb": max(k for _, k in pts), "samples": len(after),
+                  "slope_mb_per_h": round(_slope(pts) * 3600.0 / 1024.0, 2)}  # fmt: skip
     return out
 
 
@@ -529,6 +568,10 @@ def readme_text(out: dict[str, Any]) -> str:
     growth = ", ".join(f"{k} {v:.1f}" for k, v in sorted(out["rss_growth_pct"].items()))
     state = out["recorder_per_key"].get("state", {})
     why = out["stopped_early"] or f"exit {out['exit_code']}"
+    primed = " (it includes a 5 x 1 MB burst on every hostile key)" if out.get("primed_sim_s") is not None else ""
+    slopes = out.get("rss_slope_mb_per_h") or {}
+    slope = "; trend after it [MB per simulated hour]: " if slopes else ""
+    slope += ", ".join(f"{k} {v:+.1f}" for k, v in sorted(slopes.items()))
     ended = "completed" if out["completed"] else f"stopped early ({why})"
     return (
         f"- Soak: {out['sim_s']:.0f} s simulated of the {out['scenario']['estimate_s']:.0f} s plan "
@@ -536,8 +579,8 @@ def readme_text(out: dict[str, Any]) -> str:
         f"{ended}; {out['hostile_samples_put']} hostile samples, {sum(out['faults_injected'].values())} fault "
         f"events; {out['exceptions']} exceptions, {len(out['service_deaths'])} service deaths; recorder lost "
         f"{out['recorder_lost']} ({state.get('seen', 0)} state samples watched).\n"
-        f"- RSS growth after a {out['warmup_sim_s']:.0f} s warm-up [%]: {growth} (goal < 5: "
-        f"{'met' if out['max_rss_growth_pct'] < 5 else 'not met'})."
+        f"- RSS growth after a {out['warmup_sim_s']:.0f} s warm-up{primed} [%]: {growth} (goal < 5: "
+        f"{'met' if out['max_rss_growth_pct'] < 5 else 'not met'}){slope}."
     )
 
 
@@ -669,7 +712,9 @@ def main(argv: list[str] | None = None) -> int:
     log(f"stack ended: exit {rc} after {wall_s:.0f} s wall, {sim_s:.1f} s simulated")
 
     # ---- figures
-    warmup_sim_s = 0.1 * sim_s
+    # warm-up: the first 10 % of the simulated time, and at least until the priming round was through
+    primed = injector.primed_sim_s if injector is not None else math.nan
+    warmup_sim_s = max(0.1 * sim_s, primed) if math.isfinite(primed) else 0.1 * sim_s
     g = growth(samples, warmup_sim_s)
     errors = [ln for ln in out_lines if ERROR_RE.search(ln) and not DROP_RE.search(ln)]
     deaths = [ln for ln in out_lines if DIED_RE.search(ln)]
@@ -699,12 +744,13 @@ def main(argv: list[str] | None = None) -> int:
 
     # ---- report
     print()
-    print(f"RSS per process (warm-up: the first 10 % of the simulated time, {warmup_sim_s:.0f} s; "
-          f"windows: 10 % of the {next(iter(g.values()))['samples'] if g else 0} samples after it)")  # fmt: skip
-    print(f"{'process':<10} {'warm-up end [MB]':>17} {'end [MB]':>9} {'max [MB]':>9} {'growth %':>9}")
+    print(f"RSS per process (warm-up: the first 10 % of the simulated time and the priming round, "
+          f"{warmup_sim_s:.0f} s; windows: 10 % of the {next(iter(g.values()))['samples'] if g else 0} samples "
+          "after it)")  # fmt: skip
+    print(f"{'process':<10} {'warm-up end [MB]':>17} {'end [MB]':>9} {'max [MB]':>9} {'growth %':>9} {'MB/h':>7}")
     for n, v in g.items():
         print(f"{n:<10} {v['warm_kb'] / 1024:17.1f} {v['end_kb'] / 1024:9.1f} {v['max_kb'] / 1024:9.1f} "
-              f"{v['growth_pct']:9.2f}")  # fmt: skip
+              f"{v['growth_pct']:9.2f} {v['slope_mb_per_h']:7.2f}")  # fmt: skip
     print(f"\nfaults injected ({injector.sent if injector else 0} hostile samples put):")
     for k, v in counts.items():
         print(f"  {k:<12} {v}")
@@ -754,6 +800,8 @@ def main(argv: list[str] | None = None) -> int:
         "rss_samples": len(samples),
         "rss_kb": {n: {"warm": v["warm_kb"], "end": v["end_kb"], "max": v["max_kb"]} for n, v in g.items()},
         "rss_growth_pct": {n: v["growth_pct"] for n, v in g.items()},
+        "rss_slope_mb_per_h": {n: v["slope_mb_per_h"] for n, v in g.items()},
+        "primed_sim_s": round(primed, 1) if math.isfinite(primed) else None,
         "max_rss_growth_pct": max_growth,
         "exceptions": len(errors),
         "tracebacks": tracebacks,

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from uarr.services.control.travel import Travel, TravelConfig
-from uarr.shared.legs import LANE_PERSIST_S
 from uarr.shared import paths
+from uarr.shared.legs import LANE_PERSIST_S
 from uarr.shared.state import VehicleState
 
 
