@@ -21,9 +21,11 @@ Faults (seeded, every one logged with its wall and simulated time), only those t
 - SIGSTOP / SIGCONT stalls of a random service for 0.1-1 s (:func:`uarr.deploy.faultinject.stall`);
 - receive-side delay with jitter (``UARR_FAULTS``, :mod:`uarr.shared.faultlayer`) in random windows on the
   control path's services (not the recorder: a sample still held by its layer when the recorder stops would
-  count as a loss that no network made). Delay only slows lockstep: a barrier stage announces tick k only after
-  it has received its tick-k inputs, and the simulator publishes tick k+1 only after that, so a delayed sample
-  cannot overtake its predecessor on the same key.
+  count as a loss that no network made). Delay only slows lockstep, because the layer delays a key's samples
+  as an ordered transport does, never reordering them. (The simulator runs up to the command path's dead
+  time ahead of the controller, so several samples of a key are in flight at once: with jitter drawn per
+  sample and nothing more, one overtook another, admission dropped the late one as out of order, and a stage
+  waited for good for a lost ``Done``: seed 1 stalled at 71 s simulated, every time.)
 
 Not injected: loss, reordering or corruption of the stack's own samples on its consumed keys. The lockstep
 barrier waits for every sample a stage's ``Done`` lists, so such a fault stalls the run by design (exit 2);

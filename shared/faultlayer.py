@@ -16,7 +16,13 @@ The spec (``UARR_FAULTS``) is JSON text, or ``@/path/file.json``: a list of rule
   row), ``skew_ns`` (the plain msgpack map's ``stamp_ns`` shifted; undecodable payloads left alone),
   ``corrupt`` (probability; ``corrupt_bytes`` random bytes flipped), ``reorder`` (probability a sample is
   held back and swapped with the next one on its key; a held sample is released after ``hold_s`` at the
-  latest), ``duplicate`` (probability; ``copies`` extra copies), ``delay_s`` + uniform ``jitter_s``;
+  latest), ``duplicate`` (probability; ``copies`` extra copies), ``delay_s`` + uniform ``jitter_s``. A delay
+  never reorders a key's samples, as none reorders them on an ordered transport (zenoh over TCP delivers one
+  publisher's samples in order, however late): a sample is not delivered before the samples received
+  before it on its key, delayed or not (the one after a delay window waits for the window's last). Reordering
+  is ``reorder``'s alone. (With jitter drawn per sample and nothing more, a late sample was overtaken by its
+  successor whenever two were in flight, the receiver's admission dropped it as out of order, and in
+  lockstep a stage waited for a lost ``Done`` for good: not a fault any network makes);
 - the active window: ``start_s`` / ``duration_s`` (null: open-ended) after the epoch: the layer's creation,
   or ``epoch_ns`` (``CLOCK_MONOTONIC``, shared by every process on the host), or the integer ns written in
   ``epoch_file`` (read until it appears, at most every 20 ms: no window is open before); a rule with its
@@ -246,6 +252,8 @@ class FaultLayer:
         ]
         self._lock = threading.Lock()
         self.scheduler = Scheduler(now_ns)
+        self._last_due: dict[str, int] = {}  # key -> due time of its newest scheduled sample (per-key order)
+        self._pending: dict[str, int] = {}  # key -> its samples scheduled and not yet delivered
 
     @classmethod
     def from_spec(cls, spec: str, *, service: str, now_ns: NowNs = time.monotonic_ns) -> FaultLayer:
@@ -292,13 +300,24 @@ class FaultLayer:
                 if items and st.matches(rel) and self._active(st, now):
                     items = self._apply(st, rel, items, now, key, deliver)
             for it in items:
-                if it.delay_ns <= 0:
+                if it.delay_ns <= 0 and not self._pending.get(key):
                     deliver(key, it.payload, recv_ns)
                 else:
-                    self._later(key, it.payload, now + it.delay_ns, deliver)
+                    self._later(key, it.payload, now + max(it.delay_ns, 0), deliver)
 
     def _later(self, key: str, payload: bytes, due_ns: int, deliver: Deliver) -> None:
-        self.scheduler.at(due_ns, lambda: deliver(key, payload, self._now_ns()))
+        """Deliver at ``due_ns``, but never before a sample scheduled earlier on ``key`` (the scheduler's heap
+        breaks ties in the order of scheduling). Called with the lock held."""
+        due_ns = max(due_ns, self._last_due.get(key, 0))
+        self._last_due[key] = due_ns
+        self._pending[key] = self._pending.get(key, 0) + 1
+
+        def fire() -> None:
+            deliver(key, payload, self._now_ns())
+            with self._lock:
+                self._pending[key] -= 1
+
+        self.scheduler.at(due_ns, fire)
 
     def _release(self, st: _RuleState, rel: str, item: _Item, key: str, deliver: Deliver) -> None:
         """A held sample whose successor has not come within ``hold_s`` (scheduler thread)."""

@@ -200,3 +200,36 @@ def test_a_rule_with_its_own_trigger_file_opens_when_that_file_is_written(tmp_pa
     assert run(fl, 3) == []
     clock.ns += 1_000_000_000
     assert [decode_any(p).stamp_ns for _, p, _ in run(fl, 1)] == [1001]
+
+
+def test_jitter_never_reorders_a_key_and_the_sample_after_a_window_waits_for_the_window() -> None:
+    """An ordered transport (zenoh over TCP) delivers a publisher's samples late but in order: jitter larger
+    than the samples' spacing must not let one overtake another on its key, nor the first undelayed sample
+    after the window overtake the window's last delayed one. Other keys are not held up."""
+    clock = FakeClock()
+    fl = FaultLayer.from_spec(
+        spec_json([{"keys": ["sensors/imu"], "delay_s": 0.015, "jitter_s": 0.012, "duration_s": 0.5}], seed=1),
+        service="s", now_ns=clock,
+    )  # fmt: skip
+    fl.epoch_ns = clock.ns
+    got: list[tuple[str, int]] = []
+    lock = threading.Lock()
+
+    def deliver(k: str, p: bytes, _t: int) -> None:
+        with lock:
+            got.append((k, msgpack.unpackb(p)["seq"]))
+
+    real0 = time.monotonic_ns()
+    for i in range(60):  # 10 ms apart on the fake clock: the window is open for the first 50
+        clock.ns = 1_000_000_000 + i * 10_000_000
+        fl.on_sample(KEY, imu(i), clock.ns, deliver)
+        fl.on_sample("uarr/roller1/state", imu(i), clock.ns, deliver)
+    clock.ns += 10**9  # every due time has passed
+    fl.scheduler.at(clock.ns, lambda: None)  # wakes the scheduler thread on the fake clock
+    deadline = time.monotonic_ns() + 10**10
+    while sum(k == KEY for k, _ in got) < 60 and time.monotonic_ns() < deadline:
+        time.sleep(0.01)
+    assert time.monotonic_ns() - real0 < 10**10
+    assert [q for k, q in got if k == KEY] == list(range(60)), "delivered in order, every one"
+    assert [q for k, q in got if k != KEY] == list(range(60))
+    fl.close()
