@@ -19,6 +19,7 @@ BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (scri
     "command_gate": ("command_gate.py", "command_gate.json", "readme_text"),
     "fuzz": ("fuzz.py", "fuzz.json", "readme_text"),
     "soak": ("soak.py", "soak.json", "readme_text"),
+    "rss_burst": ("rss_burst.py", "rss_burst.json", "readme_text"),
     "latency": ("latency.py", "latency.json", "readme_text"),
     "pipeline": ("latency.py", "latency.json", "readme_pipeline"),
     "reverse": ("reverse.py", "reverse.json", "readme_text"),

@@ -94,6 +94,19 @@ def run_variant(env_extra: dict[str, str], *, bursts: int, per_burst: int) -> di
     }
 
 
+def readme_text(out: dict[str, Any]) -> str:
+    """The README's line of this measurement (generated from its JSON; a test keeps it equal)."""
+    parts = []
+    for name, r in out["variants"].items():
+        parts.append(
+            f"{name}: {r['before_mb']:.1f} MB before, {r['after_first_burst_mb']:.1f} after the first burst, "
+            f"{r['after_last_burst_mb']:.1f} after the last"
+        )
+    size_mb = out["payload_bytes"] // 1_000_000
+    head = f"- One zenoh subscriber, {out['bursts']} bursts of {out['per_burst']} x {size_mb} MB samples, 1 s apart: "
+    return head + "; ".join(parts) + "."
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--bursts", type=int, default=10)

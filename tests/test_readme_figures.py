@@ -56,6 +56,7 @@ STATED: list[tuple[str, str]] = [
     ("A known part of the gap, not measured separately", "the tick and the configured dead time, by construction"),
     ("`bench/viewer_jitter.py` (issue 7:", "the caption of a generated block: the benchmark's run length"),
     ("- **Tests.** `shared/test_site.py` checks the split", "the bounds the site tests assert"),
+    ("- In a cut-short soak every service's RSS stepped up", "the soak's payload sizes; the figures are in rss_burst"),
 ]
 
 # (a unique piece of the paragraph's text, the measurement still typed by hand and what would source it)
