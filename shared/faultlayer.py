@@ -313,9 +313,11 @@ class FaultLayer:
         self._pending[key] = self._pending.get(key, 0) + 1
 
         def fire() -> None:
-            deliver(key, payload, self._now_ns())
-            with self._lock:
-                self._pending[key] -= 1
+            try:
+                deliver(key, payload, self._now_ns())
+            finally:  # a failed hand-off must not hold the key's later samples back for good
+                with self._lock:
+                    self._pending[key] -= 1
 
         self.scheduler.at(due_ns, fire)
 

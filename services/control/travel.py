@@ -19,9 +19,10 @@ held: at a crawl the path errors barely respond to steering, and steering a roll
 The speed magnitude comes from the mission (``speed_mps``); its sign from the path.
 
 **Leaving the lane** (``max_lateral_m``, :data:`uarr.shared.legs.LANE_DEPARTURE_M` on a compaction plan):
-once the lateral error against the leg exceeds it while driving (:class:`uarr.shared.legs.LaneGuard`: from a
-roller started beside its lane, measured from its closest approach until it has been within the limit),
-the travel ends in ``off_lane``: speed 0,
+once the lateral error against the leg has exceeded it for ``lane_persist_s`` while driving
+(:class:`uarr.shared.legs.LaneGuard`: one state sample does not stop a mission; from a roller started
+beside its lane, measured from its closest approach until it has been within the limit), the travel ends in
+``off_lane``: speed 0,
 the articulation held, for good (the mission stops; an operator clears it). Driving on would compact the
 neighbouring lane and head for the roller there; steering back at speed from a metre off on slippery ground
 is what took the runs that did not stop there further off still.
