@@ -7,7 +7,7 @@ and decodes it with the project's codec, which refuses it) and one publisher, on
 scouting off. With ``--malloc-env`` the subscriber runs once more under each glibc malloc setting given
 (``NAME=VALUE``), to see whether the step is the allocator's.
 
-Usage: python bench/rss_burst.py [--bursts 10] [--per-burst 5] [--malloc-env MALLOC_ARENA_MAX=2 ...]
+Usage: python bench/rss_burst.py [--bursts 10] [--per-burst 5] [--malloc-env MALLOC_ARENA_MAX=2 ...] [--out FILE]
 Last line: one JSON object (per variant: RSS before, after the first burst, after the last [MB]).
 """
 
@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bursts", type=int, default=10)
     p.add_argument("--per-burst", type=int, default=5)
     p.add_argument("--malloc-env", nargs="*", default=[], help="NAME=VALUE: run the subscriber again with it")
+    p.add_argument("--out", type=Path, help="also write the JSON object here")
     p.add_argument("--role", default="", help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--expect", type=int, default=0, help=argparse.SUPPRESS)
@@ -132,7 +133,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:<32} received {r['received']:3d}  RSS before {r['before_mb']:6.1f} MB, after the first burst "
             f"{r['after_first_burst_mb']} MB, after the last ({a.bursts}) {r['after_last_burst_mb']:6.1f} MB"
         )
-    print(json.dumps({"bursts": a.bursts, "per_burst": a.per_burst, "payload_bytes": 1_000_000, "variants": out}))
+    summary = {"bursts": a.bursts, "per_burst": a.per_burst, "payload_bytes": 1_000_000, "variants": out}
+    if a.out is not None:
+        a.out.write_text(json.dumps(summary) + "\n")
+    print(json.dumps(summary))
     return 0
 
 

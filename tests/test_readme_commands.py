@@ -793,6 +793,11 @@ NOT_RUN = {  # command -> why no test runs it (its parse check runs all the same
     "python bench/command_gate.py --out bench/results/command_gate.json": (
         "a ~13 min benchmark; tests/test_bench_figures.py keeps the README's block equal to its last JSON"
     ),
+    "python bench/rss_burst.py --malloc-env MALLOC_ARENA_MAX=2 MALLOC_MMAP_THRESHOLD_=131072 --out "
+    "bench/results/rss_burst.json": (
+        "a ~30 s memory benchmark (figures belong to benchmarks, not tests); tests/test_bench_figures.py keeps the "
+        "README's block equal to its last JSON"
+    ),
     "python bench/fuzz.py > bench/results/fuzz.json": (
         "~3 min, 10^5 examples per type; the fuzz-marked tests fuzz every decoder with 10^4"
     ),

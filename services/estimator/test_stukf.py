@@ -11,7 +11,7 @@ import msgspec
 import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from uarr.services.estimator.signals import Measurement
@@ -248,6 +248,9 @@ _state = st.tuples(
     variant=st.sampled_from(["augmented", "mu"]),
     samples=st.lists(st.tuples(_sample, _state), min_size=1, max_size=12),
 )
+@example(  # found by the suite: raw P spanned 1e-10 .. 2e8, eigvalsh gave -1.8e-10
+    variant="augmented", samples=[((0.0, 21.0, 0.0, -4.0, 2.0, 1.0, 11.0, 0.0, 3.0, True), (0.0,) * 7)]
+)
 def test_random_inputs_keep_the_bounds_and_a_positive_definite_covariance(variant: str, samples: list) -> None:
     obs = _observer(variant)
     obs.reset()
@@ -279,7 +282,12 @@ def test_random_inputs_keep_the_bounds_and_a_positive_definite_covariance(varian
         assert np.all(np.isfinite(obs.x))
         p = obs.P
         assert np.allclose(p, p.T, rtol=0, atol=0)
-        assert np.linalg.eigvalsh(p).min() > 0.0
+        # positive definite where the filter keeps it so (_condition): in per-state scaled coordinates. Raw P
+        # spans ~1e-10 .. 1e8, so eigvalsh's roundoff there (eps x 1e8) can put its smallest eigenvalue of a
+        # positive definite P below zero; the sigma points' Cholesky of P must succeed as well
+        scaled = p / np.outer(obs._scale, obs._scale)
+        assert np.linalg.eigvalsh(scaled).min() > 0.0
+        np.linalg.cholesky(p)
         assert np.all(r.mu_std <= cfg.mu_std_max + 1e-12)
         assert np.all((r.fading >= 1.0) & (r.fading <= cfg.fading_max))
 
