@@ -25,6 +25,7 @@ from typing import Any
 
 import zenoh
 
+from uarr.deploy.faultinject import rss_kb
 from uarr.deploy.harness import free_port
 from uarr.shared.bus import BusConfig, zenoh_config
 from uarr.shared.codec import DecodeError, decode_any
@@ -33,10 +34,9 @@ KEY = "bench/rss_burst/big"
 
 
 def _rss_kb() -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    raise RuntimeError("no VmRSS in /proc/self/status")
+    kb = rss_kb(os.getpid())
+    assert kb is not None, "this process has a /proc/<pid>/status"
+    return kb
 
 
 def subscriber(port: int, *, expect: int, timeout_s: float) -> None:

@@ -479,16 +479,6 @@ def faultlayer_spec(rng: random.Random, *, epoch_ns: int, horizon_s: float, seed
 # ------------------------------------------------------------------------------------------------- measure
 
 
-def rss_kb(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except (OSError, ValueError):
-        return None
-    return None
-
-
 @dataclass
 class RssSample:
     wall_s: float
@@ -671,9 +661,9 @@ def main(argv: list[str] | None = None) -> int:
                                     stall_interval_s=a.stall_interval_s)  # fmt: skip
                 injector.start()
                 log("faults: started")
-            kb = {"launcher": rss_kb(proc.pid) or 0}
+            kb = {"launcher": fi.rss_kb(proc.pid) or 0}
             for n, pid in pids.items():
-                if (v := rss_kb(pid)) is not None:
+                if (v := fi.rss_kb(pid)) is not None:
                     kb[n] = v
                 old = first_pids.setdefault(n, pid)
                 if old != pid:

@@ -159,6 +159,17 @@ def service_pids(launcher_pid: int) -> dict[str, int]:
     return out
 
 
+def rss_kb(pid: int) -> int | None:
+    """Resident set size of ``pid`` [kB] (``VmRSS`` of ``/proc/<pid>/status``); None if it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
 def kill(pid: int) -> None:
     os.kill(pid, signal.SIGKILL)
 

@@ -36,7 +36,7 @@ from uarr.shared.paths import Path, PathErrors
 # line covers more of the next lane than of its own.
 LANE_DEPARTURE_M = 1.0
 # Beyond the limit this long [s] before it counts (LaneGuard): state arrives at 50-100 Hz, so a single sample
-# is 10-20 ms; 0.2 s is 10-20 samples, and 0.2-0.3 m of travel at compaction speed.
+# is 10-20 ms; 0.2 s is 10-20 samples, and 0.2 m of travel at the 1 m/s compaction speed.
 LANE_PERSIST_S = 0.2
 
 __all__ = ["LANE_DEPARTURE_M", "LANE_PERSIST_S", "LaneGuard", "Leg", "RunMonitor", "plan_time_s", "split_legs"]
