@@ -9,8 +9,9 @@ bus-off error frame on the simulated CAN bus (:mod:`uarr.deploy.faultinject`). R
 one stack (a 390 m line at 1 m/s); kills run on a topology copy that restarts the killed service, so that what
 the death leaves behind can be watched; a row that finds the roller not driving re-arms / restarts the stack.
 
-Figures: time to the safe state from ``sim/truth`` (the drive speed's deceleration onset, which lags the
-speed-0 target by the drive's response, ~60 ms, allowed for: DETECT_MS), the steering's excursion, when health or
+Figures: time to the safe state from ``sim/truth``: when the actuators were handed a speed-0 target (``Truth.cmd``,
+after every gate and motor watchdog: where the stop is decided), and the drive speed's deceleration onset that
+follows it after the command path's dead time and the drive's lag; the steering's excursion, when health or
 the mission state reported the fault, the state's rate, the recorder's lost samples (watched vs recorded seqs).
 
 Takes ~12-15 min on 2 cores (``--quick``: ~4 min, a dozen rows); needs root (netns, tmpfs).
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import itertools
 import json
 import math
 import os
@@ -43,16 +45,21 @@ from uarr.deploy import faultinject as fi
 from uarr.deploy.harness import free_port
 from uarr.shared import messages as m
 from uarr.shared.codec import DecodeError, decode_any
-from uarr.shared.model.dynamics import IPX
+from uarr.shared.model.dynamics import IPX, N_U, U_NAMES
 from uarr.shared.topics import SENSOR_TYPES, Keys
 
 SPEED_MPS = 1.0
-DETECT_MS = 70.0  # the drive's response: a 0.02 m/s drop after a speed-0 target (0.5 m/s^2 limit, 0.3 s lag)
 SAFE_MS = 200.0  # the issue: speed 0 commanded within 200 ms
+# sim-can rows where the bridge is gone: the motor controllers' 200 ms watchdog (services/sim/motors.py) counts
+# from the last frame (DRIVE_CMD every 20 ms) and is checked at the simulator's 10 ms tick
+MOTOR_WATCHDOG_MS = 250.0
 HEALTH_MS = 200.0  # the issue: every fault visible in health within 200 ms
+DECEL_MPS2, DECEL_RUN_NS = 0.3, 100_000_000  # the deceleration onset: >= 0.3 m/s^2 held for 0.1 s
+SETTLED_MPS = 0.05  # a row starts once the drive has held the line's speed this closely for a second
 STEER_HELD_RAD = 0.3  # steering-wheel excursion allowed while stopping (held, not re-centred)
 SENSOR_HZ = {"ins": 50, "imu": 100, "wheels": 50, "articulation": 100, "steering": 100}
 V, D_S = IPX["drive_speed_mps"], IPX["steer_wheel_rad"]
+U_SPEED = U_NAMES.index("speed_cmd_mps")
 
 LINE = """name = "fault_line"
 description = "fault matrix: a 400 m straight line at 1 m/s, standing start"
@@ -226,10 +233,17 @@ class Stack:
         return t
 
     def driving(self) -> bool:
-        lt, st = self.o.last("sim/truth") or (0, None), self.o.last("control/status")
-        if st is None or now_ns() - lt[0] > 300e6 or lt[1] is None:
+        """Running and settled at the line's speed: every drive speed of the last second within
+        ``SETTLED_MPS`` of it. One sample near it is not enough: a roller re-armed from rest passes 1 m/s
+        while still accelerating, overshoots, and the next row would measure that as its own effect."""
+        st = self.o.last("control/status")
+        if st is None or st[1].mode != "running":
             return False
-        return abs(lt[1].x[V] - SPEED_MPS) < 0.1 and st[1].mode == "running"
+        now = now_ns()
+        xs = truth(self, now - 1_000_000_000)
+        if len(xs) < 50 or now - xs[-1][0] > 300_000_000:
+            return False
+        return all(abs(x.x[V] - SPEED_MPS) < SETTLED_MPS for _, x in xs)
 
     def wait_driving(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -329,18 +343,23 @@ def truth(s: Stack, t0: int, t1: int | None = None) -> list[tuple[int, m.Truth]]
 
 
 def safe_stop(s: Stack, t0: int, *, window_s: float = 2.5) -> dict[str, Any]:
-    """From ``sim/truth`` after ``t0``: the drive's deceleration onset [ms] (a 0.02 m/s drop that goes on to
+    """From ``sim/truth`` after ``t0``: when the drive was first handed a speed-0 target [ms] (``stop_ms``: the
+    tick's end, so up to one tick late), the drive's deceleration onset [ms] (a 0.02 m/s drop that goes on to
     0.05 m/s within 0.3 s), the time to rest (< 0.02 m/s) [ms], the steering's largest excursion [rad]."""
     before = truth(s, t0 - 300_000_000, t0)
     after = truth(s, t0, t0 + int(window_s * 1e9))
-    out: dict[str, Any] = {"onset_ms": None, "rest_ms": None, "steer_dev_rad": None}
+    out: dict[str, Any] = {"stop_ms": None, "onset_ms": None, "rest_ms": None, "steer_dev_rad": None}
     if not before or not after:
         return out
-    v0, d0 = before[-1][1].x[V], before[-1][1].x[D_S]
+    stopped = [t for t, x in after if len(x.cmd) == N_U and x.cmd[U_SPEED] == 0.0]
+    out["stop_ms"] = round((stopped[0] - t0) * 1e-6, 1) if stopped else None
+    d0 = before[-1][1].x[D_S]
     out["steer_dev_rad"] = round(max(abs(x.x[D_S] - d0) for _, x in after), 3)
-    for i, (t, x) in enumerate(after):
-        if x.x[V] <= v0 - 0.02 and any(y.x[V] <= v0 - 0.05 for tt, y in after[i:] if tt - t < 300_000_000):
-            out["onset_ms"] = round((t - t0) * 1e-6, 1)
+    for i in range(1, len(after)):
+        run = [p for p in after[i - 1 :] if p[0] - after[i - 1][0] <= DECEL_RUN_NS]
+        falls = [(b[1].x[V] - a[1].x[V]) / max((b[0] - a[0]) * 1e-9, 1e-9) for a, b in itertools.pairwise(run)]
+        if len(falls) >= 5 and all(f <= -DECEL_MPS2 for f in falls):
+            out["onset_ms"] = round((after[i - 1][0] - t0) * 1e-6, 1)
             break
     rest = [t for t, x in after if abs(x.x[V]) < 0.02]
     out["rest_ms"] = round((rest[0] - t0) * 1e-6) if rest else None
@@ -559,22 +578,31 @@ def command_row(kind: str, which: str, group: str) -> Row:
     return Row(f"cmd-{which}-{kind}-{group}", group, inj, req, run, quick=kind in ("future", "source"))
 
 
+def stopped_within(st: dict[str, Any], budget_ms: float) -> bool:
+    """Speed 0 handed to the actuators within ``budget_ms`` and the steering held meanwhile."""
+    return (st["stop_ms"] is not None and st["stop_ms"] <= budget_ms
+            and st["steer_dev_rad"] is not None and st["steer_dev_rad"] <= STEER_HELD_RAD)  # fmt: skip
+
+
+def stop_words(st: dict[str, Any]) -> str:
+    return (f"speed 0 handed on after {fmt_ms(st['stop_ms'])} (decel onset {fmt_ms(st['onset_ms'])}), "
+            f"steering moved {st['steer_dev_rad']} rad")  # fmt: skip
+
+
 def actuator_service(group: str) -> str:
     return "canbridge" if group == "sim-can" else "sim"
 
 
 def stop_row_check(s: Stack, t0: int, *, group: str, budget_ms: float, svc: str, words: tuple[str, ...],
                    latch: bool, base: dict[str, int]) -> tuple[bool, str, dict[str, Any]]:  # fmt: skip
-    """The safe stop after ``t0``: onset within budget (+ the drive's response), steering held, the actuator's
-    health reporting it, and in sim-can the mission state showing the latch."""
+    """The safe stop after ``t0``: a speed-0 target within budget, steering held, the actuator's health
+    reporting it, and in sim-can the mission state showing the latch."""
     time.sleep(4.0)
     st = safe_stop(s, t0, window_s=4.0)
     lat = health_report(s, svc, t0, lambda h: mentions(h, words, base), within_s=2.5)
-    onset = st["onset_ms"]
-    ok = onset is not None and onset <= budget_ms + DETECT_MS
-    ok = ok and st["steer_dev_rad"] is not None and st["steer_dev_rad"] <= STEER_HELD_RAD
+    ok = stopped_within(st, budget_ms)
     ok = ok and lat is not None and lat <= HEALTH_MS
-    meas = f"decel onset {fmt_ms(onset)}, at rest {fmt_ms(st['rest_ms'])}, steering moved {st['steer_dev_rad']} rad; "
+    meas = f"{stop_words(st)}, at rest {fmt_ms(st['rest_ms'])}; "
     meas += f"{svc} health {fmt_ms(lat)}"
     figs = {**st, "health_ms": lat}
     if latch:
@@ -669,8 +697,8 @@ def stall_row(svc: str, group: str, stall_s: float = 0.3) -> Row:
     elif svc == "sim" and can:
         req = "the CAN gate latches (motor feedback timeout) and the mission state shows it (not running) within 1 s"
     elif svc == "canbridge":
-        req = "the motors' watchdog stops the roller (speed 0 within 250 ms, steering held); a latched gate is shown "
-        req += "in the mission state (not running) within 1 s"
+        req = f"the motors' watchdog stops the roller (speed 0 within {MOTOR_WATCHDOG_MS:.0f} ms, steering held); "
+        req += "a latched gate is shown in the mission state (not running) within 1 s"
     elif svc == "recorder":
         req = "the stack is undisturbed (state >= 80 Hz, drive 0.85..1.15 m/s); the recorder loses nothing (row "
         req += "recorder-lossless)"
@@ -704,13 +732,12 @@ def stall_row(svc: str, group: str, stall_s: float = 0.3) -> Row:
         elif svc == "canbridge":
             time.sleep(2.0)
             st = safe_stop(s, t0)
-            onset = st["onset_ms"]
             latched = [h for _, h in s.o.of("health/canbridge", t0) if any("latched" in d for d in h.degraded)]
             ms = mission_not_running(s, t0, within_s=2.0)
             figs = {**st, "latched": bool(latched), "mission_not_running_ms": ms}
-            ok = onset is not None and onset <= 250 + DETECT_MS and (st["steer_dev_rad"] or 0) <= STEER_HELD_RAD
+            ok = stopped_within(st, MOTOR_WATCHDOG_MS)
             ok = ok and (not latched or (ms is not None and ms <= 1000))
-            meas = f"decel onset {fmt_ms(onset)}, steering moved {st['steer_dev_rad']} rad; gate "
+            meas = f"{stop_words(st)}; gate "
             meas += f"{'latched' if latched else 'not latched'}; mission not running after {fmt_ms(ms)}"
         else:
             time.sleep(0.5)
@@ -749,8 +776,8 @@ def kill_row(svc: str, group: str) -> Row:
     elif svc == "estimator":
         req = f"the roller drives on; control reports the stale adhesion estimate within 500 + {HEALTH_MS:.0f} ms"
     elif svc == "canbridge":
-        req = "the motors' watchdog stops the roller (speed 0 within 250 ms, steering held); the restarted bridge "
-        req += "comes back latched and the mission state shows it (not running)"
+        req = f"the motors' watchdog stops the roller (speed 0 within {MOTOR_WATCHDOG_MS:.0f} ms, steering held); "
+        req += "the restarted bridge comes back latched and the mission state shows it (not running)"
     else:
         req = "the stack drives on undisturbed; the recorder is restarted and records again within 10 s"
 
@@ -792,11 +819,9 @@ def kill_row(svc: str, group: str) -> Row:
             time.sleep(2.5)
             st = safe_stop(s, t0)
             ms = mission_not_running(s, t0, within_s=8.0)
-            onset = st["onset_ms"]
-            ok = onset is not None and onset <= 250 + DETECT_MS and (st["steer_dev_rad"] or 0) <= STEER_HELD_RAD
-            ok = ok and ms is not None
+            ok = stopped_within(st, MOTOR_WATCHDOG_MS) and ms is not None
             figs = {**st, "mission_not_running_ms": ms}
-            meas = f"decel onset {fmt_ms(onset)}, steering moved {st['steer_dev_rad']} rad; mission not running "
+            meas = f"{stop_words(st)}; mission not running "
             meas += f"after {fmt_ms(ms)}"
         elif svc == "estimator":
             time.sleep(2.0)

@@ -208,6 +208,10 @@ class Truth(Message, frozen=True, tag="Truth/1"):
     mu: Triple  # adhesion under drum, rear left, rear right
     mj_nm: Torque  # cylinder torque
     tick: Tick = -1
+    # the actuators' targets handed to the command path for the tick that ends here, after every gate and
+    # watchdog (``dynamics.U_NAMES`` order: steering-motor angle, drive speed): when a safe stop was
+    # commanded, read where it is decided rather than inferred from the drive's lagging response
+    cmd: tuple[float, ...] = ()
 
 
 # ------------------------------------------------------------------------------------ state, estimates

@@ -13,9 +13,6 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "faults.py"
-# rows whose requirement is not met yet on this machine, measured (README): the sim-can path takes ~300 ms
-# from losing the commands to the drive's deceleration (the sim profile ~200 ms); not isolated
-KNOWN_FAILING = {"cmd-speed-lost-sim-can"}
 ROWS = (
     "sensor-imu-drop",
     "sensor-imu-nan",
@@ -48,7 +45,4 @@ def test_the_key_rows_of_the_fault_matrix_pass(tmp_path: Path) -> None:
     for x in results:
         print(f"{'PASS' if x.passed else 'FAIL'} {x.id}: {x.measured} (required: {x.required})")
     failed = [f"{x.id}: {x.measured}" for x in results if not x.passed]
-    unknown = [f for f in failed if f.split(":")[0] not in KNOWN_FAILING]
-    assert not unknown, unknown
-    if failed:  # only rows the README lists as not met yet: reported as such, never as a pass
-        pytest.xfail(f"known failures (issue 16, README 'Hostile inputs and faults'): {failed}")
+    assert not failed, failed

@@ -8,7 +8,7 @@
 - **Own timer**: ``STEER_CMD`` every 10 ms, ``DRIVE_CMD`` every 20 ms, ``BRIDGE_HB`` every 100 ms, each
   built from the gate's targets at send time. Late ticks are skipped, never sent in a burst; python-can's
   ``send_periodic`` is not used (it keeps sending the last frame when Python hangs; here the motors'
-  250 ms watchdogs stop them instead).
+  200 ms watchdogs stop them instead).
 - **Feedback**: ``STEER_FB``/``DRIVE_FB`` checked (CRC, alive counter) and published on
   ``canbridge/feedback/<motor>``; a bad CRC or counter, a motor fault bit, or no valid feedback for
   ``feedback_timeout_s`` latches the gate.

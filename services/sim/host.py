@@ -80,6 +80,7 @@ class RollerHost:
         self.by_tick: dict[str, dict[int, SteeringCommand | SpeedCommand]] = {k: {} for k in COMMANDS}
         self.handed = -1  # lockstep: the newest tick whose command is in the command path
         self.held = Command(0.0, scenario.speed_mps)
+        self.handed_by_tick: dict[int, Command] = {}  # what each tick handed to the command path (Truth.cmd)
         # the in-process runner's end of a run
         self.monitor = RunMonitor(self.path, window_m=scenario.length_m, max_lateral_m=scenario.lane_limit_m)
         x = self.sim.x
@@ -142,6 +143,9 @@ class RollerHost:
             self.pubs[name].put(msg)  # type: ignore[arg-type]
         stamp = t0_ns + tick * self.tick_ns
         tr = self.sim.truth
+        handed = self.handed_by_tick.pop(tick - 1, None)
+        for old in [k for k in self.handed_by_tick if k < tick]:
+            del self.handed_by_tick[old]
         self.truth_pub.put(
             Truth(
                 stamp_ns=stamp,
@@ -151,6 +155,7 @@ class RollerHost:
                 mu=(float(tr.mu[0]), float(tr.mu[1]), float(tr.mu[2])),
                 mj_nm=float(tr.y[IY["mj_nm"]]),
                 tick=tick,
+                cmd=() if handed is None else (float(handed.steer_wheel_rad), float(handed.speed_mps)),
             )
         )
         if self.cfg.lockstep:
@@ -163,11 +168,16 @@ class RollerHost:
     def command(self, tick: int, now_ns: int) -> Command:
         """The plant's inputs for ``tick``: the motor controllers' (CAN), the lockstep command of the tick, or
         the gate's targets (real time on topics)."""
+        self.held = self._targets(tick, now_ns)
+        self.handed_by_tick[tick] = self.held
+        return self.held
+
+    def _targets(self, tick: int, now_ns: int) -> Command:
         sim = self.sim
         if self.motors is not None:
             motors = self.motors
             motors.receive(now_ns=now_ns)
-            self.held = Command(*motors.command(now_ns=now_ns))
+            cmd = Command(*motors.command(now_ns=now_ns))
             pm = motors.motors
             flags = [
                 f"{name} stopped ({'watchdog' if link.timed_out(now_ns) else 'disabled'})"
@@ -179,7 +189,7 @@ class RollerHost:
             ]
             self._flag("motors", ", ".join(flags))
             self.ctx.note = f"CAN: {motors.rx_frames} command frames received, {motors.tx_errors} tx errors"
-            return self.held
+            return cmd
         held = self.held
         if self.cfg.lockstep:
             st = self.by_tick["cmd/steering"].pop(tick, None)
@@ -193,8 +203,7 @@ class RollerHost:
             self._flag("actuators", f"drive stopped, steering held: {t.latched}" if t.latched else None)
             steer = t.steer_rad if t.steer_enable else held.steer_wheel_rad
             speed = t.speed_mps if t.speed_enable else 0.0
-        self.held = Command(steer, speed)
-        return self.held
+        return Command(steer, speed)
 
     def hand_next(self) -> None:
         """Lockstep: the next tick's command (its barrier is through) enters the command path."""

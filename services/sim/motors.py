@@ -3,7 +3,8 @@ bridge sees them through ``deploy/can/uarr.dbc``. Pure: frames in (:class:`Frame
 the process that puts them on a bus is :mod:`uarr.services.sim.bus_motors`.
 
 Each controller checks every command frame (CRC, alive counter) and keeps a watchdog: no valid command for
-``watchdog_s`` (250 ms, like CiA 402 object 0x6007 "abort connection option") -> it stops (steering: rate
+``watchdog_s`` (200 ms, like CiA 402 object 0x6007 "abort connection option"; with the bridge's 20 ms frame
+period and the simulator's tick a dead bridge means speed 0 within 250 ms) -> it stops (steering: rate
 to 0 at its acceleration limit and holds; drive: speed target 0) and sets ``FaultWatchdog`` in its
 feedback until valid frames come back. A bad frame never refreshes the watchdog.
 
@@ -37,7 +38,7 @@ class SteeringMotorConfig:
     rate_limit_radps: float = 8.0
     accel_limit_radps2: float = 60.0
     lag_s: float = 0.05
-    watchdog_s: float = 0.25
+    watchdog_s: float = 0.20
     amps_per_radps2: float = 0.5
 
 
@@ -46,7 +47,7 @@ class DriveMotorConfig:
     speed_limit_mps: float = 4.0
     accel_limit_mps2: float = 1.0
     lag_s: float = 0.2
-    watchdog_s: float = 0.25
+    watchdog_s: float = 0.20
     amps_per_mps2: float = 200.0
 
 

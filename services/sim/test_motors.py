@@ -39,14 +39,15 @@ def test_steering_follows_with_rate_and_acceleration_limits() -> None:
     assert max(rates) == pytest.approx(m2.config.rate_limit_radps, rel=1e-6), "saturates at the motor's rate limit"
 
 
-def test_watchdog_stops_and_flags_after_250_ms() -> None:
+def test_watchdog_stops_and_flags_after_its_timeout() -> None:
     m = SteeringMotor()
+    timeout_ms = round(m.config.watchdog_s * 1e3)
     drive_steering(m, target_rad=40.0, until_ms=500)
     assert m.rate_radps > 1.0
     last_frame_ms = 490
     for t in range(500, 1200):
         m.step(0.001, now_ns=t * MS)
-        if t - last_frame_ms <= 250:
+        if t - last_frame_ms <= timeout_ms:
             assert not f.faults_of(_dec(m.feedback(now_ns=t * MS)))
     fb = _dec(m.feedback(now_ns=1200 * MS))
     assert "FaultWatchdog" in f.faults_of(fb) and fb.signals["Enabled"] == 0
@@ -114,19 +115,20 @@ def test_plant_motors_hand_the_plant_the_accepted_targets_and_report_its_state()
 def test_plant_motors_stop_on_the_watchdog_and_ignore_bad_frames() -> None:
     pm = PlantMotors()
     ms = 1_000_000
+    quiet_ms = round(pm.drive.config.watchdog_s * 1e3)  # the last moment the watchdog has not fired
     pm.on_frame(_steer(1.0, 0), now_ns=0)
     pm.on_frame(f.drive_command(speed_mps=1.0, enable=True, counter=0), now_ns=0)
     assert pm.command(0.01, now_ns=0)[1] == 1.0
     bad = f.drive_command(speed_mps=2.0, enable=True, counter=1)
     bad = f.Frame(bad.arbitration_id, bytes([bad.data[0] ^ 0xFF, *bad.data[1:]]))  # wrong CRC
-    for t in range(10, 260, 10):
+    for t in range(10, quiet_ms + 20, 10):
         pm.on_frame(bad, now_ns=t * ms)  # never refreshes the watchdog, never a target
-    assert pm.command(0.01, now_ns=240 * ms)[1] == 1.0
+    assert pm.command(0.01, now_ns=(quiet_ms - 10) * ms)[1] == 1.0
     pm.follow(angle_rad=0.7, rate_radps=0.0, speed_mps=1.0, dt_s=0.01)
-    steer, speed = pm.command(0.01, now_ns=260 * ms)  # 260 ms without a valid frame
+    steer, speed = pm.command(0.01, now_ns=(quiet_ms + 10) * ms)  # past the watchdog without a valid frame
     assert speed == 0.0 and steer == 0.7, "drive target 0, steering held where it is (no re-centring)"
-    fd = f.decode(pm.drive.feedback(now_ns=260 * ms))
+    fd = f.decode(pm.drive.feedback(now_ns=(quiet_ms + 10) * ms))
     assert isinstance(fd, f.Decoded) and fd.signals["FaultWatchdog"] == 1
     # a disabled frame stops too
-    pm.on_frame(f.drive_command(speed_mps=1.0, enable=False, counter=2), now_ns=270 * ms)
-    assert pm.command(0.01, now_ns=270 * ms)[1] == 0.0
+    pm.on_frame(f.drive_command(speed_mps=1.0, enable=False, counter=2), now_ns=(quiet_ms + 20) * ms)
+    assert pm.command(0.01, now_ns=(quiet_ms + 20) * ms)[1] == 0.0

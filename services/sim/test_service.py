@@ -28,12 +28,14 @@ def test_only_valid_commands_from_control_move_the_simulated_roller() -> None:
     hub = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(), listen=(endpoint,))))
     keys = Keys()
     truth: list[tuple[float, float, float]] = []  # (wall s, drive speed, steering-wheel angle)
+    handed: list[tuple[float, tuple[float, ...]]] = []  # (wall s, the targets the gate handed on: Truth.cmd)
     health: list[m.Health] = []
 
     def on_sample(sample: zenoh.Sample) -> None:
         msg = decode_any(sample.payload.to_bytes())
         if isinstance(msg, m.Truth):
             truth.append((time.monotonic(), msg.x[IPX["drive_speed_mps"]], msg.x[IPX["steer_wheel_rad"]]))
+            handed.append((time.monotonic(), msg.cmd))
         elif isinstance(msg, m.Health) and msg.service == "sim":
             health.append(msg)
 
@@ -80,10 +82,15 @@ def test_only_valid_commands_from_control_move_the_simulated_roller() -> None:
         assert max(v_foreign, v_future, v_stale) < 0.05, (v_foreign, v_future, v_stale)
         assert max(s_foreign, s_future, s_stale) < 0.05, (s_foreign, s_future, s_stale)
         # valid commands move it, a silence stops it (degraded), valid ones again clear the flag
+        t_valid = time.monotonic()
         v_valid, _ = during(2.0, send)
         assert v_valid > 0.5, v_valid
+        assert any(c == (6.0, 2.0) for t, c in handed if t >= t_valid), "the truth carries the targets handed on"
+        t_silent = time.monotonic()
         during(2.0)
         assert truth[-1][1] < v_valid - 0.5, "the watchdog brakes the drive"
+        stopped = [c for t, c in handed if t >= t_silent + 0.5]
+        assert stopped and all(len(c) == 2 and c[1] == 0.0 for c in stopped), stopped[:3]
         flagged = [h for h in health if any(d.startswith("actuators") for d in h.degraded)]
         assert flagged, "the watchdog stop is in health"
         n = len(health)
