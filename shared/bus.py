@@ -15,6 +15,7 @@ import contextlib
 import json
 import logging
 import os
+import threading
 import time
 from collections import defaultdict, deque
 from collections.abc import Callable
@@ -179,6 +180,30 @@ def _relative(key: str) -> str:
 
 Handoff = Callable[[str, bytes, int], None]  # (key, payload, recv_ns) -> the loop
 
+# How much of one subscription may wait in the inbox for the loop. A flood the loop cannot keep up with (or
+# one that arrives while the process is stopped) then costs samples, dropped at the hand-off and counted as
+# ``<input>:overflow``, instead of memory without bound. The typed inputs' bound is ten seconds of the
+# fastest sensor: no stream of the stack comes near it, in real time or in a lockstep burst. A raw
+# subscription (the recorder) may lag far behind a lockstep run and catch up after it, so only its bytes
+# are bounded.
+INBOX_SAMPLES = 1000
+INBOX_BYTES = 16 << 20
+RAW_INBOX_SAMPLES = 1 << 30
+RAW_INBOX_BYTES = 256 << 20
+
+
+@dataclass
+class Backlog:
+    """One subscription's samples waiting in the inbox, and those refused because it was full (zenoh's
+    threads add, the loop takes away: both under the bus's lock)."""
+
+    label: str
+    max_samples: int
+    max_bytes: int
+    samples: int = 0
+    nbytes: int = 0
+    refused: int = 0  # not yet counted in the bus's errors (the loop does that)
+
 
 def fault_layer(service: str) -> Any:
     """The receive-side fault injection of tests and benchmarks (:mod:`uarr.shared.faultlayer`), or None: it
@@ -209,15 +234,22 @@ class Bus:
         # zenoh batches a tick's burst of samples into fewer writes, so fewer wake-ups of the receivers'
         # threads, each of which can take the sender's core away on two cores (measured: bench/latency.py)
         self.express = True
-        self._inbox: deque[tuple[Handoff, str, bytes, int]] = deque()  # zenoh's threads -> the loop
+        self._inbox: deque[tuple[Handoff, str, bytes, int, Backlog]] = deque()  # zenoh's threads -> the loop
+        self._lock = threading.Lock()  # the backlogs' counters
         self._drain_scheduled = False
 
     def _drain(self) -> None:
         """On the loop: handle the samples that were in the inbox when it ran (those arriving meanwhile get
         the next turn of the loop, so a stream never starves its timers), in arrival order."""
-        inbox = self._inbox
+        inbox, lock = self._inbox, self._lock
         for _ in range(len(inbox)):
-            handler, key, data, recv = inbox.popleft()
+            handler, key, data, recv, backlog = inbox.popleft()
+            with lock:
+                backlog.samples -= 1
+                backlog.nbytes -= len(data)
+                refused, backlog.refused = backlog.refused, 0
+            if refused:
+                self._count_overflow(backlog, refused)
             try:
                 handler(key, data, recv)
             except Exception:  # as the loop does for a failing callback: log it, go on with the next
@@ -230,15 +262,30 @@ class Bus:
             self._drain_scheduled = True
             self.loop.call_soon(self._drain)
 
-    def _handoff(self, handler: Handoff) -> Callable[[zenoh.Sample], None]:
-        """The zenoh callback (zenoh's thread): copy the sample, put it in the inbox, wake the loop if no
-        drain is pending, return. With a fault layer, the sample goes through it first (it may delay, drop,
-        duplicate, reorder or alter it)."""
+    def _count_overflow(self, backlog: Backlog, n: int) -> None:
+        name = f"{backlog.label}:overflow"
+        detail = f"{n} sample(s) refused: {backlog.max_samples} samples / {backlog.max_bytes >> 20} MB waiting"
+        self.errors.count(name, detail)
+        self.errors.counts[name] += n - 1
+
+    def _handoff(
+        self, handler: Handoff, *, label: str, max_samples: int = INBOX_SAMPLES, max_bytes: int = INBOX_BYTES
+    ) -> Callable[[zenoh.Sample], None]:
+        """The zenoh callback (zenoh's thread): copy the sample, put it in the inbox unless its subscription's
+        backlog is full (then refuse it, counted), wake the loop if no drain is pending, return. With a fault
+        layer, the sample goes through it first (it may delay, drop, duplicate, reorder or alter it)."""
         loop = self.loop
-        inbox = self._inbox
+        inbox, lock = self._inbox, self._lock
+        backlog = Backlog(label, max_samples, max_bytes)
 
         def to_loop(key: str, data: bytes, recv: int) -> None:
-            inbox.append((handler, key, data, recv))
+            with lock:
+                if backlog.samples >= backlog.max_samples or backlog.nbytes + len(data) > backlog.max_bytes:
+                    backlog.refused += 1
+                    return  # counted by the loop at the next drain of this subscription's backlog
+                backlog.samples += 1
+                backlog.nbytes += len(data)
+                inbox.append((handler, key, data, recv, backlog))
             if not self._drain_scheduled:  # two threads racing here schedule two drains: harmless
                 self._drain_scheduled = True
                 with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
@@ -318,11 +365,12 @@ class Bus:
                     ph.leave()
             adm.commit(rel, msg)  # only a processed sample moves the key's last stamp on
 
-        self._decl.append(self.session.declare_subscriber(key, self._handoff(on_loop)))
+        self._decl.append(self.session.declare_subscriber(key, self._handoff(on_loop, label=label)))
 
     def subscribe_raw(self, key: str, handler: Callable[[str, bytes, int], None]) -> None:
         """``handler(key, payload, recv_ns)`` on the loop for every sample, undecoded (recorder)."""
-        self._decl.append(self.session.declare_subscriber(key, self._handoff(handler)))
+        to_loop = self._handoff(handler, label=key, max_samples=RAW_INBOX_SAMPLES, max_bytes=RAW_INBOX_BYTES)
+        self._decl.append(self.session.declare_subscriber(key, to_loop))
 
     def latest(self, key: str, type_: type[M], *, name: str = "") -> Latest[M]:
         ch: Latest[M] = Latest()

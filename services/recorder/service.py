@@ -84,6 +84,8 @@ async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
             rec.write(key, payload, recv_ns=recv_ns, now_s=time.monotonic())
         except Exception as err:  # a recorder bug must not end recording: count it, keep going
             ctx.count("recorder:handler", f"{type(err).__name__}: {err}")
+        if rec.failed and not failing[0]:  # a write just failed: in health now, not at the next report period
+            report()
 
     def report() -> None:
         """Health and the log follow the core: each new drop counter logged once, a failure and a resume."""
