@@ -207,7 +207,7 @@ class Context:
 Main = Callable[[Context], Coroutine[Any, Any, int]]
 
 
-async def _health_loop(ctx: Context, period_s: float, *, watch_s: float = 0.05) -> None:
+async def _health_loop(ctx: Context, period_s: float, *, watch_s: float = 0.02) -> None:
     """Health every ``period_s``, and at once (within ``watch_s``) when a degraded flag is raised or cleared:
     a fault must be visible to the operator within 200 ms, not at the next second."""
     pub = ctx.bus.publisher(ctx.keys.health(ctx.name), Health)

@@ -458,7 +458,7 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
             ctx.degraded.update(degraded)
             ctx.note = note
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(ctx.stop.wait(), timeout=0.05)  # a latch reaches health within 50 ms
+                await asyncio.wait_for(ctx.stop.wait(), timeout=0.02)  # a latch reaches health within 20 ms + 20 ms
 
     def latency_figures() -> dict[str, float]:
         est = last_est[0]
