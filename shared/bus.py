@@ -182,11 +182,12 @@ Handoff = Callable[[str, bytes, int], None]  # (key, payload, recv_ns) -> the lo
 
 # How much of one subscription may wait in the inbox for the loop. A flood the loop cannot keep up with (or
 # one that arrives while the process is stopped) then costs samples, dropped at the hand-off and counted as
-# ``<input>:overflow``, instead of memory without bound. The typed inputs' bound is ten seconds of the
-# fastest sensor: no stream of the stack comes near it, in real time or in a lockstep burst. A raw
-# subscription (the recorder) may lag far behind a lockstep run and catch up after it, so only its bytes
-# are bounded.
-INBOX_SAMPLES = 1000
+# ``<input>:overflow``, instead of memory without bound. The typed inputs' bound is ten seconds of a flood
+# at ten times the fastest sensor's rate: the stack's own streams never come near it, in real time or in a
+# lockstep burst, nor does a stalled service's backlog when the soak floods it (a lockstep stage that lost
+# its own samples there would wait for good). A raw subscription (the recorder) may lag far behind a
+# lockstep run and catch up after it, so only its bytes are bounded.
+INBOX_SAMPLES = 10_000
 INBOX_BYTES = 16 << 20
 RAW_INBOX_SAMPLES = 1 << 30
 RAW_INBOX_BYTES = 256 << 20
@@ -269,7 +270,7 @@ class Bus:
         self.errors.counts[name] += n - 1
 
     def _handoff(
-        self, handler: Handoff, *, label: str, max_samples: int = INBOX_SAMPLES, max_bytes: int = INBOX_BYTES
+        self, handler: Handoff, *, label: str, max_samples: int, max_bytes: int
     ) -> Callable[[zenoh.Sample], None]:
         """The zenoh callback (zenoh's thread): copy the sample, put it in the inbox unless its subscription's
         backlog is full (then refuse it, counted), wake the loop if no drain is pending, return. With a fault
@@ -365,7 +366,8 @@ class Bus:
                     ph.leave()
             adm.commit(rel, msg)  # only a processed sample moves the key's last stamp on
 
-        self._decl.append(self.session.declare_subscriber(key, self._handoff(on_loop, label=label)))
+        to_loop = self._handoff(on_loop, label=label, max_samples=INBOX_SAMPLES, max_bytes=INBOX_BYTES)
+        self._decl.append(self.session.declare_subscriber(key, to_loop))
 
     def subscribe_raw(self, key: str, handler: Callable[[str, bytes, int], None]) -> None:
         """``handler(key, payload, recv_ns)`` on the loop for every sample, undecoded (recorder)."""

@@ -48,8 +48,11 @@ async def _settle(count: list[int], *, quiet_s: float = 0.3, limit_s: float = 10
         await asyncio.sleep(0.02)
 
 
-def test_a_flood_while_the_loop_is_held_is_refused_past_the_bound_counted_and_the_input_flows_again(link) -> None:  # type: ignore[no-untyped-def]
+def test_a_flood_while_the_loop_is_held_is_refused_past_the_bound_counted_and_the_input_flows_again(
+    link, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[no-untyped-def]
     sub_session, pub_session = link
+    monkeypatch.setattr(busmod, "INBOX_SAMPLES", 500)  # the bound's logic, on a flood that takes milliseconds
     key = Keys("backlog1").key("sensors/imu")
     n = 3 * busmod.INBOX_SAMPLES
 
