@@ -482,7 +482,8 @@ def sensor_row(kind: str, sensor: str) -> Row:
         r.update(services=["sensing"], keys=[key])
     bad_sample = kind == "nan"
     req = (
-        "sensing stays up and counts them in health (one health period); the state flows on; the roller drives on"
+        f"sensing stays up and counts them in health within {HEALTH_MS:.0f} ms; the state flows on; the roller "
+        "drives on"
         if bad_sample
         else f"sensing reports it in health within {HEALTH_MS:.0f} ms; no service dies; after the window the state "
         "flows again (>= 80 Hz) and the roller drives on"
@@ -516,7 +517,7 @@ def sensor_row(kind: str, sensor: str) -> Row:
         vmin, _, _ = speed_band(s, t_end + 1_500_000_000, t_after)
         figs = {"health_ms": lat, "state_hz_during": round(rate_during), "state_hz_after": round(rate_after),
                 "dead": dead, "v_after_min": round(vmin, 2)}  # fmt: skip
-        health_ok = lat is not None and (bad_sample or lat <= HEALTH_MS)
+        health_ok = lat is not None and lat <= HEALTH_MS
         ok = health_ok and not dead and rate_after >= 80 and vmin >= SPEED_MPS - 0.15
         meas = (
             f"health {fmt_ms(lat)}; state {rate_during:.0f} Hz during, {rate_after:.0f} Hz after; "

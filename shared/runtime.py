@@ -208,15 +208,21 @@ Main = Callable[[Context], Coroutine[Any, Any, int]]
 
 
 async def _health_loop(ctx: Context, period_s: float, *, watch_s: float = 0.02) -> None:
-    """Health every ``period_s``, and at once (within ``watch_s``) when a degraded flag is raised or cleared:
-    a fault must be visible to the operator within 200 ms, not at the next second."""
+    """Health every ``period_s``, and at once (within ``watch_s``) when a degraded flag is raised or cleared or
+    an error of a new kind is counted (a sensor's first NaN, a key's first refused sample): a fault must be
+    visible to the operator within 200 ms, not at the next second. Further errors of a kind already counted
+    wait for the period (a flood must not become a flood of health messages)."""
     pub = ctx.bus.publisher(ctx.keys.health(ctx.name), Health)
     loop = asyncio.get_running_loop()
+
+    def mark() -> tuple[set[str], int]:
+        return set(ctx.degraded), len(ctx.bus.errors.counts) + len(ctx.errors)
+
     try:
         while not ctx.stop.is_set():
             pub.put(ctx.health())
-            flags, due = set(ctx.degraded), loop.time() + period_s
-            while not ctx.stop.is_set() and loop.time() < due and set(ctx.degraded) == flags:
+            seen, due = mark(), loop.time() + period_s
+            while not ctx.stop.is_set() and loop.time() < due and mark() == seen:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(ctx.stop.wait(), timeout=min(watch_s, max(due - loop.time(), 0.0)))
     finally:
