@@ -243,7 +243,9 @@ class Stack:
         xs = truth(self, now - 1_000_000_000)
         if len(xs) < 50 or now - xs[-1][0] > 300_000_000:
             return False
-        return all(abs(x.x[V] - SPEED_MPS) < SETTLED_MPS for _, x in xs)
+        # ... and no gate or watchdog stopping it meanwhile (a stop already under way at a row's injection
+        # would be timed as the row's own)
+        return all(abs(x.x[V] - SPEED_MPS) < SETTLED_MPS and (len(x.cmd) < N_U or x.cmd[U_SPEED] > 0.0) for _, x in xs)
 
     def wait_driving(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -344,13 +346,16 @@ def truth(s: Stack, t0: int, t1: int | None = None) -> list[tuple[int, m.Truth]]
 
 def safe_stop(s: Stack, t0: int, *, window_s: float = 2.5) -> dict[str, Any]:
     """From ``sim/truth`` after ``t0``: when the drive was first handed a speed-0 target [ms] (``stop_ms``: the
-    tick's end, so up to one tick late), the drive's deceleration onset [ms] (a 0.02 m/s drop that goes on to
-    0.05 m/s within 0.3 s), the time to rest (< 0.02 m/s) [ms], the steering's largest excursion [rad]."""
+    tick's end, so up to one tick late), the drive's deceleration onset [ms] (the first tick from which it
+    decelerates by >= 0.3 m/s^2 for 0.1 s: a roller still accelerating is timed from where it turns), the
+    time to rest (< 0.02 m/s) [ms], the steering's largest excursion [rad]."""
     before = truth(s, t0 - 300_000_000, t0)
     after = truth(s, t0, t0 + int(window_s * 1e9))
     out: dict[str, Any] = {"stop_ms": None, "onset_ms": None, "rest_ms": None, "steer_dev_rad": None}
     if not before or not after:
         return out
+    if len(before[-1][1].cmd) == N_U and before[-1][1].cmd[U_SPEED] == 0.0:
+        return out  # stopping already before the injection: not this row's stop (stop_ms None: the row fails)
     stopped = [t for t, x in after if len(x.cmd) == N_U and x.cmd[U_SPEED] == 0.0]
     out["stop_ms"] = round((stopped[0] - t0) * 1e-6, 1) if stopped else None
     d0 = before[-1][1].x[D_S]

@@ -317,14 +317,16 @@ class Bus:
         self,
         key: str,
         type_: type[M],
-        handler: Callable[[M, str, int], None],
+        handler: Callable[[M, str, int], bool | None],
         *,
         name: str = "",
         admission: Admission | None = None,
     ) -> None:
         """``handler(msg, key, recv_ns)`` runs on the loop for every valid sample that the key's admission
         rule admits (:mod:`uarr.shared.admission`: source, not stamped ahead, in order; the topic table's by
-        default); bad and refused ones are counted per ``name`` and reason."""
+        default); bad and refused ones are counted per ``name`` and reason. A handler that returns False
+        refused the sample itself (a command gate: a stale seq): then it does not move the key's last stamp,
+        so that a hostile sample stamped newest cannot make the next real ones look out of order."""
         dec = Decoder(type_)
         label = name or key
         adm = admission if admission is not None else Admission.for_key(_relative(key), max_future_s=self.max_future_s)
@@ -356,7 +358,7 @@ class Bus:
             if ph is not None:
                 ph.enter("compute")
             try:
-                handler(msg, key_s, recv_ns)
+                taken = handler(msg, key_s, recv_ns)
             except Exception as err:  # a handler bug must not kill the loop: count it, keep serving
                 self.errors.count(f"{label}:handler", f"{type(err).__name__}: {err}")
                 log.exception("%s: handler of %s failed", self.service, label)
@@ -364,6 +366,8 @@ class Bus:
             finally:
                 if ph is not None:
                     ph.leave()
+            if taken is False:  # the handler refused it (a command gate): it must not hold back later samples
+                return
             adm.commit(rel, msg)  # only a processed sample moves the key's last stamp on
 
         to_loop = self._handoff(on_loop, label=label, max_samples=INBOX_SAMPLES, max_bytes=INBOX_BYTES)

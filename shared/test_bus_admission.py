@@ -93,3 +93,42 @@ def test_one_hostile_sample_never_reaches_the_service(link, rel: str, type_: typ
     got, errors = asyncio.run(scenario())
     assert got == [real, msgspec.structs.replace(real, stamp_ns=real.stamp_ns + 10_000_000, seq=real.seq + 1)]
     assert {k: v for k, v in errors.items() if k.startswith(rel)} == {f"{rel}:{r}": 1 for r in HOSTILE}
+
+
+def test_a_sample_the_handler_refuses_does_not_hold_back_the_next_real_ones(link) -> None:  # type: ignore[no-untyped-def]
+    """A command gate refuses a command with a stale seq but a newest stamp (a hostile "reorder"). Admitted and
+    committed, its stamp made control's next real command, stamped a moment earlier and arriving later, look
+    out of order: under a stream of them the simulated actuators starved and stopped the roller."""
+    sub_session, pub_session = link
+    key = Keys("adm-refused").key("cmd/steering")
+    base = m.SteeringCommand(
+        stamp_ns=NOW - 50_000_000, source="control", seq=100, steer_wheel_rad=0.0, input_stamp_ns=0
+    )
+
+    async def scenario() -> tuple[list[int], dict[str, int]]:
+        bus = Bus(sub_session, service="receiver", loop=asyncio.get_running_loop())
+        bus.clock_ns = lambda: NOW
+        got: list[int] = []
+
+        def gate(msg: m.SteeringCommand, _k: str, _r: int) -> bool:
+            if got and msg.seq <= got[-1]:
+                return False  # refused by the gate: not processed
+            got.append(msg.seq)
+            return True
+
+        bus.subscribe(key, m.SteeringCommand, gate, name="cmd/steering")
+        await asyncio.sleep(0.3)
+        pub = pub_session.declare_publisher(key)
+        pub.put(encode(base))
+        pub.put(encode(msgspec.structs.replace(base, stamp_ns=base.stamp_ns + 20_000_000, seq=90)))  # hostile
+        pub.put(encode(msgspec.structs.replace(base, stamp_ns=base.stamp_ns + 10_000_000, seq=101)))  # real, late
+        t0 = time.monotonic()
+        while len(got) < 2 and time.monotonic() - t0 < 3.0:
+            await asyncio.sleep(0.02)
+        pub.undeclare()  # type: ignore[no-untyped-call]
+        bus._decl[-1].undeclare()
+        return got, bus.errors.snapshot()
+
+    got, errors = asyncio.run(scenario())
+    assert got == [100, 101], (got, errors)
+    assert not errors, errors

@@ -40,7 +40,7 @@ STATED: list[tuple[str, str]] = [
     ("Through the services: `tests/test_compaction_stack.py`", "the bounds the test asserts"),
     ("**Clock**: real time on the monotonic clock", "design; the bound tests/test_stack.py asserts"),
     ("| service ← input | one hostile or broken sample could", "the inputs' limits as the code sets them"),
-    ("How a safe stop is timed: `sim/truth` carries", "the rows' criteria and the dead time, watchdog and periods as set"),
+    ("How a safe stop is timed: `sim/truth` carries", "the rows' criteria; the dead time, watchdog and periods as set"),
     ("`results.json` carries, for every run that fed an observer", "the metric's definition and the gate's thresholds"),
     ("**The service** (`services/mapper/`)", "the service's rates and delays as configured"),
     ("*Second-pass low-region RMSE ≥ 15 % lower.*", "the issue's goal; its figures are in the site block"),

@@ -408,13 +408,13 @@ async def run(cfg: BridgeConfig, ctx: Context, *, endpoint: str) -> int:
         source=ctx.name,
     )
 
-    def on_steering(msg: m.SteeringCommand, _k: str, _r: int) -> None:
+    def on_steering(msg: m.SteeringCommand, _k: str, _r: int) -> bool:
         ctx.seen("cmd/steering")
-        bridge.on_command(command_of(msg))
+        return bridge.on_command(command_of(msg)).accepted  # a refused one must not hold back the next
 
-    def on_speed(msg: m.SpeedCommand, _k: str, _r: int) -> None:
+    def on_speed(msg: m.SpeedCommand, _k: str, _r: int) -> bool:
         ctx.seen("cmd/speed")
-        bridge.on_command(command_of(msg))
+        return bridge.on_command(command_of(msg)).accepted
 
     bus.subscribe(keys.cmd_steering, m.SteeringCommand, on_steering, name="cmd/steering")
     bus.subscribe(keys.cmd_speed, m.SpeedCommand, on_speed, name="cmd/speed")

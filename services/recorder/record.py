@@ -124,6 +124,11 @@ class Recorder:
         if w is None:
             return
         try:
+            # less room than one chunk: the next chunk's write fails. Say so now, not at that write (up to a
+            # flush period later): the operator sees the full disk when it fills
+            free = self.free_bytes(self.config.directory)
+            if free < self.config.chunk_bytes:
+                raise OSError(errno.ENOSPC, f"No space left on device ({free} bytes free, less than a chunk)")
             if now_s - self._flushed_s >= self.config.flush_s:
                 w.flush()
                 self._flushed_s = now_s

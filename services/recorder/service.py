@@ -115,7 +115,8 @@ async def run(cfg: RecorderServiceConfig, ctx: Context) -> int:
     try:
         while not ctx.stop.is_set():
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(ctx.stop.wait(), timeout=min(cfg.flush_s, 0.25))
+                # the core's tick also looks at the free space: a full disk is in health within 0.1 s
+                await asyncio.wait_for(ctx.stop.wait(), timeout=min(cfg.flush_s, 0.1))
             rec.tick(time.monotonic())
             report()
     finally:

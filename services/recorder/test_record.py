@@ -122,6 +122,18 @@ def test_full_disk_is_reported_counted_and_recording_resumes_when_there_is_room_
     rec.close()  # no exception after the failure either
 
 
+def test_a_disk_that_filled_up_is_reported_at_the_next_tick_before_a_write_fails(tmp_path: Path) -> None:
+    free = [10_000_000]
+    rec = Recorder(RecorderConfig(str(tmp_path), flush_s=1.0), free_bytes=lambda _d: free[0])
+    assert rec.write(KEY, imu(0), recv_ns=0, now_s=0.0)
+    rec.tick(0.1)
+    assert not rec.failed
+    free[0] = 0  # the file's last write took the last block; the samples since wait for the flush at 1 s
+    rec.tick(0.2)
+    assert rec.failed.startswith("disk full"), rec.failed
+    rec.close()
+
+
 def test_a_sample_of_the_wrong_type_for_its_key_is_dropped_and_recording_goes_on(tmp_path: Path) -> None:
     """Issue 16: one Ins/1 on sensors/imu stopped the recorder for good ("write failed")."""
     ins = encode(m.Ins(stamp_ns=5, source="x", seq=0, x_m=0.0, y_m=0.0, yaw_rad=0.0, vx_mps=0.0, vy_mps=0.0))

@@ -110,19 +110,20 @@ class RollerHost:
             bus.subscribe(self.keys.done(svc), Done, on_done, name=f"{self.prefix}done/{svc}")
 
     def _on_cmd(self, ch: Latest, rel: str):  # type: ignore[no-untyped-def,type-arg]
-        def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> None:
+        def handler(msg: SteeringCommand | SpeedCommand, _key: str, recv: int) -> bool:
             v = self.gate.offer(command_of(msg), now_ns=self.ctx.clock.now_ns())
             if not v.accepted:  # never executed, and never counted as the barrier's command either
                 self.ctx.count(f"{self.prefix}{rel}:{v.reason}", v.detail)
-                return
+                return False
             if self.cfg.lockstep and msg.tick <= self.handed:  # its tick's command is already in the path
                 self.ctx.count(f"{self.prefix}{rel}:late", f"tick {msg.tick}, handed up to {self.handed}")
-                return
+                return False
             ch.put(msg, recv)
             if self.cfg.lockstep:
                 self.by_tick[rel][msg.tick] = msg
             self.barrier.on_sample(rel, msg.seq)
             self.wake()
+            return True
 
         return handler
 
