@@ -11,11 +11,9 @@ from collections.abc import Callable
 
 import msgspec
 import pytest
-import zenoh
 
-from uarr.deploy.harness import free_port
 from uarr.shared import messages as m
-from uarr.shared.bus import Bus, BusConfig, zenoh_config
+from uarr.shared.bus import Bus
 from uarr.shared.codec import encode
 from uarr.shared.test_messages import example
 from uarr.shared.topics import Keys
@@ -49,16 +47,6 @@ HOSTILE: dict[str, Callable[[m.Message], m.Message]] = {
     "duplicate": lambda x: x,
     "out_of_order": lambda x: msgspec.structs.replace(x, stamp_ns=x.stamp_ns - S, seq=x.seq + 1),
 }
-
-
-@pytest.fixture(scope="module")
-def link():  # type: ignore[no-untyped-def]
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    a = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(), listen=(endpoint,))))
-    b = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(endpoint,), listen=())))
-    yield a, b
-    b.close()  # type: ignore[no-untyped-call]
-    a.close()  # type: ignore[no-untyped-call]
 
 
 @pytest.mark.parametrize(("rel", "type_", "publisher"), INPUTS, ids=[r for r, _, _ in INPUTS])

@@ -10,27 +10,15 @@ import threading
 import time
 
 import pytest
-import zenoh
 
-from uarr.deploy.harness import free_port
 from uarr.shared import bus as busmod
 from uarr.shared import messages as m
-from uarr.shared.bus import Bus, BusConfig, zenoh_config
+from uarr.shared.bus import Bus
 from uarr.shared.codec import encode
 from uarr.shared.topics import Keys
 
 S = 1_000_000_000
 NOW = 50 * S
-
-
-@pytest.fixture(scope="module")
-def link():  # type: ignore[no-untyped-def]
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    a = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(), listen=(endpoint,))))
-    b = zenoh.open(zenoh_config(BusConfig(mode="peer", connect=(endpoint,), listen=())))
-    yield a, b
-    b.close()  # type: ignore[no-untyped-call]
-    a.close()  # type: ignore[no-untyped-call]
 
 
 def _imu(i: int) -> bytes:
