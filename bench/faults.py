@@ -50,9 +50,9 @@ from uarr.shared.topics import SENSOR_TYPES, Keys
 
 SPEED_MPS = 1.0
 SAFE_MS = 200.0  # the issue: speed 0 commanded within 200 ms
-# sim-can rows where the bridge is gone: the motor controllers' 200 ms watchdog (services/sim/motors.py) counts
-# from the last frame (DRIVE_CMD every 20 ms) and is checked at the simulator's 10 ms tick
-MOTOR_WATCHDOG_MS = 250.0
+# sim-can rows where the bridge is gone: speed 0 by the motor controllers' 200 ms watchdog (services/sim/motors.py),
+# counted from the last frame (DRIVE_CMD every 20 ms) and checked at the simulator's 10 ms tick
+BRIDGE_GONE_MS = 250.0
 HEALTH_MS = 200.0  # the issue: every fault visible in health within 200 ms
 DECEL_MPS2, DECEL_RUN_NS = 0.3, 100_000_000  # the deceleration onset: >= 0.3 m/s^2 held for 0.1 s
 SETTLED_MPS = 0.05  # a row starts once the drive has held the line's speed this closely for a second
@@ -245,7 +245,7 @@ class Stack:
             return False
         # ... and no gate or watchdog stopping it meanwhile (a stop already under way at a row's injection
         # would be timed as the row's own)
-        return all(abs(x.x[V] - SPEED_MPS) < SETTLED_MPS and (len(x.cmd) < N_U or x.cmd[U_SPEED] > 0.0) for _, x in xs)
+        return all(abs(x.x[V] - SPEED_MPS) < SETTLED_MPS and drive_target(x) != 0.0 for _, x in xs)
 
     def wait_driving(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -344,6 +344,11 @@ def truth(s: Stack, t0: int, t1: int | None = None) -> list[tuple[int, m.Truth]]
                   key=lambda p: p[0])  # fmt: skip
 
 
+def drive_target(x: m.Truth) -> float | None:
+    """The drive's speed target handed on in the tick (``Truth.cmd``; None from a simulator without it)."""
+    return x.cmd[U_SPEED] if len(x.cmd) == N_U else None
+
+
 def safe_stop(s: Stack, t0: int, *, window_s: float = 2.5) -> dict[str, Any]:
     """From ``sim/truth`` after ``t0``: when the drive was first handed a speed-0 target [ms] (``stop_ms``: the
     tick's end, so up to one tick late), the drive's deceleration onset [ms] (the first tick from which it
@@ -354,17 +359,17 @@ def safe_stop(s: Stack, t0: int, *, window_s: float = 2.5) -> dict[str, Any]:
     out: dict[str, Any] = {"stop_ms": None, "onset_ms": None, "rest_ms": None, "steer_dev_rad": None}
     if not before or not after:
         return out
-    if len(before[-1][1].cmd) == N_U and before[-1][1].cmd[U_SPEED] == 0.0:
+    if drive_target(before[-1][1]) == 0.0:
         return out  # stopping already before the injection: not this row's stop (stop_ms None: the row fails)
-    stopped = [t for t, x in after if len(x.cmd) == N_U and x.cmd[U_SPEED] == 0.0]
+    stopped = [t for t, x in after if drive_target(x) == 0.0]
     out["stop_ms"] = round((stopped[0] - t0) * 1e-6, 1) if stopped else None
     d0 = before[-1][1].x[D_S]
     out["steer_dev_rad"] = round(max(abs(x.x[D_S] - d0) for _, x in after), 3)
-    for i in range(1, len(after)):
-        run = [p for p in after[i - 1 :] if p[0] - after[i - 1][0] <= DECEL_RUN_NS]
+    for i, (t_i, _) in enumerate(after):
+        run = list(itertools.takewhile(lambda p, t=t_i: p[0] - t <= DECEL_RUN_NS, after[i:]))
         falls = [(b[1].x[V] - a[1].x[V]) / max((b[0] - a[0]) * 1e-9, 1e-9) for a, b in itertools.pairwise(run)]
         if len(falls) >= 5 and all(f <= -DECEL_MPS2 for f in falls):
-            out["onset_ms"] = round((after[i - 1][0] - t0) * 1e-6, 1)
+            out["onset_ms"] = round((t_i - t0) * 1e-6, 1)
             break
     rest = [t for t, x in after if abs(x.x[V]) < 0.02]
     out["rest_ms"] = round((rest[0] - t0) * 1e-6) if rest else None
@@ -703,7 +708,7 @@ def stall_row(svc: str, group: str, stall_s: float = 0.3) -> Row:
     elif svc == "sim" and can:
         req = "the CAN gate latches (motor feedback timeout) and the mission state shows it (not running) within 1 s"
     elif svc == "canbridge":
-        req = f"the motors' watchdog stops the roller (speed 0 within {MOTOR_WATCHDOG_MS:.0f} ms, steering held); "
+        req = f"the motors' watchdog stops the roller (speed 0 within {BRIDGE_GONE_MS:.0f} ms, steering held); "
         req += "a latched gate is shown in the mission state (not running) within 1 s"
     elif svc == "recorder":
         req = "the stack is undisturbed (state >= 80 Hz, drive 0.85..1.15 m/s); the recorder loses nothing (row "
@@ -741,7 +746,7 @@ def stall_row(svc: str, group: str, stall_s: float = 0.3) -> Row:
             latched = [h for _, h in s.o.of("health/canbridge", t0) if any("latched" in d for d in h.degraded)]
             ms = mission_not_running(s, t0, within_s=2.0)
             figs = {**st, "latched": bool(latched), "mission_not_running_ms": ms}
-            ok = stopped_within(st, MOTOR_WATCHDOG_MS)
+            ok = stopped_within(st, BRIDGE_GONE_MS)
             ok = ok and (not latched or (ms is not None and ms <= 1000))
             meas = f"{stop_words(st)}; gate "
             meas += f"{'latched' if latched else 'not latched'}; mission not running after {fmt_ms(ms)}"
@@ -782,7 +787,7 @@ def kill_row(svc: str, group: str) -> Row:
     elif svc == "estimator":
         req = f"the roller drives on; control reports the stale adhesion estimate within 500 + {HEALTH_MS:.0f} ms"
     elif svc == "canbridge":
-        req = f"the motors' watchdog stops the roller (speed 0 within {MOTOR_WATCHDOG_MS:.0f} ms, steering held); "
+        req = f"the motors' watchdog stops the roller (speed 0 within {BRIDGE_GONE_MS:.0f} ms, steering held); "
         req += "the restarted bridge comes back latched and the mission state shows it (not running)"
     else:
         req = "the stack drives on undisturbed; the recorder is restarted and records again within 10 s"
@@ -825,7 +830,7 @@ def kill_row(svc: str, group: str) -> Row:
             time.sleep(2.5)
             st = safe_stop(s, t0)
             ms = mission_not_running(s, t0, within_s=8.0)
-            ok = stopped_within(st, MOTOR_WATCHDOG_MS) and ms is not None
+            ok = stopped_within(st, BRIDGE_GONE_MS) and ms is not None
             figs = {**st, "mission_not_running_ms": ms}
             meas = f"{stop_words(st)}; mission not running "
             meas += f"after {fmt_ms(ms)}"

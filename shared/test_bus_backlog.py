@@ -59,8 +59,11 @@ def test_a_flood_while_the_loop_is_held_is_refused_past_the_bound_counted_and_th
         pub = pub_session.declare_publisher(key)
         flood = threading.Thread(target=lambda: [pub.put(_imu(i)) for i in range(n)])
         flood.start()
-        time.sleep(1.5)  # the loop is held (a stopped process): zenoh's threads go on receiving
-        flood.join()
+        flood.join()  # the loop is held (a stopped process): zenoh's threads go on receiving
+        deadline = time.monotonic() + 10.0
+        while len(bus._inbox) < busmod.INBOX_SAMPLES and time.monotonic() < deadline:
+            time.sleep(0.01)  # still holding the loop, until the backlog is full ...
+        time.sleep(0.5)  # ... and the rest of the flood has arrived, to be refused
         await _settle(count)
         pub.put(_imu(n))  # a later real sample reaches the service again
         await _settle(count)

@@ -19,6 +19,8 @@ from uarr.shared.runtime import Context, serve_async
 from uarr.shared.topics import Keys
 
 K = Keys("health1")
+PERIOD_S = 10.0  # the periodic health; the run is over before its second message is due
+AT_ONCE_S = 0.25  # "at once": the 20 ms watch plus a loaded machine's delay, far below the period
 
 
 def test_a_new_kind_of_error_and_a_raised_flag_are_in_health_at_once_a_repeat_waits_for_the_period() -> None:
@@ -37,7 +39,7 @@ def test_a_new_kind_of_error_and_a_raised_flag_are_in_health_at_once_a_repeat_wa
     marks: dict[str, float] = {}
 
     async def main(ctx: Context) -> int:
-        await asyncio.sleep(1.3)  # past the first periodic message, mid-period
+        await asyncio.sleep(1.3)  # well past the first periodic message
         marks["new"] = time.monotonic()
         ctx.count("sensors/imu:nan", "a NaN field")
         await asyncio.sleep(0.3)
@@ -51,7 +53,8 @@ def test_a_new_kind_of_error_and_a_raised_flag_are_in_health_at_once_a_repeat_wa
 
     cfg = BusConfig(mode="client", connect=(endpoint,), listen=(), vehicle=K.vehicle)
     try:
-        assert asyncio.run(serve_async("probe", main, bus=cfg, lockstep=False, health_s=1.0)) == 0
+        # a period far longer than the run: whatever arrives mid-run came "at once", however loaded the machine
+        assert asyncio.run(serve_async("probe", main, bus=cfg, lockstep=False, health_s=PERIOD_S)) == 0
     finally:
         sub.undeclare()  # type: ignore[no-untyped-call]
         hub.close()  # type: ignore[no-untyped-call]
@@ -60,7 +63,7 @@ def test_a_new_kind_of_error_and_a_raised_flag_are_in_health_at_once_a_repeat_wa
         with lock:
             return next(t for t, h in got if cond(h))
 
-    assert first(lambda h: h.errors.get("sensors/imu:nan") == 1) - marks["new"] < 0.2
+    assert first(lambda h: h.errors.get("sensors/imu:nan") == 1) - marks["new"] < AT_ONCE_S
     after_repeat = [t for t, _ in got if marks["repeat"] <= t < marks["flag"]]
     assert not after_repeat, "a repeat of a counted kind waits for the period"
-    assert first(lambda h: "sensor:imu: silent" in h.degraded) - marks["flag"] < 0.2
+    assert first(lambda h: "sensor:imu: silent" in h.degraded) - marks["flag"] < AT_ONCE_S

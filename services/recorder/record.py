@@ -185,7 +185,8 @@ class Recorder:
             return
         self._failed_s = now_s
         try:
-            if self.free_bytes(self.config.directory) < self.config.resume_free_bytes:
+            # never resume into less room than a chunk: tick() would give the file up again at once
+            if self.free_bytes(self.config.directory) < max(self.config.resume_free_bytes, self.config.chunk_bytes):
                 return
             self._open(now_s)
         except (OSError, ValueError) as err:
