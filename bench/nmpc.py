@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from typing import Any
 
 import msgspec
 import numpy as np
 
-from uarr.services.control.nmpc import NmpcConfig
+from uarr.services.control.nmpc import Nmpc, NmpcConfig
 from uarr.services.experiment.runner import run_closed_loop
+from uarr.shared.model.params import default_params
 from uarr.shared.scenarios import load_scenario
 
 
@@ -33,6 +35,11 @@ def readme_text(fig: dict[str, Any]) -> str:
         f"ms, p99 {rti['p99_ms']:.2f} ms**, max {rti['max_ms']:.2f} ms per solve, {rti['fallbacks']} fallbacks (goal "
         f"p99 ≤ 2 ms: {'met' if rti['p99_ms'] <= 2.0 else '**not met** in this run'})"
     ]
+    if fig.get("terminal_entry_ms") is not None:
+        parts.append(
+            f"a new entry of the terminal cost (each 0.1 m/s a standing start passes through) "
+            f"{fig['terminal_entry_ms']:.2f} ms"
+        )
     if rti.get("max_dev_m") is not None:
         parts.append(
             f"the production closed loop stays within **{100 * rti['max_dev_m']:.3f} cm** of the IPOPT-converged "
@@ -44,6 +51,19 @@ def readme_text(fig: dict[str, Any]) -> str:
         if isinstance(fig.get(solver), dict):
             parts.append(f"`{solver}` median {fig[solver]['median_ms']:.1f} ms")
     return "; ".join(parts) + "."
+
+
+def terminal_entry_ms() -> float:
+    """Median cost of a new terminal-cost entry: the speeds of a standing start to 1.5 m/s, each computed once
+    (cached per 0.1 m/s), on a fresh NMPC. The solve that meets one pays it on top of its own time."""
+    nmpc = Nmpc(default_params(), NmpcConfig())
+    mu = np.full(3, 0.8)
+    took = []
+    for v in np.arange(0.1, 1.55, 0.1):
+        t0 = time.perf_counter()
+        nmpc.terminal_weight(mu, float(v))
+        took.append(time.perf_counter() - t0)
+    return float(np.median(took)) * 1e3
 
 
 def main() -> None:
@@ -91,6 +111,8 @@ def main() -> None:
         dev = float(np.max(np.abs(a.x[:n, 1] - b.x[:n, 1])))
         out["rti"]["max_dev_vs_sqp_m"] = round(dev, 5)  # type: ignore[index]
         print(f"rti   : max |dy| against the converged Gauss-Newton SQP closed loop {100 * dev:.3f} cm")
+    out["terminal_entry_ms"] = round(terminal_entry_ms(), 3)
+    print(f"terminal cost: a new entry (a drive speed not seen yet) {out['terminal_entry_ms']:.3f} ms median")
     prod = out["rti"]
     assert isinstance(prod, dict)
     out["p99_ms"] = prod["p99_ms"]

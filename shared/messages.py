@@ -540,6 +540,9 @@ ALL_TYPES: tuple[type[Message], ...] = (
     MotorFeedback,
     CommandLatency,
 )
+# the check plans of every type, made at import: made at a type's first message, they cost a real-time loop
+# its first period of each type (the forward references resolved; part of a measured start-up stall)
+_PLANS.update((t, _plan(t)) for t in ALL_TYPES)
 AnyMessage = (
     Clock
     | Done

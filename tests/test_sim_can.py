@@ -122,10 +122,17 @@ def test_sim_can_scenario_runs_closed_loop_through_the_bus(scenario: Path, tmp_p
         return dict(hs[-2].latency_ms if len(hs) > 1 else hs[-1].latency_ms) if hs else {}
 
     bridge, control = last_latency("canbridge"), last_latency("control")
-    print(f"latency: bridge {bridge}, control {control}")
+    # the state's age per health window while it drove: a window can be short (health goes out at once on a
+    # change of its flags) and the one that holds the run's end holds the stale ages of the stop
+    ages = [
+        h.latency_ms["state_age_ms_mean"]
+        for h in watch.of("health/control")
+        if isinstance(h, m.Health) and "state_age_ms_mean" in h.latency_ms
+    ][:-1]
+    print(f"latency: bridge {bridge}, control {control}, state age per window {np.round(ages, 1)} ms")
     assert 40.0 <= bridge["command_to_motor_ms"] <= 120.0, bridge
     assert control["command_delay_measured"] == 0.0 and control["command_delay_used_ms"] == pytest.approx(40.0)
-    assert 5.0 < control["state_age_ms_mean"] < 60.0, control
+    assert ages and 5.0 < float(np.median(ages)) < 60.0, ages
 
     # the session's bus log decodes completely with cantools against the DBC
     msgs, names = read_bus_log(rec / "can.blf")

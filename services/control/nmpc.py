@@ -52,6 +52,8 @@ NX = N_X + 1  # body + delivered torque
 IM = N_X  # index of the actuator state: delivered torque (S1) or commanded articulation rate (S2)
 # the terminal node's error coordinates: e_y, e_psi (in the places of Y, psi), vy1, w1, delta, delta', M
 _TERMINAL_KEEP = np.array([1, 2, 5, 6, 3, 7, N_X])
+_SETTLE_ZERO = (0, 1, 2, 3, 5, 6, 7, IM)  # held at zero while the terminal cost's operating point settles
+_SETTLE_STEPS = 200  # prediction intervals for vx to settle: a few suffice
 # DAQP exit flags (daqp/constants.h); 1 optimal, 2 soft optimal (no soft constraints here: not accepted)
 DAQP_EXIT = {
     1: "optimal",
@@ -152,6 +154,7 @@ class _Functions:
     sim: ca.Function  # the rollout alone
     sens_d: ca.Function  # d x_1 / d (lateral disturbances)
     ab: ca.Function  # A, B of one interval
+    settle: ca.Function  # the straight-driving operating point at a drive speed (the terminal cost's)
 
 
 @functools.lru_cache(maxsize=16)
@@ -203,7 +206,18 @@ def _functions(params: VehicleParams, c: NmpcConfig, tyre: TyreForm, actuator: A
     sens_d = ca.Function("uarr_nmpc_sens_d", [xd, ud, pd], [ca.densify(ca.jacobian(x1, pd[4:6]))])
     sens_d = compiled(sens_d, enabled=c.compile)[0]
     ab = ca.Function("ab", [xd, ud, pd], [ca.densify(ca.jacobian(x1, xd)), ca.densify(ca.jacobian(x1, ud))])
-    return _Functions(f_step=f_step, rollout=rollout, compiled=is_compiled, sim=sim, sens_d=sens_d, ab=ab)
+    # straight driving at v_w: every state but vx (and the drive's) held at zero while vx settles slightly
+    # below v_w (rolling resistance slip). One call for all the steps: a Python loop over f_step cost
+    # ~25 ms per new speed, a stall of the real-time control loop at every speed the roller passes through
+    keep = np.zeros(NX)
+    keep[[i for i in range(NX) if i not in _SETTLE_ZERO]] = 1.0
+    held = ca.Function("held", [xd, pd], [ca.DM(keep) * f_step(xd, 0.0, pd)])
+    xo, po = ca.MX.sym("x", NX), ca.MX.sym("p", NP)
+    settle = ca.Function("uarr_nmpc_settle", [xo, po], [held.fold(_SETTLE_STEPS)(xo, po)])
+    settle = compiled(settle, enabled=c.compile)[0]
+    return _Functions(
+        f_step=f_step, rollout=rollout, compiled=is_compiled, sim=sim, sens_d=sens_d, ab=ab, settle=settle
+    )
 
 
 @dataclass
@@ -300,8 +314,8 @@ class Nmpc:
         self._last_p: np.ndarray | None = None
         self.disturbance_n = np.zeros(2)
         self._sens_d = Evaluator(fns.sens_d)
-        self._step_eval = Evaluator(self._f_step)
         self._ab_eval = Evaluator(fns.ab)
+        self._settle = fns.settle
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -384,7 +398,8 @@ class Nmpc:
     def _terminal(self, mu: np.ndarray, v_w: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The terminal weight, its factor L^T (L L^T = the weight on the kept error coordinates) and the
         steady cornering state per unit curvature (kept coordinates)."""
-        # cached on a 0.05 grid of mu: a live adhesion estimate moves every period (a new entry costs ~3 ms)
+        # cached on a 0.05 grid of mu: a live adhesion estimate moves every period (a new entry: a settle, a
+        # linearisation and a Riccati solve)
         m = [float(v) for v in mu]
         key = (round(min(m) / 0.05) * 0.05, round(sum(m) / len(m) / 0.05) * 0.05, round(v_w, 1))
         hit = self._terminal_cache.get(key)
@@ -394,11 +409,7 @@ class Nmpc:
         x_op = np.zeros(NX)
         x_op[4] = v_w
         p = np.array([*mu, v_w, 0.0, 0.0])
-        # the operating point's vx settles slightly below v_w (rolling resistance slip): a few steps suffice
-        for _ in range(200):
-            (xn,) = self._step_eval(x_op, 0.0, p)
-            x_op = xn.copy()
-            x_op[[0, 1, 2, 3, 5, 6, 7, IM]] = 0.0
+        x_op = np.asarray(self._settle(x_op, p)).ravel()
         a_flat, b_flat = self._ab_eval(x_op, 0.0, p)
         a = a_flat.reshape(NX, NX, order="F")
         b = b_flat.reshape(NX, 1)

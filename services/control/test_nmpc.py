@@ -131,6 +131,26 @@ def test_terminal_weight_is_positive_semidefinite_and_cached() -> None:
     assert m.terminal_weight(MU, 1.0) is w1
 
 
+@pytest.mark.parametrize("v_w", [-1.2, 0.05, 0.5, 1.4])
+def test_the_terminal_operating_point_is_one_call_equal_to_stepping_the_prediction(v_w: float) -> None:
+    """The operating point settles in one CasADi call (a Python loop over the step stalled the real-time loop
+    at every new speed of a standing start); it is bit for bit the prediction model stepped with every state
+    but vx held at zero."""
+    from uarr.services.control.nmpc import _SETTLE_STEPS, _SETTLE_ZERO, _functions
+
+    m = Nmpc(P, NmpcConfig())
+    f_step = _functions(P, m.config, m.tyre, m.actuator).f_step
+    p = np.array([0.3, 0.5, 0.5, v_w, 0.0, 0.0])
+    x = np.zeros(NX)
+    x[4] = v_w
+    for _ in range(_SETTLE_STEPS):
+        x = np.asarray(f_step(x, 0.0, p)).ravel()
+        x[list(_SETTLE_ZERO)] = 0.0
+    start = np.zeros(NX)
+    start[4] = v_w
+    assert np.array_equal(np.asarray(m._settle(start, p)).ravel(), x)
+
+
 def test_disturbance_observer_removes_a_steady_offset() -> None:
     """A constant lateral force the model does not know: the estimate converges to it (offset-free MPC)."""
     m = Nmpc(P, NmpcConfig())
