@@ -8,8 +8,11 @@ latches ``stopped`` until ``clear_stop`` with a reason (-> ``idle``); ``done`` a
 Outside ``running`` the commands are speed 0 with the steering held where it is.
 
 Freshness: no command at all while the newest state is older than ``stale_after_s`` (100 ms: ten
-sensing periods; the CAN gate then stops the roller after its own 150 ms) — reported as degraded; the
-cascade is reset and commanding resumes with the first fresh state.
+sensing periods; the CAN gate then stops the roller after its own 150 ms) — reported as degraded; commanding
+resumes with the first fresh state. The cascade restarts then only if the states were stale for longer than
+``restart_after_s``: after a moment without a fresh state (one late burst of sensing) its memory — the
+commands in flight, the plan, the integrators — still describes the roller, and throwing it away mid-drive
+made the real-time runs overshoot where the in-process runner does not.
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ from uarr.shared.topics import MISSION_ACTIONS
 class NodeConfig:
     controller: str = "hcc"
     stale_after_s: float = 0.1
+    # stale for longer than this: the cascade restarts at the next fresh state. The motor controllers' watchdog
+    # (0.2 s) has stopped the drive by then, so the commands the cascade remembers are no longer what acts
+    restart_after_s: float = 0.25
     mu_stale_after_s: float = 0.5  # older mu estimates: back to the nominal mu (reported)
     speed_mps: float | None = None  # None: the scenario's
     # The command path's dead time the controllers compensate (delay.py), the vehicle's commissioned figure.
@@ -345,7 +351,8 @@ class ControlNode:
         age_s = (now_ns - st.stamp_ns) * 1e-9
         if age_s > self.config.stale_after_s:
             self.degraded["state"] = f"state {age_s * 1e3:.0f} ms old (> {self.config.stale_after_s * 1e3:.0f} ms)"
-            self._started = False  # the cascade restarts from the next fresh state
+            if age_s > self.config.stale_after_s + self.config.restart_after_s:
+                self._started = False  # an outage: the cascade restarts from the next fresh state
             return out
         self.degraded.pop("state", None)
         vs = message_to_state(st)

@@ -40,6 +40,7 @@ class ControlConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     wait_for: tuple[str, ...] = ("sensing",)  # lockstep upstreams (add "estimator" for hcc_mu)
     autostart: bool = False  # run the scenario's path from the start (launcher --scenario)
     stale_after_s: float = 0.1
+    restart_after_s: float = 0.25  # stale for longer: the cascade restarts at the next fresh state (node.py)
     # the command path's dead time to compensate [s] (the machine's commissioned figure); None: the scenario's
     command_delay_s: float | None = None
     measured_delay_fresh_s: float = 0.0  # > 0: compensate the CAN bridge's echo measurement (node.py: why not)
@@ -58,6 +59,7 @@ async def run(cfg: ControlConfig, ctx: Context) -> int:
         config=NodeConfig(
             controller=cfg.controller,
             stale_after_s=cfg.stale_after_s,
+            restart_after_s=cfg.restart_after_s,
             command_delay_s=cfg.command_delay_s,
             measured_delay_fresh_s=cfg.measured_delay_fresh_s,
             site_map_delay_ticks=cfg.site_map_delay_ticks,

@@ -58,6 +58,37 @@ def test_stale_state_stops_commanding_and_fresh_state_resumes(scenario) -> None:
     assert commands(out) and "state" not in node.degraded
 
 
+@pytest.mark.parametrize("controller", ["hcc", "pid"])
+def test_a_brief_dropout_keeps_the_cascade_an_outage_restarts_it(scenario, controller: str) -> None:  # type: ignore[no-untyped-def]
+    """States late for a moment (one late burst of sensing): no command meanwhile, then the cascade goes on
+    with its memory (commands in flight, plan, integrators); stale for longer than ``restart_after_s``: it
+    restarts from the next fresh state."""
+    node = running(scenario, controller)
+    resets: list[int] = []
+    cascade = node._cascade
+    assert cascade is not None
+    reset = cascade.reset
+    cascade.reset = lambda vs: (resets.append(1), reset(vs))[1]  # type: ignore[method-assign]
+    t = 10_000 * MS
+    for k in range(30):
+        node.on_state(state(t + k * 10 * MS))
+        assert commands(node.tick(t + k * 10 * MS))
+    assert len(resets) == 1, "the start"
+    last = t + 29 * 10 * MS
+    stale_ms = node.config.stale_after_s * 1e3
+    for dt_ms in (stale_ms + 5, stale_ms + 40):  # a brief dropout: silence, degraded
+        assert not commands(node.tick(last + int(dt_ms) * MS)) and "state" in node.degraded
+    node.on_state(state(last + 150 * MS))
+    assert commands(node.tick(last + 150 * MS)) and "state" not in node.degraded
+    assert len(resets) == 1, "a brief dropout kept the cascade"
+    last += 150 * MS
+    outage_ms = stale_ms + node.config.restart_after_s * 1e3 + 10
+    assert not commands(node.tick(last + int(outage_ms) * MS))
+    node.on_state(state(last + int(outage_ms) * MS))
+    assert commands(node.tick(last + int(outage_ms) * MS))
+    assert len(resets) == 2, "an outage restarted it"
+
+
 def test_no_state_no_command(scenario) -> None:  # type: ignore[no-untyped-def]
     node = running(scenario)
     out = node.tick(1000 * MS)
