@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -167,7 +168,14 @@ class Context:
         self._pump()
 
     def ready(self) -> None:
-        """Subscriptions are declared: announce the service (liveliness token ``alive/<name>``)."""
+        """Subscriptions are declared: announce the service (liveliness token ``alive/<name>``).
+
+        What the start-up built (CasADi functions, SciPy, NumPy, the message types) lives as long as the
+        process: collected once here and then frozen, out of the garbage collector's reach. Otherwise the first
+        full collection after the start walks all of it, finding nothing to free, and holds the loop of every
+        service at about the same moment: as the mission starts."""
+        gc.collect()
+        gc.freeze()
         self.bus.liveliness(self.keys.alive(self.name))
 
     def seen(self, name: str) -> None:
