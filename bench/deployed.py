@@ -5,7 +5,12 @@ Figures per run: max deviation of the drum's lateral error from the in-process r
 step's overshoot real time vs in-process [cm], and the delays control and the CAN bridge measured online
 (health ``latency_ms``). The real-time figures need a quiet machine (nothing else on its two cores).
 
-Usage: python bench/deployed.py [--profiles sim,sim-can] [--repeats 2] [--controller hcc]
+With ``--ab SERVICE:FIELD=VALUE`` (repeatable) it also runs ``--ab-pairs`` interleaved pairs on ``--ab-profile``,
+the default configuration against the one with those settings, so that a setting is compared on the same
+machine at the same time (e.g. ``--ab control:restart_after_s=0``: control restarting its cascade after any
+stale state, as before the dropout rule).
+
+Usage: python bench/deployed.py [--profiles sim,sim-can] [--repeats 2] [--controller hcc] [--ab S:F=V ...]
 Last line: one JSON object.
 """
 
@@ -25,6 +30,9 @@ def main() -> None:
     ap.add_argument("--profiles", default="sim,sim-can")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--controller", default="hcc")
+    ap.add_argument("--ab", action="append", default=[], metavar="SERVICE:FIELD=VALUE")
+    ap.add_argument("--ab-pairs", type=int, default=5)
+    ap.add_argument("--ab-profile", default="sim-can")
     args = ap.parse_args()
     out: dict[str, list[dict[str, object]]] = {}
     for profile in args.profiles.split(","):
@@ -53,7 +61,23 @@ def main() -> None:
         }
         for p, runs in out.items()
     }
-    print(json.dumps({"controller": args.controller, "summary": summary, "runs": out}))
+    result: dict[str, Any] = {"controller": args.controller, "summary": summary, "runs": out}
+    if args.ab:
+        result["ab"] = ab_pairs(args.ab_profile, args.ab, pairs=args.ab_pairs, controller=args.controller)
+    print(json.dumps(result))
+
+
+def ab_pairs(profile: str, sets: list[str], *, pairs: int, controller: str) -> dict[str, Any]:
+    """``pairs`` interleaved runs of ``profile``: the default configuration, then with ``sets``."""
+    runs: dict[str, list[dict[str, object]]] = {"default": [], "changed": []}
+    for k in range(pairs):
+        for arm, over in (("default", []), ("changed", sets)):
+            with tempfile.TemporaryDirectory() as tmp:
+                c = compare(profile, Path(tmp), controller=controller, sets=over)
+            dev = c.deviation_max_cm
+            print(f"A/B {profile} #{k} {arm}: exit {c.exit_code}, max deviation {dev:.2f} cm", flush=True)
+            runs[arm].append(c.as_dict())
+    return {"profile": profile, "sets": sets, "runs": runs}
 
 
 if __name__ == "__main__":
@@ -96,5 +120,23 @@ def readme_text(fig: dict[str, Any]) -> str:
         + ". Max deviation of the drum path from the in-process run: "
         + "; ".join(parts)
         + f". The goal (within 2 cm and 1 cm): {'met' if met == len(every) else '**not met**'} ({met} of "
-        f"{len(every)} runs)."
+        f"{len(every)} runs)." + (ab_text(fig["ab"]) if "ab" in fig else "")
+    )
+
+
+def ab_text(ab: dict[str, Any]) -> str:
+    """The interleaved comparison of a setting (``--ab``), one sentence."""
+
+    def span(rs: list[dict[str, Any]]) -> str:
+        v = [float(r["deviation_max_cm"]) for r in rs]
+        return f"{min(v):.2f}–{max(v):.2f} cm" if v else "—"
+
+    def failed(rs: list[dict[str, Any]]) -> str:
+        n = sum(not r["completed"] for r in rs)
+        return f", {n} not completed" if n else ""
+
+    d, c = ab["runs"]["default"], ab["runs"]["changed"]
+    return (
+        f" Interleaved on {ab['profile']} ({len(d)} pairs), the max deviation with the defaults was {span(d)}"
+        f"{failed(d)}; with `{' '.join(ab['sets'])}` {span(c)}{failed(c)}."
     )

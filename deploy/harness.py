@@ -114,11 +114,20 @@ class Watch:
             self.session = None
 
 
+UP = ("-m", "uarr.deploy.cli", "up")
+
+
 def start_stack(
-    args: Sequence[str], *, endpoint: str, env: dict[str, str] | None = None, viewers: bool = False
+    args: Sequence[str],
+    *,
+    endpoint: str,
+    env: dict[str, str] | None = None,
+    viewers: bool = False,
+    launcher: Sequence[str] = UP,
 ) -> subprocess.Popen[str]:
-    """``uarr up ARGS --endpoint ENDPOINT`` as a child (its output captured); without the viewers unless asked."""
-    cmd = [sys.executable, "-m", "uarr.deploy.cli", "up", *args, "--endpoint", endpoint]
+    """``uarr up ARGS --endpoint ENDPOINT`` as a child (its output captured); without the viewers unless asked.
+    ``launcher``: the interpreter's arguments before ARGS (another front end of ``uarr up``)."""
+    cmd = [sys.executable, *launcher, *args, "--endpoint", endpoint]
     if not viewers:
         cmd.append("--no-viewers")
     return subprocess.Popen(
@@ -158,12 +167,12 @@ During = Callable[[Watch, "subprocess.Popen[str]"], None]
 
 
 def run_watched(
-    args: Sequence[str], *, timeout_s: float = 240.0, during: During | None = None
+    args: Sequence[str], *, timeout_s: float = 240.0, during: During | None = None, launcher: Sequence[str] = UP
 ) -> tuple[int, str, Watch]:
     """``uarr up ARGS`` on a free loopback port, watched by a client session until it ends (or ``timeout_s``);
     ``during(watch, proc)`` runs once the watcher is connected. Returns (exit code, output, watch)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_stack(args, endpoint=endpoint)
+    proc = start_stack(args, endpoint=endpoint, launcher=launcher)
     watch = Watch(endpoint)
     try:
         watch.open()

@@ -11,13 +11,15 @@ Used by the marked closed-loop test (``tests/test_deployed_latency.py``) and ``b
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from uarr.deploy.harness import run_watched, short_scenario
+from uarr.deploy import launcher as launcher_mod
+from uarr.deploy.harness import UP, run_watched, short_scenario
 from uarr.services.experiment.runner import run_closed_loop
 from uarr.shared import messages as m
 from uarr.shared.metrics import overshoot_pct, rmse_cm
@@ -57,11 +59,19 @@ class Comparison:
         return asdict(self) | {"overshoot_diff_cm": self.overshoot_diff_cm}
 
 
-def compare(profile: str, tmp: Path, *, controller: str = "hcc", length_m: float = LENGTH_M) -> Comparison:
-    """One real-time run of ``profile`` against the in-process runner (both standing starts)."""
+def compare(
+    profile: str, tmp: Path, *, controller: str = "hcc", length_m: float = LENGTH_M, sets: Sequence[str] = ()
+) -> Comparison:
+    """One real-time run of ``profile`` against the in-process runner (both standing starts). ``sets``: the
+    services' config overrides for this run (``SERVICE:FIELD=VALUE``, as ``uarr.deploy.faultinject up`` takes
+    them), to compare a setting against the default on the same machine."""
     scenario = short_scenario(tmp, length_m=length_m, initial_speed_mps=0.0)
     args = ["--profile", profile, "--scenario", str(scenario), "--controller", controller]
-    rc, out, watch = run_watched(args)
+    launcher: Sequence[str] = UP
+    if sets:
+        over = [f"--set={s}" for s in sets]
+        launcher = ("-m", "uarr.deploy.faultinject", "up", "--topology", str(launcher_mod.TOPOLOGY), *over, "--")
+    rc, out, watch = run_watched(args, launcher=launcher)
     sc = load_scenario(scenario)
     path = build_path(sc)
     truth = [t for t in watch.of("sim/truth") if isinstance(t, m.Truth)]
