@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -283,6 +283,15 @@ def viewer_children(opt: UpOptions) -> list[Child]:
     return out
 
 
+def _keep_health(store: dict[str, Health], prefix: str) -> Callable[[Health, str, int], None]:
+    """The newest health of each service under ``prefix`` (a site's vehicles: ``<vehicle>/``) into ``store``."""
+
+    def keep(h: Health, _key: str, _recv: int) -> None:
+        store[prefix + h.service] = h
+
+    return keep
+
+
 async def up(opt: UpOptions) -> int:
     children = plan(opt)
     loop = asyncio.get_running_loop()
@@ -315,8 +324,7 @@ async def up(opt: UpOptions) -> int:
     health: dict[str, Health] = {}
     for v in [*vehicles, *([site.name] if site else [])]:  # a site's simulator and mapper: the site's namespace
         prefix = f"{v}/" if site else ""
-        bus.subscribe(keys.of(v).health("*"), Health, lambda h, _k, _r, p=prefix: health.__setitem__(p + h.service, h),
-                      name=f"{prefix}health")  # fmt: skip
+        bus.subscribe(keys.of(v).health("*"), Health, _keep_health(health, prefix), name=f"{prefix}health")
     log.info("zenoh endpoint %s (%s; outside clients join in client mode), %s %s", opt.endpoint, mode,
              "site" if opt.site else "vehicle", opt.site or opt.vehicle)  # fmt: skip
 
