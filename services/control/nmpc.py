@@ -207,8 +207,8 @@ def _functions(params: VehicleParams, c: NmpcConfig, tyre: TyreForm, actuator: A
     sens_d = compiled(sens_d, enabled=c.compile)[0]
     ab = ca.Function("ab", [xd, ud, pd], [ca.densify(ca.jacobian(x1, xd)), ca.densify(ca.jacobian(x1, ud))])
     # straight driving at v_w: every state but vx (and the drive's) held at zero while vx settles slightly
-    # below v_w (rolling resistance slip). One call for all the steps: a Python loop over f_step cost
-    # ~25 ms per new speed, a stall of the real-time control loop at every speed the roller passes through
+    # below v_w (rolling resistance slip). One call for all the steps: a Python loop over f_step held the
+    # real-time control loop at every new speed the roller passes through (bench/nmpc.py: an entry's cost)
     keep = np.zeros(NX)
     keep[[i for i in range(NX) if i not in _SETTLE_ZERO]] = 1.0
     held = ca.Function("held", [xd, pd], [ca.DM(keep) * f_step(xd, 0.0, pd)])

@@ -8,7 +8,7 @@ latches ``stopped`` until ``clear_stop`` with a reason (-> ``idle``); ``done`` a
 Outside ``running`` the commands are speed 0 with the steering held where it is.
 
 Freshness: no command at all while the newest state is older than ``stale_after_s`` (100 ms: ten
-sensing periods; the CAN gate then stops the roller after its own 150 ms) — reported as degraded; commanding
+sensing periods; the command gates then stop the roller on their own command silence) — reported as degraded; commanding
 resumes with the first fresh state. The cascade restarts then only if the states were stale for longer than
 ``restart_after_s``: after a moment without a fresh state (one late burst of sensing) its memory — the
 commands in flight, the plan, the integrators — still describes the roller, and throwing it away mid-drive
