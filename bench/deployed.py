@@ -84,15 +84,17 @@ if __name__ == "__main__":
     main()
 
 
+def span(v: list[float], digits: int = 2) -> str:
+    """``lo–hi`` of the values (one value once; "—" for none)."""
+    if not v:
+        return "—"
+    lo, hi = f"{min(v):.{digits}f}", f"{max(v):.{digits}f}"
+    return lo if lo == hi else f"{lo}–{hi}"
+
+
 def readme_text(fig: dict[str, Any]) -> str:
     """The README's figures of the runs (generated from ``bench/results/deployed.json``; a test keeps them equal).
     Goal (issue 15): the drum path within 2 cm of the in-process run and the overshoot within 1 cm of it."""
-
-    def span(v: list[float], digits: int = 2) -> str:
-        if not v:
-            return "—"
-        lo, hi = f"{min(v):.{digits}f}", f"{max(v):.{digits}f}"
-        return lo if lo == hi else f"{lo}–{hi}"
 
     def lat(runs: list[dict[str, Any]], key: str) -> list[float]:
         return [float(r["latency_ms"][key]) for r in runs if key in r.get("latency_ms", {})]
@@ -127,9 +129,8 @@ def readme_text(fig: dict[str, Any]) -> str:
 def ab_text(ab: dict[str, Any]) -> str:
     """The interleaved comparison of a setting (``--ab``), one sentence."""
 
-    def span(rs: list[dict[str, Any]]) -> str:
-        v = [float(r["deviation_max_cm"]) for r in rs]
-        return f"{min(v):.2f}–{max(v):.2f} cm" if v else "—"
+    def devs(rs: list[dict[str, Any]]) -> str:
+        return span([float(r["deviation_max_cm"]) for r in rs]) + " cm"
 
     def failed(rs: list[dict[str, Any]]) -> str:
         n = sum(not r["completed"] for r in rs)
@@ -137,6 +138,6 @@ def ab_text(ab: dict[str, Any]) -> str:
 
     d, c = ab["runs"]["default"], ab["runs"]["changed"]
     return (
-        f" Interleaved on {ab['profile']} ({len(d)} pairs), the max deviation with the defaults was {span(d)}"
-        f"{failed(d)}; with `{' '.join(ab['sets'])}` {span(c)}{failed(c)}."
+        f" Interleaved on {ab['profile']} ({len(d)} pairs), the max deviation with the defaults was {devs(d)}"
+        f"{failed(d)}; with `{' '.join(ab['sets'])}` {devs(c)}{failed(c)}."
     )

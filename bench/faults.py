@@ -164,8 +164,7 @@ class Stack:
         if self.record:
             self.record_dir = self.record_dir or self.tmp / f"rec-{self.profile}-{self.n}"
             args += ["--record", str(self.record_dir), "--record-parts", "mcap"]
-        argv = [sys.executable, "-m", "uarr.deploy.faultinject", "up", "--topology", str(topo)]
-        argv += [x for item in sets for x in ("--set", item)] + ["--", *args]
+        argv = [sys.executable, *fi.up_command(topo, sets), *args]
         env = {**os.environ, "UARR_FAULTS": f"@{spec}", "PYTHONUNBUFFERED": "1"}
         self.output = []
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)

@@ -31,7 +31,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         names = list(arrays)
         np.savetxt(out, np.column_stack([arrays[n] for n in names]), delimiter=",", header=",".join(names), comments="")
     else:
-        np.savez_compressed(out, **traj.as_arrays())
+        np.savez_compressed(out, **traj.as_arrays())  # type: ignore[arg-type]  # numpy's stub: allow_pickle
     print(f"scenario {scenario.name} ({scenario.actuator}, {scenario.tyre}), open loop: {len(traj.t_s)} ticks -> {out}")
     width = max(len(k) for k in summary)
     for k, v in summary.items():

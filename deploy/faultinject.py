@@ -200,6 +200,12 @@ def bench_topology(dst: Path, *, restart: Sequence[str] = ("sensing", "estimator
     return dst
 
 
+def up_command(topology: Path, sets: Sequence[str] = ()) -> tuple[str, ...]:
+    """The interpreter's arguments that start ``uarr up`` through this module with ``topology`` and the services'
+    extra ``--set`` items (``SERVICE:FIELD=VALUE``); ``uarr up``'s own arguments follow them."""
+    return ("-m", "uarr.deploy.faultinject", "up", "--topology", str(topology), *(f"--set={s}" for s in sets), "--")
+
+
 RESTART_DELAY_S = 3.0  # a restarted service starts this much later: its start-up does not compete for the CPU
 
 
@@ -215,7 +221,7 @@ def _up(
     for item in extra:
         svc, _, kv = item.partition(":")
         sets[svc] = (*sets.get(svc, ()), kv)
-    launcher.UpOptions = functools.partial(  # type: ignore[misc]
+    launcher.UpOptions = functools.partial(  # type: ignore[misc,assignment]
         launcher.UpOptions, topology=Path(topology), extra=sets
     )
     popen, started = subprocess.Popen, set()

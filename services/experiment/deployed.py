@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from uarr.deploy import launcher as launcher_mod
+from uarr.deploy import faultinject
 from uarr.deploy.harness import UP, run_watched, short_scenario
+from uarr.deploy.launcher import TOPOLOGY
 from uarr.services.experiment.runner import run_closed_loop
 from uarr.shared import messages as m
 from uarr.shared.metrics import overshoot_pct, rmse_cm
@@ -67,10 +68,7 @@ def compare(
     them), to compare a setting against the default on the same machine."""
     scenario = short_scenario(tmp, length_m=length_m, initial_speed_mps=0.0)
     args = ["--profile", profile, "--scenario", str(scenario), "--controller", controller]
-    launcher: Sequence[str] = UP
-    if sets:
-        over = [f"--set={s}" for s in sets]
-        launcher = ("-m", "uarr.deploy.faultinject", "up", "--topology", str(launcher_mod.TOPOLOGY), *over, "--")
+    launcher = faultinject.up_command(TOPOLOGY, sets) if sets else UP
     rc, out, watch = run_watched(args, launcher=launcher)
     sc = load_scenario(scenario)
     path = build_path(sc)
