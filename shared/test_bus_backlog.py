@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from uarr.shared import bus as busmod
 from uarr.shared import messages as m
@@ -19,6 +20,10 @@ from uarr.shared.topics import Keys
 
 S = 1_000_000_000
 NOW = 50 * S
+# The publishing side blocks, as the bus's own publishers do: zenoh's default for a put drops a sample
+# when its transmit queue is full, which a loaded machine does to 100 kB samples, and the test is about
+# the receiver's bound, not the sender's.
+BLOCK = zenoh.CongestionControl.BLOCK
 
 
 def _imu(i: int) -> bytes:
@@ -56,7 +61,7 @@ def test_a_flood_while_the_loop_is_held_is_refused_past_the_bound_counted_and_th
 
         bus.subscribe(key, m.Imu, on_imu, name="imu")
         await asyncio.sleep(0.3)
-        pub = pub_session.declare_publisher(key)
+        pub = pub_session.declare_publisher(key, congestion_control=BLOCK)
         flood = threading.Thread(target=lambda: [pub.put(_imu(i)) for i in range(n)])
         flood.start()
         flood.join()  # the loop is held (a stopped process): zenoh's threads go on receiving
@@ -94,8 +99,11 @@ def test_a_raw_subscription_is_bounded_by_its_bytes(link, monkeypatch: pytest.Mo
         bus.subscribe_raw(key, on_raw)
         await asyncio.sleep(0.3)
         for _ in range(20):
-            pub_session.put(key, payload)
-        time.sleep(1.0)  # the loop is held while 2 MB arrive for a 1 MB bound
+            pub_session.put(key, payload, congestion_control=BLOCK)
+        deadline = time.monotonic() + 10.0
+        while len(bus._inbox) < 10 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the loop is held while 2 MB arrive for a 1 MB bound: until 1 MB waits ...
+        time.sleep(0.5)  # ... and the rest has arrived, to be refused
         await _settle(count)
         bus._decl[-1].undeclare()
         return count[0], bus.errors.snapshot()
