@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from uarr.deploy.harness import Watch, child_pids, free_port, start_stack, stop_stack
+from uarr.deploy.harness import Watch, child_pids, free_port, short_scenario, start_stack, stop_stack
 from uarr.deploy.replay import replay
 from uarr.services.control.node import ControlNode
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig
@@ -114,7 +114,10 @@ def test_replay_at_10x_delivers_everything_on_the_recorded_schedule() -> None:
 def test_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_a_second(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_dir = tmp_path / "rec"
-    proc = start_stack(["--scenario", str(SHORT), "--realtime", "--record", str(rec_dir)], endpoint=endpoint)
+    # 10 m: after the kill the run goes on long enough for the restarted recorder's start-up on a loaded machine
+    # (CI: with 4 m, 1.5 s were left, and the run ended before the new recorder had opened its file)
+    scenario = short_scenario(tmp_path, length_m=10.0)
+    proc = start_stack(["--scenario", str(scenario), "--realtime", "--record", str(rec_dir)], endpoint=endpoint)
     watch = Watch(endpoint)
     try:
         watch.open()
@@ -127,6 +130,9 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_a_s
         pid = next(p for p, cmd in child_pids(proc.pid).items() if "recorder.service" in cmd)
         killed_ns = time.monotonic_ns()
         os.kill(pid, signal.SIGKILL)
+        restarted = rec_dir / "session-0001.mcap"
+        while not restarted.exists() and proc.poll() is None and time.monotonic() < killed_ns * 1e-9 + 60:
+            time.sleep(0.1)
         rc, out = stop_stack(proc, timeout_s=60) if proc.wait(timeout=60) is not None else (None, "")
     finally:
         watch.close()
