@@ -9,7 +9,11 @@ Layout of a recording (https://mcap.dev/spec):
   ``msgspec.json.schema(type)``. A channel keeps one schema: a key that changes type is an error;
 * ``log_time`` = the receive stamp [ns] (when the message reached the recorder; on the simulator, sample time +
   latency), ``publish_time`` = the message's source stamp ``stamp_ns``, ``sequence`` = its ``seq``;
-* chunked and compressed (zstd, else lz4, else none: whatever the installed ``mcap`` can write);
+* chunked and compressed (zstd, else lz4, else none: whatever the installed ``mcap`` can write); indexed by
+  chunk (time ranges, for seeking), without per-channel message indexes: a writer keeps every index it wrote
+  in memory until the summary, and the message indexes hold one entry per channel per chunk, with a chunk
+  ended at every flush that is a recorder's memory growing by the hour on a long session (the soak's
+  recorder, issue 16). Readers do not need them: a topic filter scans the chunks of the time range instead;
 * metadata records (``name -> {str: str}``) for the session: scenario, programme, parameter file, versions.
 
 Reading decodes through mcap's decoder-factory hook with :func:`uarr.shared.codec.decode_any`, so every message
@@ -52,6 +56,8 @@ _COMPRESSION = {
     "none": mcap_writer.CompressionType.NONE,
 }
 _TYPES_BY_TAG: dict[str, type[Message]] = {tag_of(t): t for t in ALL_TYPES}
+# chunk, attachment and metadata indexes; no message indexes (the module's docstring says why)
+INDEXES = mcap_writer.IndexType.CHUNK | mcap_writer.IndexType.ATTACHMENT | mcap_writer.IndexType.METADATA
 
 
 def supported_compression() -> tuple[Compression, ...]:
@@ -107,7 +113,11 @@ class RecordingWriter:
         else:
             self._stream = output
         self._writer = mcap_writer.Writer(
-            self._stream, chunk_size=chunk_size_bytes, compression=_COMPRESSION[comp], use_chunking=True
+            self._stream,
+            chunk_size=chunk_size_bytes,
+            compression=_COMPRESSION[comp],
+            use_chunking=True,
+            index_types=INDEXES,
         )
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._schemas: dict[str, int] = {}

@@ -171,3 +171,41 @@ def test_unreadable_files_are_named(tmp_path: Path) -> None:
         list(read_messages(junk))
     with pytest.raises(RecordingError, match=r"junk\.mcap"):
         recording_info(junk)
+
+
+def _index_memory_per_chunk(path: Path, *, channels: int, chunks: int = 300) -> float:
+    """Python memory the writer holds per ended chunk [bytes] (what stays until the summary is written)."""
+    import tracemalloc
+
+    payload = msgspec.msgpack.encode(_imu(1))
+    with RecordingWriter(path) as rec:
+        keys = [K.key(f"k{i}") for i in range(channels)]
+        t = 1
+        for key in keys:  # every channel registered before measuring
+            rec.write_payload(key, payload, m.Imu, log_time_ns=t, publish_time_ns=t)
+        rec.flush()
+        tracemalloc.start()
+        try:
+            base, _ = tracemalloc.get_traced_memory()
+            for _ in range(chunks):
+                for key in keys:
+                    t += 1
+                    rec.write_payload(key, payload, m.Imu, log_time_ns=t, publish_time_ns=t)
+                rec.flush()  # as the recorder does every second: one chunk each
+            held, _ = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+    return (held - base) / chunks
+
+
+def test_the_writer_holds_no_per_channel_index_per_chunk_and_a_topic_filter_still_reads(tmp_path: Path) -> None:
+    """A long session ends a chunk every second: what the writer keeps per chunk until the summary must not
+    grow with the number of keys (the message indexes did: an entry per key per chunk)."""
+    few = _index_memory_per_chunk(tmp_path / "few.mcap", channels=5)
+    many = _index_memory_per_chunk(tmp_path / "many.mcap", channels=60)
+    assert many < few + 200, (few, many)  # per chunk [bytes]: the same, whatever the keys
+    assert many < 1000, many
+    want = K.key("k7")
+    got = [r for r in read_messages(tmp_path / "many.mcap", keys=[want]) if isinstance(r, Recorded)]
+    assert len(got) == 301 and {r.key for r in got} == {want}
+    assert [r.log_time_ns for r in got] == sorted(r.log_time_ns for r in got)
