@@ -22,8 +22,11 @@ If the rate limit is the cause, the divergent seed comes back to the other seeds
 the articulation rate at >= 98 % of the variant's limit [%], whether the drum left 1 m from its lane (the
 compaction scenarios' lane limit).
 
+``--scenario NAME`` runs a shipped scenario as it is instead (its own seeds, e.g. shuttle_wet's 402-404): the
+same variants on the compaction runs that leave their lanes (``left_lane``: stopped at the lane limit).
+
 Usage: python bench/reverse_saturation.py [--seeds 202,203,204] [--controllers hcc_mu,hcc,lqr,pid]
-       [--actuator S1] [--rates 5.5,8,11] [--sigmas 0.75,0.5] [--jobs 2]
+       [--actuator S1] [--rates 5.5,8,11] [--sigmas 0.75,0.5] [--scenario NAME] [--jobs 2]
 Last line: one JSON object.
 """
 
@@ -56,12 +59,19 @@ SATURATED = 0.98  # a tick counts as at the limit from this fraction of it
 
 
 def one_run(job: tuple[str, int, str, float, float, str]) -> dict[str, Any]:
-    """One reverse run of ``controller`` on the S-lane with the rate limit and disturbance level given."""
+    """One run of ``controller`` with the rate limit and disturbance level given: in reverse on the S-lane
+    (``csv``: its file), or a shipped scenario by name (``csv`` = ``scenario:NAME``)."""
     controller, seed, actuator, rate_dps, sigma_scale, csv = job
-    base = load_scenario("line_wet")
+    shipped = csv.removeprefix("scenario:") if csv.startswith("scenario:") else None
+    base = load_scenario(shipped or "line_wet")
     dist = msgspec.structs.replace(base.disturbance, lateral_sigma=base.disturbance.lateral_sigma * sigma_scale)
     base = msgspec.structs.replace(base, disturbance=dist)
-    sc = lane.lane_scenario(base, FsPath(csv), direction=-1, speed_mps=1.0, run_m=50.0, actuator=actuator, seed=seed)
+    if shipped is None:
+        sc = lane.lane_scenario(
+            base, FsPath(csv), direction=-1, speed_mps=1.0, run_m=50.0, actuator=actuator, seed=seed
+        )
+    else:
+        sc = msgspec.structs.replace(base, seed=seed, actuator=actuator)  # type: ignore[arg-type]
     params = default_params()
     params = msgspec.structs.replace(params, s1=msgspec.structs.replace(params.s1, rate_limit_dps=rate_dps))
     nmpc = NmpcConfig(delta_rate_max_radps=math.radians(rate_dps)) if controller.startswith("hcc") else None
@@ -76,8 +86,10 @@ def one_run(job: tuple[str, int, str, float, float, str]) -> dict[str, Any]:
         "rmse_cm": round(fig["rmse_cm"], 2),
         "max_cm": round(fig["max_cm"], 2),
         "at_rate_limit_pct": round(100.0 * float(np.mean(rate >= SATURATED * math.radians(rate_dps))), 1),
-        "left_lane": bool(np.max(np.abs(log.lateral_m)) > LANE_LIMIT_M),
+        "left_lane": bool(np.max(np.abs(log.lateral_m)) > LANE_LIMIT_M) or log.end_reason == "left_lane",
         "completed": bool(fig["completed"]),
+        "end_reason": log.end_reason,
+        "progress_m": round(float(log.progress_m[-1]), 1) if log.progress_m.size else 0.0,
     }
 
 
@@ -108,8 +120,13 @@ def readme_text(fig: dict[str, Any]) -> str:
                 cells.append(f"**{cell}**" if r["left_lane"] else cell)
             rows.append(f"| {c}, {s} | " + " | ".join(cells) + " |")
     s = fig["summary"]
+    where = (
+        f"Scenario {fig['scenario']} as shipped (its forward and reverse legs)"
+        if fig.get("scenario")
+        else "Reverse on the S-lane, line_wet"
+    )
     return (
-        f"Reverse on the S-lane, line_wet, {fig['actuator']}; drum-CG lateral RMSE / maximum [cm] (share of ticks "
+        f"{where}, {fig['actuator']}; drum-CG lateral RMSE / maximum [cm] (share of ticks "
         "at the rate limit); **bold**: the drum left 1 m from its lane.\n\n"
         + "\n".join(rows)
         + f"\n\nAs shipped, {s['left_shipped']} of {s['runs_per_variant']} runs left the lane; with the fastest "
@@ -148,6 +165,7 @@ def main() -> None:
     ap.add_argument("--actuator", default="S1", choices=("S1",), help="S1: the rate limit is a plant parameter")
     ap.add_argument("--rates", default="5.5,8,11", help="articulation-rate limits [deg/s]; 5.5 is the machine's")
     ap.add_argument("--sigmas", default="0.75,0.5", help="D1 levels (x the scenario's) at the shipped limit")
+    ap.add_argument("--scenario", help="a shipped scenario run as it is (e.g. shuttle_wet) instead of the S-lane")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args()
     rates = [float(v) for v in a.rates.split(",")]
@@ -158,7 +176,7 @@ def main() -> None:
     ctrls = [c for c in a.controllers.split(",") if c]
     xy = lane.s_lane_xy(length_m=60.0, lead_m=10.0, s_length_m=20.0, shift_m=2.0, spacing_m=0.05)
     with tempfile.TemporaryDirectory(prefix="uarr_revsat_") as tmp:
-        csv = str(lane.write_lane(FsPath(tmp), xy, direction=-1))
+        csv = f"scenario:{a.scenario}" if a.scenario else str(lane.write_lane(FsPath(tmp), xy, direction=-1))
         jobs = [(c, s, a.actuator, r, sig, csv) for c in ctrls for s in seeds for r, sig in variants]
         with ProcessPoolExecutor(max_workers=a.jobs) as pool:
             runs = list(pool.map(one_run, jobs))
@@ -169,7 +187,7 @@ def main() -> None:
             f"{', LEFT THE LANE' if r['left_lane'] else ''}",
             flush=True,
         )
-    out = {"actuator": a.actuator, "runs": runs, "summary": summarise(runs, fastest=max(rates))}
+    out = {"actuator": a.actuator, "scenario": a.scenario, "runs": runs, "summary": summarise(runs, fastest=max(rates))}
     print()
     print(readme_text(out))
     print(json.dumps(out))

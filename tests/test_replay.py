@@ -115,7 +115,7 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_a_s
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_dir = tmp_path / "rec"
     # 10 m: after the kill the run goes on long enough for the restarted recorder's start-up on a loaded machine
-    # (CI: with 4 m, 1.5 s were left, and the run ended before the new recorder had opened its file)
+    # (with 4 m about 1.5 s were left, and on a loaded machine the run ended before the new recorder opened its file)
     scenario = short_scenario(tmp_path, length_m=10.0)
     proc = start_stack(["--scenario", str(scenario), "--realtime", "--record", str(rec_dir)], endpoint=endpoint)
     watch = Watch(endpoint)
