@@ -27,6 +27,7 @@ BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (scri
     "viewer_jitter": ("viewer_jitter.py", ("viewer_jitter.json", "viewer_jitter_rt0.json"), "readme_text"),
     "reverse_limit": ("reverse_limit.py", ("reverse_limit.json", "reverse.json"), "readme_text"),
     "reverse_saturation": ("reverse_saturation.py", "reverse_saturation.json", "readme_text"),
+    "reverse_saturation_wet": ("reverse_saturation.py", "reverse_saturation_shuttle_wet.json", "readme_text"),
     "sim_speed": ("sim_speed.py", "sim_speed.json", "readme_text"),
     "nmpc": ("nmpc.py", "nmpc.json", "readme_text"),
     "ukf": ("ukf.py", "ukf.json", "readme_text"),

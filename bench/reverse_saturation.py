@@ -125,14 +125,20 @@ def readme_text(fig: dict[str, Any]) -> str:
         if fig.get("scenario")
         else "Reverse on the S-lane, line_wet"
     )
+    left = "; ".join(f"{label(v)} {sum(r['left_lane'] for r in runs if key(r) == v)}" for v in variants)
+    rmse = ""
+    if math.isfinite(s["others_shipped_cm"]):  # some seeds stayed on the lane as shipped: compare with them
+        rmse = (
+            f" RMSE of the seeds that left it as shipped / with the fastest pump ({s['fastest_rate_dps']:g} °/s), "
+            f"mean over controllers: {s['divergent_shipped_cm']:.1f} / {s['divergent_fastest_cm']:.1f} cm (the "
+            f"other seeds: {s['others_shipped_cm']:.1f} / {s['others_fastest_cm']:.1f} cm)."
+        )
     return (
         f"{where}, {fig['actuator']}; drum-CG lateral RMSE / maximum [cm] (share of ticks "
-        "at the rate limit); **bold**: the drum left 1 m from its lane.\n\n"
+        "at the rate limit); **bold**: the drum left 1 m from its lane (a run stopped at the lane limit: its "
+        "figures cover the run until then).\n\n"
         + "\n".join(rows)
-        + f"\n\nAs shipped, {s['left_shipped']} of {s['runs_per_variant']} runs left the lane; with the fastest "
-        f"pump ({s['fastest_rate_dps']:g} °/s), {s['left_fastest']}. Divergent seeds' RMSE as shipped / fastest "
-        f"pump, mean over controllers: {s['divergent_shipped_cm']:.1f} / {s['divergent_fastest_cm']:.1f} cm "
-        f"(the other seeds: {s['others_shipped_cm']:.1f} / {s['others_fastest_cm']:.1f} cm)."
+        + f"\n\nRuns that left the lane, of {s['runs_per_variant']} per column: {left}.{rmse}"
     )
 
 
