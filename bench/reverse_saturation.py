@@ -16,11 +16,11 @@ disturbance field, seed, sensors and dead time):
   (the NMPC's eq 23 bound, the LQR's and PID's rate clamps) — a faster pump, the controllers told so;
 * ``sigma_scale``: the D1 lateral disturbance's level, the rate limit as shipped.
 
-If the rate limit is the cause, the divergent seed comes back to the other seeds' level with a faster pump
-(and with a weaker disturbance), and the share of time at the rate limit separates it from them. Figures per
+If the rate limit is the cause, the divergent seed stays on its lane with a faster pump (as with a weaker
+disturbance), and spends less of its time at the limit. Figures per
 (controller, seed, variant): lateral RMSE and maximum of the drum CG over the run [cm], the share of ticks with
 the articulation rate at >= 98 % of the variant's limit [%], whether the drum left 1 m from its lane (the
-compaction scenarios' lane limit).
+compaction plans' lane limit, ``shared.legs.LANE_DEPARTURE_M``; a scenario's own where it has one).
 
 ``--scenario NAME`` runs a shipped scenario as it is instead (its own seeds, e.g. shuttle_wet's 402-404): the
 same variants on the compaction runs that leave their lanes (``left_lane``: stopped at the lane limit).
@@ -49,12 +49,12 @@ import reverse as lane  # the reverse bench's lane, scenario and run figures: on
 
 from uarr.services.control.nmpc import NmpcConfig
 from uarr.services.experiment.runner import run_closed_loop
+from uarr.shared.legs import LANE_DEPARTURE_M
 from uarr.shared.model.dynamics import IPX
 from uarr.shared.model.params import default_params
 from uarr.shared.scenarios import load_scenario
 
 SHIPPED_RATE_DPS = 5.5
-LANE_LIMIT_M = 1.0  # the compaction scenarios' lane limit (shared/scenarios: lane_limit_m)
 SATURATED = 0.98  # a tick counts as at the limit from this fraction of it
 
 
@@ -78,6 +78,7 @@ def one_run(job: tuple[str, int, str, float, float, str]) -> dict[str, Any]:
     log = run_closed_loop(sc, controller, params=params, nmpc=nmpc)
     fig = lane.run_figures(log)
     rate = np.abs(log.x[:, IPX["delta_rate_radps"]])
+    limit_m = sc.lane_limit_m or LANE_DEPARTURE_M  # the S-lane has none of its own
     return {
         "controller": controller,
         "seed": seed,
@@ -86,7 +87,7 @@ def one_run(job: tuple[str, int, str, float, float, str]) -> dict[str, Any]:
         "rmse_cm": round(fig["rmse_cm"], 2),
         "max_cm": round(fig["max_cm"], 2),
         "at_rate_limit_pct": round(100.0 * float(np.mean(rate >= SATURATED * math.radians(rate_dps))), 1),
-        "left_lane": bool(np.max(np.abs(log.lateral_m)) > LANE_LIMIT_M) or log.end_reason == "left_lane",
+        "left_lane": bool(np.max(np.abs(log.lateral_m)) > limit_m) or log.end_reason == "left_lane",
         "completed": bool(fig["completed"]),
         "end_reason": log.end_reason,
         "progress_m": round(float(log.progress_m[-1]), 1) if log.progress_m.size else 0.0,
@@ -106,7 +107,7 @@ def readme_text(fig: dict[str, Any]) -> str:
     def label(v: tuple[float, float]) -> str:
         rate, sig = v
         if rate == SHIPPED_RATE_DPS and sig == 1.0:
-            return "as shipped (5.5 °/s)"
+            return f"as shipped ({SHIPPED_RATE_DPS:g} °/s)"
         return f"rate limit {rate:g} °/s" if sig == 1.0 else f"D1 × {sig:g}"
 
     head = "| controller, seed | " + " | ".join(label(v) for v in variants) + " |"
@@ -127,7 +128,7 @@ def readme_text(fig: dict[str, Any]) -> str:
     )
     left = "; ".join(f"{label(v)} {sum(r['left_lane'] for r in runs if key(r) == v)}" for v in variants)
     rmse = ""
-    if math.isfinite(s["others_shipped_cm"]):  # some seeds stayed on the lane as shipped: compare with them
+    if math.isfinite(s["others_shipped_cm"]) and math.isfinite(s["divergent_shipped_cm"]):  # both kinds of seed
         rmse = (
             f" RMSE of the seeds that left it as shipped / with the fastest pump ({s['fastest_rate_dps']:g} °/s), "
             f"mean over controllers: {s['divergent_shipped_cm']:.1f} / {s['divergent_fastest_cm']:.1f} cm (the "
