@@ -72,6 +72,23 @@ def send(session: zenoh.Session, msgs: list[tuple[str, Message]]) -> None:
             time.sleep(0.002)
 
 
+def settled_text(page: Any, pattern: str, *, quiet_s: float = 1.0) -> str:
+    """Wait until the page's text has a match of ``pattern`` (a regex) that stays the same for ``quiet_s``: the
+    app has handled everything sent so far (a first match, e.g. the first covered cell, comes before that)."""
+    import re
+
+    deadline, last, since = time.monotonic() + WAIT_MS / 1000.0, None, time.monotonic()
+    while time.monotonic() < deadline:
+        found = re.search(pattern, page.inner_text("body"))
+        now = found.group(0) if found else None
+        if now != last:
+            last, since = now, time.monotonic()
+        elif now is not None and time.monotonic() - since >= quiet_s:
+            return now
+        time.sleep(0.1)
+    raise AssertionError(f"the page's text never settled on {pattern!r} (last: {last!r})")
+
+
 @contextlib.contextmanager
 def web_app(
     site: str, *, target_passes: int, vehicles: tuple[str, ...] = (), scenario: str = ""
@@ -297,6 +314,9 @@ def test_the_single_roller_page_frames_the_working_area_follows_the_roller_and_l
         page.wait_for_selector("text=Connected")
         send(session, list(line_stream(driven_m=32.0)))
         page.wait_for_selector("text=max passes 1")
+        # every sample handled: "max passes 1" comes with the first cell, and a shot taken while the app was
+        # still behind on a loaded machine showed 227 px of coverage for the 260 asserted below
+        settled_text(page, r"rolled [0-9.]+ m²")
         time.sleep(1.5)
         framed = shot(page, "framed")
         page.get_by_text("follow the roller", exact=True).click()
