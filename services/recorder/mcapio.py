@@ -10,10 +10,10 @@ Layout of a recording (https://mcap.dev/spec):
 * ``log_time`` = the receive stamp [ns] (when the message reached the recorder; on the simulator, sample time +
   latency), ``publish_time`` = the message's source stamp ``stamp_ns``, ``sequence`` = its ``seq``;
 * chunked and compressed (zstd, else lz4, else none: whatever the installed ``mcap`` can write); indexed by
-  chunk (time ranges, for seeking), without per-channel message indexes: a writer keeps every index it wrote
-  in memory until the summary, and the message indexes hold one entry per channel per chunk, with a chunk
-  ended at every flush that is a recorder's memory growing by the hour on a long session (the soak's
-  recorder, issue 16). Readers do not need them: a topic filter scans the chunks of the time range instead;
+  chunk (time ranges, for seeking), without per-channel message indexes. The writer keeps every index in
+  memory until it writes the summary; a message index adds one entry per channel to every chunk, and the
+  recorder ends a chunk at every flush (once a second), so on a long session they grew its memory by the
+  hour (issue 16's soak). Readers do not need them: a topic filter scans the chunks of the time range;
 * metadata records (``name -> {str: str}``) for the session: scenario, programme, parameter file, versions.
 
 Reading decodes through mcap's decoder-factory hook with :func:`uarr.shared.codec.decode_any`, so every message

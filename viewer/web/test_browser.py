@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -75,8 +76,6 @@ def send(session: zenoh.Session, msgs: list[tuple[str, Message]]) -> None:
 def settled_text(page: Any, pattern: str, *, quiet_s: float = 1.0) -> str:
     """Wait until the page's text has a match of ``pattern`` (a regex) that stays the same for ``quiet_s``: the
     app has handled everything sent so far (a first match, e.g. the first covered cell, comes before that)."""
-    import re
-
     deadline, last, since = time.monotonic() + WAIT_MS / 1000.0, None, time.monotonic()
     while time.monotonic() < deadline:
         found = re.search(pattern, page.inner_text("body"))
@@ -315,7 +314,7 @@ def test_the_single_roller_page_frames_the_working_area_follows_the_roller_and_l
         send(session, list(line_stream(driven_m=32.0)))
         page.wait_for_selector("text=max passes 1")
         # every sample handled: "max passes 1" comes with the first cell, and a shot taken while the app was
-        # still behind on a loaded machine showed 227 px of coverage for the 260 asserted below
+        # still behind on a loaded machine showed the strip short of the 32 m sent
         settled_text(page, r"rolled [0-9.]+ m²")
         time.sleep(1.5)
         framed = shot(page, "framed")
