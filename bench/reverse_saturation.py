@@ -128,7 +128,7 @@ def readme_text(fig: dict[str, Any]) -> str:
     )
     left = "; ".join(f"{label(v)} {sum(r['left_lane'] for r in runs if key(r) == v)}" for v in variants)
     rmse = ""
-    if math.isfinite(s["others_shipped_cm"]) and math.isfinite(s["divergent_shipped_cm"]):  # both kinds of seed
+    if s["others_shipped_cm"] is not None and s["divergent_shipped_cm"] is not None:  # both kinds of seed
         rmse = (
             f" RMSE of the seeds that left it as shipped / with the fastest pump ({s['fastest_rate_dps']:g} °/s), "
             f"mean over controllers: {s['divergent_shipped_cm']:.1f} / {s['divergent_fastest_cm']:.1f} cm (the "
@@ -148,9 +148,9 @@ def summarise(runs: list[dict[str, Any]], *, fastest: float) -> dict[str, Any]:
     fast = [r for r in runs if r["rate_limit_dps"] == fastest and r["sigma_scale"] == 1.0]
     divergent = {r["seed"] for r in shipped if r["left_lane"]}
 
-    def mean(rs: list[dict[str, Any]], *, bad: bool) -> float:
+    def mean(rs: list[dict[str, Any]], *, bad: bool) -> float | None:  # None: no such seed (JSON has no NaN)
         vals = [r["rmse_cm"] for r in rs if (r["seed"] in divergent) == bad]
-        return round(float(np.mean(vals)), 2) if vals else float("nan")
+        return round(float(np.mean(vals)), 2) if vals else None
 
     return {
         "runs_per_variant": len(shipped),
@@ -197,7 +197,7 @@ def main() -> None:
     out = {"actuator": a.actuator, "scenario": a.scenario, "runs": runs, "summary": summarise(runs, fastest=max(rates))}
     print()
     print(readme_text(out))
-    print(json.dumps(out))
+    print(json.dumps(out, allow_nan=False))
 
 
 if __name__ == "__main__":
