@@ -35,6 +35,7 @@ EXPERIMENTS: dict[str, list[str]] = {  # name -> the uarr command line, without 
     "latency_S1": [*LATENCY, "--actuator", "S1"],
     "latency_S2": [*LATENCY, "--actuator", "S2"],
     "latency_unannounced": [*LATENCY, "--actuator", "S1", "--latency-ms", "0,60", "--compensate-ms", "0"],
+    "latency_unannounced_S2": [*LATENCY, "--actuator", "S2", "--latency-ms", "0,60", "--compensate-ms", "0"],
     "compaction_S1": [*COMPACTION, "--actuator", "S1"],
     "compaction_S2": [*COMPACTION, "--actuator", "S2"],
 }
@@ -242,6 +243,47 @@ def _lat_table(res: Results) -> list[str]:
     return out
 
 
+def _unannounced(u: Results) -> str:
+    """One unannounced-latency run's line: hcc_mu against its 0 ms figures, and the worst run of any controller
+    (a step run's RMSE is over its settled part only: a run that swings for metres can still "complete")."""
+    keys = _lat_keys(u)
+    lo, hi = keys[0], keys[-1]
+    jit = _get(u, f"meta.jitter_ms.{hi}")
+    parts = []
+    for s in LAT_SCENARIOS:
+        a, b = _lat(u, lo, s, "hcc_mu"), _lat(u, hi, s, "hcc_mu")
+        text = (
+            f"{s} {_f(b['lateral_rmse_cm'])} cm ({b['lateral_rmse_cm'] / a['lateral_rmse_cm']:.2f} × its {lo} ms value"
+        )
+        if s == "step_dry":
+            text += f"; overshoot {_f(b.get('overshoot_pct'))} %, {_f(a.get('overshoot_pct'))} % at {lo} ms"
+        parts.append(text + ")")
+    over: tuple[float, str] = (0.0, "")
+    worst: tuple[float, str] = (0.0, "")
+    unsettled: list[str] = []
+    for s in LAT_SCENARIOS:
+        for c in CONTROLLERS:
+            for p in _lat(u, hi, s, c).get("per_seed") or []:
+                who = f"{s} {c} seed {p.get('seed')}"
+                if s == "step_dry":
+                    if p.get("settle_x_m") is None:
+                        unsettled.append(who)
+                    if (p.get("overshoot_pct") or 0.0) > over[0]:
+                        over = (float(p["overshoot_pct"]), who)
+                if (p.get("lateral_max_abs_cm") or 0.0) > worst[0]:
+                    worst = (float(p["lateral_max_abs_cm"]), who)
+    m = u.get("meta", {})
+    return (
+        f"**Unannounced latency, {_get(u, 'meta.actuator')}** (real {hi} ms ± {_f(jit, 0)} ms, every controller "
+        f"configured for 0 ms — only the state's measured age is compensated; {_seeds(u)} seeds): "
+        f"{m.get('completed_runs')} of {m.get('runs')} runs complete; hcc_mu " + ", ".join(parts) + ". Every "
+        f"controller at {hi} ms: the largest step_dry overshoot {_f(over[0])} % ({over[1]}); step_dry "
+        + (f"runs that never settle: {', '.join(unsettled)}" if unsettled else "every run settles")
+        + f"; the largest |error| of any run (step_dry: from its settling, or from first reaching the line if it "
+        f"never settles) {_f(worst[0], 1)} cm ({worst[1]})."
+    )
+
+
 def readme_latency(r: Mapping[str, Results]) -> str:
     """The latency sweep's tables and its goals (issue 15), and the unannounced-latency run."""
     out: list[str] = []
@@ -288,7 +330,7 @@ def readme_latency(r: Mapping[str, Results]) -> str:
                             unsettled.append(f"{act} {c} seed {p.get('seed')}")
                     elif (p.get("lateral_max_abs_cm") or 0.0) > worst[0]:
                         worst = (float(p["lateral_max_abs_cm"]), f"{act} {s} {c} seed {p.get('seed')}")
-    ok150 = done150 == runs150 and worst[0] < 50.0
+    ok150 = done150 == runs150 and worst[0] < 50.0 and not unsettled
     out += [
         "",
         f"At 150 ms: {done150} of {runs150} runs complete; on step_dry "
@@ -309,26 +351,8 @@ def readme_latency(r: Mapping[str, Results]) -> str:
         "",
         f"On wet ground hcc_mu at 0 → 100 ms: {'; '.join(wet)} (better with the latency in {better} of {len(wet)}).",
     ]
-    u = r["latency_unannounced"]
-    keys = _lat_keys(u)
-    lo, hi = keys[0], keys[-1]
-    jit = _get(u, f"meta.jitter_ms.{hi}")
-    parts = []
-    for s in LAT_SCENARIOS:
-        a, b = _lat(u, lo, s, "hcc_mu"), _lat(u, hi, s, "hcc_mu")
-        text = (
-            f"{s} {_f(b['lateral_rmse_cm'])} cm ({b['lateral_rmse_cm'] / a['lateral_rmse_cm']:.2f} × its {lo} ms value"
-        )
-        if s == "step_dry":
-            text += f"; overshoot {_f(b.get('overshoot_pct'))} %, {_f(a.get('overshoot_pct'))} % at {lo} ms"
-        parts.append(text + ")")
-    m = u.get("meta", {})
-    out += [
-        "",
-        f"**Unannounced latency** (real {hi} ms ± {_f(jit, 0)} ms, every controller configured for 0 ms — only the "
-        f"state's measured age is compensated; {_get(u, 'meta.actuator')}, {_seeds(u)} seeds): "
-        f"{m.get('completed_runs')} of {m.get('runs')} runs complete; hcc_mu " + ", ".join(parts) + ".",
-    ]
+    for name in ("latency_unannounced", "latency_unannounced_S2"):
+        out += ["", _unannounced(r[name])]
     return "\n".join(out)
 
 

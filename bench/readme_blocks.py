@@ -43,7 +43,12 @@ BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (scri
     "estimator": ("experiments.py", ("experiments/paper_S1.json",), "readme_estimator"),
     "latency_sweep": (
         "experiments.py",
-        ("experiments/latency_S1.json", "experiments/latency_S2.json", "experiments/latency_unannounced.json"),
+        (
+            "experiments/latency_S1.json",
+            "experiments/latency_S2.json",
+            "experiments/latency_unannounced.json",
+            "experiments/latency_unannounced_S2.json",
+        ),
         "readme_latency",
     ),
     "compaction": (

@@ -567,8 +567,20 @@ class RateTrackerS2:
     T u + Delta`` of :func:`s2_perturbation_bound`, in which the STA's u [rad/s^2] is an articulation
     acceleration and ``T u`` the rate correction it asks of the flow. omega_c is reached within the motor's
     acceleration limit, clipped to omega_max and integrated to the angle command; the lead over the measured
-    wheel angle is bounded as in :class:`SosmcS1`. No angle limit: the orbitrol is relative (a multi-turn
-    wheel). v is not integrated further while a limit holds the command, and ``|v| <= omega_max / (g^-1 T)``.
+    wheel angle is bounded (below). No angle limit: the orbitrol is relative (a multi-turn wheel). v is not
+    integrated further while a limit holds the command, and ``|v| <= omega_max / (g^-1 T)``.
+
+    The lead bound, ``omega_max (lead_factor / K + dead_time_allowance_s)``, keeps a stalled motor from
+    winding the command up. Unlike S1's torque map, which holds the wheel within a fraction of a turn, the
+    orbitrol needs the wheel's full rate for the articulation's (210 deg/s at the wheel for 5.5 deg/s), and a
+    motor running at rate omega trails a command that reached it d late by omega (1/K + d). A bound of S1's
+    ``lead_factor omega_max / K`` alone therefore caps the wheel rate at ``lead_factor omega_max / (1 + K d)``
+    for a command path with an uncompensated dead time d (K = 25/s, d = 60 ms: 60 % of it). The upper layers
+    plan with the full articulation rate, so their reversals come late and the path error grows into a
+    limit cycle. ``dead_time_allowance_s`` is the uncompensated dead time the bound leaves the full rate for.
+    The measured wheel angle the cascade hands in is the delay compensator's prediction, which already
+    carries the commands in flight of the announced latency; the allowance is for the latency nobody
+    announced.
 
     Gains. T = 0.05 s is the steepest-slope time constant of the simulated response to a wheel-rate step
     (delta' rises at 58 deg/s^2 towards 3 deg/s after the motor's lag, then rings at the line's 3 Hz
@@ -591,7 +603,10 @@ class RateTrackerS2:
         L [rad/s^3]; default :func:`s2_perturbation_bound` with eps = 0.2, max|delta''*| = 0.125 rad/s^2 and T:
         0.5.
     lead_factor : float
-        Largest command lead over the measured angle in units of omega_max / K.
+        Largest command lead over the measured angle in units of omega_max / K, before the allowance.
+    dead_time_allowance_s : float
+        The uncompensated dead time of the command path [s] the lead bound still leaves the motor's full
+        rate for; default 0.1 s.
     """
 
     def __init__(
@@ -602,12 +617,15 @@ class RateTrackerS2:
         response_time_s: float = 0.05,
         perturbation_bound: float | None = None,
         lead_factor: float = 1.5,
+        dead_time_allowance_s: float = 0.1,
     ) -> None:
         self.params = params if params is not None else default_params()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be > 0, got {period_s}")
         if not response_time_s > 0.0:
             raise ValueError(f"response_time_s must be > 0, got {response_time_s}")
+        if not (math.isfinite(dead_time_allowance_s) and dead_time_allowance_s >= 0.0):
+            raise ValueError(f"dead_time_allowance_s must be >= 0, got {dead_time_allowance_s}")
         self.period_s = period_s
         self.response_time_s = response_time_s
         self.perturbation_bound = (
@@ -621,7 +639,7 @@ class RateTrackerS2:
         m = self.params.steering_motor
         self.rate_max_radps = math.radians(m.rate_max_dps)
         self.accel_max_radps2 = math.radians(m.accel_max_dps2)
-        self.lead_max_rad = lead_factor * self.rate_max_radps / m.position_gain_1ps
+        self.lead_max_rad = self.rate_max_radps * (lead_factor / m.position_gain_1ps + dead_time_allowance_s)
         dd, de = ca.SX.sym("delta_rate_radps"), ca.SX.sym("delta_rad")
         self._ff = Evaluator(ca.Function("s2_ff", [dd, de], [s2_flow_feedforward(dd, de, self.params)]))
         self._angle_rad = 0.0

@@ -679,3 +679,55 @@ def test_s2_integral_absorbs_a_gain_error_on_a_first_order_plant() -> None:
     err = np.degrees(run["err"][-100:])
     assert abs(np.mean(err)) < 1e-3 and np.max(np.abs(err)) < 0.01
     assert np.mean(run["corr"][-100:] / run["ff"][-100:]) == pytest.approx(0.2, rel=0.01)
+
+
+def _dead_time_s2(
+    layer: RateTrackerS2, targets: list[float], *, dead_ticks: int, stall: bool = False
+) -> dict[str, np.ndarray]:
+    """The layer on the design model, its wheel turned by a position servo (gain K, rate limit omega_max)
+    that gets each command ``dead_ticks`` periods late: a command path with a dead time nobody compensates.
+    ``stall``: the motor does not move at all."""
+    k_pos = P.steering_motor.position_gain_1ps
+    rate, delta, wheel = 0.0, 0.0, 0.0
+    queue = [0.0] * dead_ticks
+    layer.reset(_ideal_servo_state(0.0))
+    rates, cmds, wheels = [], [], []
+    for k, r in enumerate(targets):
+        st = VehicleState(k * DT, 0.0, 0.0, 0.0, delta, 1.0, 0.0, 0.0, rate, steer_wheel_rad=wheel)
+        cmd = layer.step(st, UpperOutput(torque_nm=0.0, delta_rate_radps=r))
+        queue.append(cmd)
+        arrived = queue.pop(0)
+        omega = 0.0 if stall else float(np.clip(k_pos * (arrived - wheel), -W_MAX, W_MAX))
+        metered = omega / layer.flow_gain(delta)
+        wheel += DT * omega
+        rate += DT / 0.05 * (-rate + metered)
+        delta += DT * rate
+        rates.append(rate)
+        cmds.append(cmd)
+        wheels.append(wheel)
+    return {"rate": np.array(rates), "cmd": np.array(cmds), "wheel": np.array(wheels)}
+
+
+def test_s2_a_dead_time_nobody_announced_leaves_the_motor_its_full_rate() -> None:
+    """delta'* = 5 deg/s needs 191 of the motor's 210 deg/s at the wheel. Through a 60 ms dead time the motor
+    trails the command by omega (1/K + 60 ms); a lead bound of 1.5 omega_max / K alone (S1's) would cap the
+    wheel at 60 % of its rate, i.e. 3.3 deg/s of articulation, and the upper layers, planning with the full
+    rate, would reverse late. With the allowance for the dead time the rate is tracked within 2 %."""
+    target = math.radians(5.0)
+    run = _dead_time_s2(RateTrackerS2(P), [target] * 300, dead_ticks=6)
+    assert np.mean(run["rate"][-100:]) == pytest.approx(target, rel=0.02)
+    capped = _dead_time_s2(RateTrackerS2(P, dead_time_allowance_s=0.0), [target] * 300, dead_ticks=6)
+    assert np.mean(capped["rate"][-100:]) < 0.75 * target  # the bound without the allowance: the cap
+
+
+def test_s2_stalled_motor_does_not_wind_up() -> None:
+    """A motor that does not move: the command leads the (unmoving) wheel by at most omega_max (1.5 / K +
+    the dead-time allowance), and the limit holds it there."""
+    layer = RateTrackerS2(P)
+    run = _dead_time_s2(layer, [math.radians(3.0)] * 200, dead_ticks=0, stall=True)
+    lead = W_MAX * (1.5 / P.steering_motor.position_gain_1ps + 0.1)
+    assert layer.lead_max_rad == pytest.approx(lead)
+    assert np.max(np.abs(run["cmd"])) <= lead + 1e-12
+    assert np.sum(np.isclose(run["cmd"], lead, rtol=0.0, atol=1e-12)) > 100
+    with pytest.raises(ValueError):
+        RateTrackerS2(P, dead_time_allowance_s=-0.01)
