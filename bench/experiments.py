@@ -260,25 +260,29 @@ def _unannounced(u: Results) -> str:
         parts.append(text + ")")
     over: tuple[float, str] = (0.0, "")
     worst: tuple[float, str] = (0.0, "")
-    unsettled: list[str] = []
+    unsettled: dict[str, list[str]] = {lo: [], hi: []}
     for s in LAT_SCENARIOS:
         for c in CONTROLLERS:
+            for key in (lo, hi):
+                for p in _lat(u, key, s, c).get("per_seed") or []:
+                    if s == "step_dry" and p.get("settle_x_m") is None:
+                        unsettled[key].append(f"{c} seed {p.get('seed')}")
             for p in _lat(u, hi, s, c).get("per_seed") or []:
                 who = f"{s} {c} seed {p.get('seed')}"
-                if s == "step_dry":
-                    if p.get("settle_x_m") is None:
-                        unsettled.append(who)
-                    if (p.get("overshoot_pct") or 0.0) > over[0]:
-                        over = (float(p["overshoot_pct"]), who)
+                if s == "step_dry" and (p.get("overshoot_pct") or 0.0) > over[0]:
+                    over = (float(p["overshoot_pct"]), who)
                 if (p.get("lateral_max_abs_cm") or 0.0) > worst[0]:
                     worst = (float(p["lateral_max_abs_cm"]), who)
+    never = ", ".join(unsettled[hi])
+    if unsettled[hi]:
+        never = f"on step_dry runs that never settle: {never} (at {lo} ms: {', '.join(unsettled[lo]) or 'none'})"
     m = u.get("meta", {})
     return (
         f"**Unannounced latency, {_get(u, 'meta.actuator')}** (real {hi} ms ± {_f(jit, 0)} ms, every controller "
         f"configured for 0 ms — only the state's measured age is compensated; {_seeds(u)} seeds): "
         f"{m.get('completed_runs')} of {m.get('runs')} runs complete; hcc_mu " + ", ".join(parts) + ". Every "
-        f"controller at {hi} ms: the largest step_dry overshoot {_f(over[0])} % ({over[1]}); step_dry "
-        + (f"runs that never settle: {', '.join(unsettled)}" if unsettled else "every run settles")
+        f"controller at {hi} ms: the largest step_dry overshoot {_f(over[0])} % ({over[1]}); "
+        + (never or "on step_dry every run settles")
         + f"; the largest |error| of any run (step_dry: from its settling, or from first reaching the line if it "
         f"never settles) {_f(worst[0], 1)} cm ({worst[1]})."
     )

@@ -929,8 +929,12 @@ def router_row() -> Row:
     return Row("router-restart", "sim", inj, req, run, quick=True)
 
 
-def partition_row() -> Row:
-    inj = "a viewer in its own netns (veth, private /30) behind a site router: link down 3 s, then up"
+def partition_row(*, down_s: float = 3.0, key: str = "state", name: str = "viewer-partition") -> Row:
+    """A remote client behind the site router loses its link for ``down_s``. Longer than zenoh's lease (10 s)
+    and subscribed to everything (``key`` "**"), the router's queue towards it fills while the link is
+    down: the vehicle's reliable, blocking publishers must not wait on it."""
+    who = "a viewer" if key == "state" else f"a client subscribed to {key}"
+    inj = f"{who} in its own netns (veth, private /30) behind a site router: link down {down_s:g} s, then up"
     req = "the vehicle is undisturbed (no death, state >= 80 Hz, drives on); the viewer receives again within 10 s"
 
     def run(s: Stack, row: Row, t0: int) -> tuple[bool, str, dict[str, Any]]:
@@ -942,7 +946,7 @@ def partition_row() -> Row:
             port = free_port()
             router = fi.Router(listen=f"tcp/{part.host_ip}:{port}", connect=s.endpoint)
             router.start()
-            probe = fi.ViewerProbe(f"tcp/{part.host_ip}:{port}", partition=part)
+            probe = fi.ViewerProbe(f"tcp/{part.host_ip}:{port}", key=key, partition=part)
             deadline = time.monotonic() + 20
             while not probe.rx_ns and time.monotonic() < deadline:
                 time.sleep(0.1)
@@ -950,7 +954,7 @@ def partition_row() -> Row:
             before = len(probe.rx_ns)
             t_down = now_ns()
             part.down()
-            time.sleep(3.0)
+            time.sleep(down_s)
             t_up = now_ns()
             part.up()
             deadline = time.monotonic() + 12
@@ -973,7 +977,7 @@ def partition_row() -> Row:
         meas += f"vehicle: state >= {rate:.0f} Hz, drive >= {vmin:.2f} m/s"
         return ok, meas, {"viewer_back_ms": back, "state_hz_min": round(rate), "v_min": round(vmin, 3), "dead": dead}
 
-    return Row("viewer-partition", "sim", inj, req, run, quick=False)
+    return Row(name, "sim", inj, req, run, quick=False)
 
 
 def bus_off_row() -> Row:
@@ -1064,7 +1068,7 @@ def matrix() -> list[Row]:
                 rows.append(command_row(kind, which, group))
         rows.append(command_row("farfuture", "speed", group))
     rows += [flood_row(k) for k in ("imu-10x", "speed-10x", "imu-1mb", "steering-1mb")]
-    rows += [router_row(), partition_row()]
+    rows += [router_row(), partition_row(), partition_row(down_s=15.0, key="**", name="client-partition-long")]
     rows += [stall_row(svc, "sim") for svc in ("estimator", "recorder", "sim", "sensing", "control")]
     for group in ("sim", "sim-can"):
         rows += [lost_row(w, group) for w in ("steering", "speed")]

@@ -20,6 +20,11 @@ to them — the CAN bridge's (frames to the motor controllers) and the simulator
 - A latch holds until an explicit :meth:`Gate.rearm` with a reason. Re-arming forgets the sequence
   numbers (a restarted controller counts from 0 again) and then waits for fresh commands on both
   channels; until they come (or ``arming_timeout_s`` passes, which latches again) the targets stay safe.
+  Arming asks more of "fresh" than keeping armed does: on each channel the newest command was received
+  within ``arm_recv_s`` and is at most ``arm_age_s`` old, i.e. the controller is keeping pace *now*. Armed
+  on a command that merely passed the silence and age limits (received and stamped just inside them: a
+  controller or a bridge that has fallen behind), the gate would latch on silence a few milliseconds
+  later, with the motors just enabled; waiting for a live stream costs a standing roller a few periods.
 - The gate starts latched ("not armed"): nothing moves before an operator re-arms it.
 - ``auto_arm`` (the simulator's topic actuators, which stand in for motor controllers with a watchdog): a
   latch for command silence (or "not armed") clears by itself once fresh commands arrive on both channels
@@ -49,6 +54,8 @@ class GateConfig:
     max_future_s: float = 0.02  # a command stamped further ahead than this is refused (clock skew)
     silence_s: float = 0.10  # no accepted command for this long -> latch (the frame after it carries 0)
     arming_timeout_s: float = 0.5  # re-armed but no fresh commands on both channels -> latch again
+    arm_recv_s: float = 0.03  # arming: the newest command of each channel received within this (3 periods)
+    arm_age_s: float = 0.05  # arming: ... and stamped at most this long ago
     steer_limit_rad: float = 45.0  # |steering-wheel angle target| (DBC range: 100)
     speed_limit_mps: float = 4.0  # |speed target| (DBC range: 20)
     source: str = "control"  # the only publisher whose commands are executed
@@ -163,6 +170,14 @@ class Gate:
         c = self.config
         return (now_ns - a.recv_ns) * 1e-9 <= c.silence_s and (now_ns - a.cmd.stamp_ns) * 1e-9 <= c.max_age_s
 
+    def _live(self, kind: Kind, *, now_ns: int, since_ns: int | None) -> bool:
+        """Fresh enough to arm on: received since ``since_ns``, within ``arm_recv_s``, at most ``arm_age_s`` old."""
+        a = self._latest.get(kind)
+        if a is None or (since_ns is not None and a.recv_ns < since_ns):
+            return False
+        c = self.config
+        return (now_ns - a.recv_ns) * 1e-9 <= c.arm_recv_s and (now_ns - a.cmd.stamp_ns) * 1e-9 <= c.arm_age_s
+
     def latch(self, reason: str, *, now_ns: int, actual_steer_rad: float | None = None) -> None:
         """Latch the safe stop (a no-op but for a count if already latched: the first reason stays)."""
         if self.latched and self.arming_since_ns is None:
@@ -201,12 +216,12 @@ class Gate:
             self.config.auto_arm
             and self.arming_since_ns is None
             and self.latched.startswith((SILENCE, NOT_ARMED))
-            and all(self._fresh(k, now_ns=now_ns, since_ns=self.latched_at_ns) for k in KINDS)
+            and all(self._live(k, now_ns=now_ns, since_ns=self.latched_at_ns) for k in KINDS)
         ):
             self.latched = ""
             self.events.append(Event(now_ns, "armed", "commands resumed on both channels"))
         if self.arming_since_ns is not None:
-            if all(self._fresh(k, now_ns=now_ns, since_ns=self.arming_since_ns) for k in KINDS):
+            if all(self._live(k, now_ns=now_ns, since_ns=self.arming_since_ns) for k in KINDS):
                 self.arming_since_ns = None
                 self.latched = ""
                 self.events.append(Event(now_ns, "armed", "fresh commands on both channels"))

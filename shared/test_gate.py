@@ -98,6 +98,34 @@ def test_rearm_needs_a_reason_and_fresh_commands() -> None:
     assert t.latched == "" and t.speed_mps == 0.7 and t.steer_rad == 0.5
 
 
+def test_rearm_waits_for_a_live_stream_not_a_command_that_is_merely_within_the_limits() -> None:
+    """Seen on a start under load: the bridge armed on commands received 81 ms before its check and latched
+    on silence 19 ms later. Arming takes the newest command of each channel received within 30 ms and at
+    most 50 ms old; keeping armed still allows the 100 ms silence and the 150 ms age."""
+    g = Gate()
+    g.rearm("start", now_ns=1000 * MS)
+    g.offer(Command("steering", 0.5, 1010 * MS, 0, SRC), now_ns=1019 * MS)
+    g.offer(Command("speed", 0.0, 1010 * MS, 0, SRC), now_ns=1019 * MS)
+    assert g.targets(now_ns=1100 * MS).latched == "not armed", "received 81 ms before: not live"
+    g.offer(Command("steering", 0.5, 1050 * MS, 1, SRC), now_ns=1105 * MS)  # live receipt, 55 ms old
+    g.offer(Command("speed", 0.0, 1050 * MS, 1, SRC), now_ns=1105 * MS)
+    assert g.targets(now_ns=1106 * MS).latched == "not armed", "stamped 56 ms ago: behind"
+    g.offer(Command("steering", 0.5, 1100 * MS, 2, SRC), now_ns=1108 * MS)
+    g.offer(Command("speed", 0.0, 1100 * MS, 2, SRC), now_ns=1108 * MS)
+    assert g.targets(now_ns=1110 * MS).latched == ""
+    # armed, the looser limits hold: 95 ms after the last receipt, 105 ms after its stamp
+    assert g.targets(now_ns=1203 * MS).latched == ""
+    assert g.targets(now_ns=1209 * MS).latched.startswith("command silence")
+
+
+def test_auto_arm_also_waits_for_a_live_stream() -> None:
+    for check_ms, armed in ((45, False), (11, True)):  # received 35 ms / 1 ms before the check
+        g = Gate(GateConfig(auto_arm=True))
+        g.offer(Command("steering", 0.5, 0, 0, SRC), now_ns=10 * MS)
+        g.offer(Command("speed", 0.0, 0, 0, SRC), now_ns=10 * MS)
+        assert (g.targets(now_ns=check_ms * MS).latched == "") is armed, check_ms
+
+
 def test_rearm_times_out_without_commands() -> None:
     g = Gate(GateConfig(arming_timeout_s=0.3))
     g.rearm("x", now_ns=0)
