@@ -112,6 +112,14 @@ def _cases(items: Sequence[tuple[str, bool]]) -> str:
     return f"in {n - len(bad)} of {n} (not {', '.join(bad)})"
 
 
+def _goal_cases(items: Sequence[tuple[str, bool]]) -> str:
+    """'in all n' / '(met in k of n; not in a, b)': after "**met**" / "**not met**"."""
+    n, bad = len(items), [name for name, ok in items if not ok]
+    if not bad:
+        return "in both" if n == 2 else f"in all {n}"
+    return f"(met in {n - len(bad)} of {n}; not in {', '.join(bad)})"
+
+
 def readme_ranking(r: Mapping[str, Results]) -> str:
     """The Control section's ranking of the four controllers on the paper's five runs, S1 and S2."""
     lines = [
@@ -313,9 +321,9 @@ def readme_latency(r: Mapping[str, Results]) -> str:
     met = {True: "**met**", False: "**not met**"}
     out += [
         "Goals (issue 15) at 100 ms: hcc_mu's RMSE ≤ 1.2 × its 0 ms value — "
-        f"{met[all(ok for _, ok in ratio)]} {_cases(ratio)} ({'; '.join(ratio_text)} on "
+        f"{met[all(ok for _, ok in ratio)]} {_goal_cases(ratio)} ({'; '.join(ratio_text)} on "
         f"{' / '.join(LAT_SCENARIOS)}); hcc_mu the lowest of the four — {met[all(ok for _, ok in best)]} "
-        f"{_cases(best)}; step_dry overshoot ≤ 3 % — {met[all(ok for _, ok in over)]} {_cases(over)} "
+        f"{_goal_cases(best)}; step_dry overshoot ≤ 3 % — {met[all(ok for _, ok in over)]} {_goal_cases(over)} "
         f"(mean {'; '.join(over_text)}).",
     ]
     runs150 = done150 = 0
