@@ -931,8 +931,8 @@ def router_row() -> Row:
 
 def partition_row(*, down_s: float = 3.0, key: str = "state", name: str = "viewer-partition") -> Row:
     """A remote client behind the site router loses its link for ``down_s``. Longer than zenoh's lease (10 s)
-    and subscribed to everything (``key`` "**"), the router's queue towards it fills while the link is
-    down: the vehicle's reliable, blocking publishers must not wait on it."""
+    and subscribed to everything (``key`` "**"), the router's queue towards it can fill while the link is
+    down: the vehicle's reliable, blocking publishers must not come to wait on it."""
     who = "a viewer" if key == "state" else f"a client subscribed to {key}"
     inj = f"{who} in its own netns (veth, private /30) behind a site router: link down {down_s:g} s, then up"
     req = "the vehicle is undisturbed (no death, state >= 80 Hz, drives on); the viewer receives again within 10 s"

@@ -99,9 +99,9 @@ def test_rearm_needs_a_reason_and_fresh_commands() -> None:
 
 
 def test_rearm_waits_for_a_live_stream_not_a_command_that_is_merely_within_the_limits() -> None:
-    """Seen on a start under load: the bridge armed on commands received 81 ms before its check and latched
-    on silence 19 ms later. Arming takes the newest command of each channel received within 30 ms and at
-    most 50 ms old; keeping armed still allows the 100 ms silence and the 150 ms age."""
+    """A start under load: the bridge's check comes 81 ms after the last receipt (the old rule armed there and
+    latched on silence 19 ms later). Arming takes the newest command of each channel received within 30 ms
+    and at most 50 ms old; keeping armed still allows the 100 ms silence and the 150 ms age."""
     g = Gate()
     g.rearm("start", now_ns=1000 * MS)
     g.offer(Command("steering", 0.5, 1010 * MS, 0, SRC), now_ns=1019 * MS)
