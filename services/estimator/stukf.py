@@ -820,7 +820,14 @@ class AdhesionObserver:
         except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError):
             ok, out = False, None
         if not (ok and np.isfinite(self.x).all() and np.isfinite(self.P).all()):
-            self._restore(snap)  # e.g. a sigma point at locked-wheel slip (|S| = 1): keep the last good estimate
+            # Keep the last good estimate of mu, but restart the rest from this measurement: restored as it was,
+            # the filter would predict from the same state again at the next sample, fail again, and never
+            # follow the vehicle away from the state that made its model fail.
+            self._restore(snap)
+            mu, pmu = self.x[self.mu_slice].copy(), self.P[self.mu_slice, self.mu_slice].copy()
+            self._init_state(meas, state)
+            self.x[self.mu_slice], self.P[self.mu_slice, self.mu_slice] = mu, pmu
+            self._u_prev = None
             self.counts["numerical"] += 1
             return self._result(t, "numerical", None)
         self.steps += 1

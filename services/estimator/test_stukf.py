@@ -326,3 +326,39 @@ def test_a_map_prior_is_one_linear_update_of_the_contacts_it_covers(mu_step: Rec
     assert obs.P[i, i] == pytest.approx(p[i, i] * (1 - k))
     assert obs.x[i + 1] == pytest.approx(x[i + 1] + p[i + 1, i] / (p[i, i] + 0.02**2) * (0.3 - x[i]))
     assert np.all(np.linalg.eigvalsh(obs.P) > 0)
+
+
+def test_a_standing_start_does_not_lose_the_observer_for_the_run(tmp_path: object) -> None:
+    """From rest (as every deployed start behind a latched gate): sigma points with speed over wheels at rest
+    used to make the model's tyre forces 0/0, every step was refused as numerical and the estimate stayed at
+    its prior for the whole run. Now every step runs and the drum's estimate leaves the prior."""
+    from pathlib import Path
+
+    from uarr.deploy.harness import short_scenario
+
+    standing = short_scenario(Path(str(tmp_path)), length_m=6.0, initial_speed_mps=0.0)
+    rec = record_observer_inputs(load_scenario(standing))
+    obs = AdhesionObserver(rec.params)
+    est = None
+    for m, s in zip(rec.meas, rec.states):
+        est = obs.step(m, state=s)
+    assert est is not None and est.counts["numerical"] == 0, est.counts
+    assert abs(float(est.mu[0]) - obs.config.mu_prior) > 0.1, est.mu
+
+
+def test_a_model_failure_restarts_the_states_from_the_measurement(mu_step: Recording) -> None:
+    """A step whose model fails keeps mu but restarts the other states from the sample: a filter restored to
+    the state that made its model fail would fail on it again at every later sample."""
+    obs = AdhesionObserver(mu_step.params)
+    first = replace(mu_step.meas[0], ins_vx_mps=0.0, drum_speed_radps=0.0)  # initialised as if at rest
+    obs.step(first, state=replace(mu_step.states[0], vx_mps=0.0))
+    real = obs._f_sigma
+
+    def fails_near_rest(sig: np.ndarray, u: np.ndarray) -> np.ndarray:
+        out = real(sig, u)
+        return out if float(sig[0, 0]) > 0.3 else np.full_like(out, math.nan)
+
+    obs._f_sigma = fails_near_rest  # type: ignore[method-assign]
+    ests = [obs.step(m, state=s) for m, s in zip(mu_step.meas[1:50], mu_step.states[1:50])]
+    assert ests[-1].counts["numerical"] == 1, "one failure, then it follows the vehicle at 1 m/s"
+    assert obs.x[0] > 0.5

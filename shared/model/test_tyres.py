@@ -81,3 +81,16 @@ def test_slip_ratio_sign_and_floor() -> None:
     assert float(slip_ratio(0.99, 1.0, floor_mps=0.1)) < 0.0  # braking
     assert float(slip_ratio(0.0, 0.0, floor_mps=0.1)) == 0.0  # at rest, no division by zero
     assert float(rolling_resistance(1e5, 1.0, coeff=0.05, sign_speed_mps=0.02)) < 0.0
+
+
+@settings(max_examples=500, deadline=None)
+@given(mus, loads, st.sampled_from([-1.0, 1.0]), tans, stiff, stiff, st.sampled_from(["mu_scaled", "classical"]))
+def test_a_locked_or_spinning_wheel_has_a_finite_force_the_limit_of_nearby_slips(mu, fz, s, t, cx, cy, form) -> None:
+    """|slip| = 1 (a sigma point with speed over a wheel at rest): f(kappa) / (1 - |slip|) is 0/0 as written;
+    the force is its limit, which the slips just inside 1 approach, and stays within mu F_z."""
+    fx, fy, _ = _f(mu, fz, s, t, cx, cy, form)
+    assert math.isfinite(fx) and math.isfinite(fy)
+    assert math.hypot(fx, fy) <= mu * fz * (1.0 + 1e-12)
+    nx, ny, _ = _f(mu, fz, s * (1.0 - 1e-9), t, cx, cy, form)
+    assert math.isclose(fx, nx, rel_tol=1e-6, abs_tol=1e-6 * fz)
+    assert math.isclose(fy, ny, rel_tol=1e-6, abs_tol=1e-6 * fz)

@@ -80,19 +80,25 @@ def dugoff(
     if form == "mu_scaled":
         # kappa = (1-|Expr|) / (2 sqrt((C~x Expr)^2 + (C~y t)^2)): independent of mu (E12)
         norm = ca.sqrt((cx * slip) ** 2 + (cy * tan_alpha) ** 2 + _EPS_SLIP**2)
-        kappa = one_minus_s / (2.0 * norm)
+        kappa_per = 1.0 / (2.0 * norm)  # kappa / (1 - |Expr|)
         gain = mu * fz_n
     elif form == "classical":
         # C = C~ mu_0 F_z; kappa = mu F_z (1-|Expr|) / (2 sqrt((Cx Expr)^2 + (Cy t)^2))
         stiff = mu_nominal * fz_n
         norm = ca.sqrt((cx * stiff * slip) ** 2 + (cy * stiff * tan_alpha) ** 2 + (_EPS_SLIP * stiff) ** 2)
-        kappa = mu * fz_n * one_minus_s / (2.0 * norm)
+        kappa_per = mu * fz_n / (2.0 * norm)
         gain = stiff
     else:  # pragma: no cover - guarded by the Literal type and the scenario schema
         raise ValueError(f"unknown tyre form {form!r}; expected one of {TYRE_FORMS}")
-    f_kappa = ca.if_else(kappa >= 1.0, 1.0, kappa * (2.0 - kappa))  # E9: kappa >= 1 is the linear region
-    fx = gain * cx * slip / one_minus_s * f_kappa
-    fy = -gain * cy * tan_alpha / one_minus_s * f_kappa  # E8: opposes the lateral slip velocity
+    kappa = kappa_per * one_minus_s
+    # f(kappa) / (1 - |Expr|), E9 (kappa >= 1 is the linear region, f = 1). In the transition region it is
+    # kappa_per (2 - kappa): the 1 - |Expr| cancels. Written as f(kappa) / (1 - |Expr|) it is 0/0 at a locked
+    # or spinning wheel (|Expr| = 1), which the plant rarely meets but the observer's sigma points do, at
+    # every standing start (a sigma point with speed over a wheel at rest).
+    # (kappa >= 1 needs 1 - |Expr| >= 1 / kappa_per > 0: the floor only keeps the branch not taken finite)
+    f_over = ca.if_else(kappa >= 1.0, 1.0 / ca.fmax(one_minus_s, 1e-12), kappa_per * (2.0 - kappa))
+    fx = gain * cx * slip * f_over
+    fy = -gain * cy * tan_alpha * f_over  # E8: opposes the lateral slip velocity
     return ContactForce(fx, fy, kappa, slip, tan_alpha)
 
 
