@@ -113,11 +113,9 @@ def _cases(items: Sequence[tuple[str, bool]]) -> str:
 
 
 def _goal_cases(items: Sequence[tuple[str, bool]]) -> str:
-    """'in all n' / '(met in k of n; not in a, b)': after "**met**" / "**not met**"."""
-    n, bad = len(items), [name for name, ok in items if not ok]
-    if not bad:
-        return "in both" if n == 2 else f"in all {n}"
-    return f"(met in {n - len(bad)} of {n}; not in {', '.join(bad)})"
+    """:func:`_cases` after "**met**"; after "**not met**": '(met in k of n; not in a, b)'."""
+    bad = [name for name, ok in items if not ok]
+    return f"(met in {len(items) - len(bad)} of {len(items)}; not in {', '.join(bad)})" if bad else _cases(items)
 
 
 def readme_ranking(r: Mapping[str, Results]) -> str:

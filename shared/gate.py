@@ -163,20 +163,22 @@ class Gate:
                 return Verdict(False, "seq_jump", f"seq {cmd.seq} after {last}: more than {allowed:.0f} ahead")
         return Verdict(True, "ok")
 
-    def _fresh(self, kind: Kind, *, now_ns: int, since_ns: int | None = None) -> bool:
+    def _within(self, kind: Kind, *, now_ns: int, since_ns: int | None, recv_s: float, age_s: float) -> bool:
+        """The channel's newest command received since ``since_ns``, within ``recv_s``, at most ``age_s`` old."""
         a = self._latest.get(kind)
         if a is None or (since_ns is not None and a.recv_ns < since_ns):
             return False
+        return (now_ns - a.recv_ns) * 1e-9 <= recv_s and (now_ns - a.cmd.stamp_ns) * 1e-9 <= age_s
+
+    def _fresh(self, kind: Kind, *, now_ns: int) -> bool:
+        """Fresh enough to keep armed: within the silence and the age limit."""
         c = self.config
-        return (now_ns - a.recv_ns) * 1e-9 <= c.silence_s and (now_ns - a.cmd.stamp_ns) * 1e-9 <= c.max_age_s
+        return self._within(kind, now_ns=now_ns, since_ns=None, recv_s=c.silence_s, age_s=c.max_age_s)
 
     def _live(self, kind: Kind, *, now_ns: int, since_ns: int | None) -> bool:
         """Fresh enough to arm on: received since ``since_ns``, within ``arm_recv_s``, at most ``arm_age_s`` old."""
-        a = self._latest.get(kind)
-        if a is None or (since_ns is not None and a.recv_ns < since_ns):
-            return False
         c = self.config
-        return (now_ns - a.recv_ns) * 1e-9 <= c.arm_recv_s and (now_ns - a.cmd.stamp_ns) * 1e-9 <= c.arm_age_s
+        return self._within(kind, now_ns=now_ns, since_ns=since_ns, recv_s=c.arm_recv_s, age_s=c.arm_age_s)
 
     def latch(self, reason: str, *, now_ns: int, actual_steer_rad: float | None = None) -> None:
         """Latch the safe stop (a no-op but for a count if already latched: the first reason stays)."""

@@ -787,10 +787,7 @@ class AdhesionObserver:
             steps = max(1, round((t - self._t) / self.period_s))
             if steps > cfg.max_gap_steps:
                 self.counts["gap_reset"] += 1
-                mu, pmu = self.x[self.mu_slice].copy(), self.P[self.mu_slice, self.mu_slice].copy()
-                self._init_state(meas, state)
-                self.x[self.mu_slice], self.P[self.mu_slice, self.mu_slice] = mu, pmu
-                self._u_prev = None
+                self._restart_keeping_mu(meas, state)
                 steps = 1
         self._t = t
         h_args: tuple[np.ndarray, ...] = ()
@@ -824,10 +821,7 @@ class AdhesionObserver:
             # the filter would predict from the same state again at the next sample, fail again, and never
             # follow the vehicle away from the state that made its model fail.
             self._restore(snap)
-            mu, pmu = self.x[self.mu_slice].copy(), self.P[self.mu_slice, self.mu_slice].copy()
-            self._init_state(meas, state)
-            self.x[self.mu_slice], self.P[self.mu_slice, self.mu_slice] = mu, pmu
-            self._u_prev = None
+            self._restart_keeping_mu(meas, state)
             self.counts["numerical"] += 1
             return self._result(t, "numerical", None)
         self.steps += 1
@@ -953,6 +947,13 @@ class AdhesionObserver:
         self.x, self.P = self._clamp(x), self._condition(p_post)
         nis = float(gamma @ s_inv @ gamma)
         return gamma, lam_mu, proj, ev, nis
+
+    def _restart_keeping_mu(self, meas: Measurement, state: VehicleState | None) -> None:
+        """The states but mu (and its covariance) afresh from this sample, as after a time gap."""
+        mu, pmu = self.x[self.mu_slice].copy(), self.P[self.mu_slice, self.mu_slice].copy()
+        self._init_state(meas, state)
+        self.x[self.mu_slice], self.P[self.mu_slice, self.mu_slice] = mu, pmu
+        self._u_prev = None
 
     def _snapshot(self) -> tuple[object, ...]:
         return (

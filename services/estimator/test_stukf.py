@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -14,6 +15,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from uarr.deploy.harness import short_scenario
 from uarr.services.estimator.signals import Measurement
 from uarr.services.estimator.stukf import AdhesionObserver, StukfConfig, merwe_sigma_points
 from uarr.services.experiment.observer_study import mu_figures, replay
@@ -328,15 +330,11 @@ def test_a_map_prior_is_one_linear_update_of_the_contacts_it_covers(mu_step: Rec
     assert np.all(np.linalg.eigvalsh(obs.P) > 0)
 
 
-def test_a_standing_start_does_not_lose_the_observer_for_the_run(tmp_path: object) -> None:
+def test_a_standing_start_does_not_lose_the_observer_for_the_run(tmp_path: Path) -> None:
     """From rest (as every deployed start behind a latched gate): sigma points with speed over wheels at rest
     used to make the model's tyre forces 0/0, every step was refused as numerical and the estimate stayed at
     its prior for the whole run. Now every step runs and the drum's estimate leaves the prior."""
-    from pathlib import Path
-
-    from uarr.deploy.harness import short_scenario
-
-    standing = short_scenario(Path(str(tmp_path)), length_m=6.0, initial_speed_mps=0.0)
+    standing = short_scenario(tmp_path, length_m=6.0, initial_speed_mps=0.0)
     rec = record_observer_inputs(load_scenario(standing))
     obs = AdhesionObserver(rec.params)
     est = None
