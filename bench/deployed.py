@@ -5,12 +5,18 @@ Figures per run: max deviation of the drum's lateral error from the in-process r
 step's overshoot real time vs in-process [cm], and the delays control and the CAN bridge measured online
 (health ``latency_ms``). The real-time figures need a quiet machine (nothing else on its two cores).
 
-With ``--ab SERVICE:FIELD=VALUE`` (repeatable) it also runs ``--ab-pairs`` interleaved pairs on ``--ab-profile``,
-the default configuration against the one with those settings, so that a setting is compared on the same
-machine at the same time (e.g. ``--ab control:restart_after_s=0``: control restarting its cascade after any
-stale state, as before the dropout rule).
+The stack runs as the vehicle's systemd units run it: the control path under SCHED_FIFO (``--rt-priority``, 20;
+0 for the normal policy; where SCHED_FIFO is not permitted the launcher says so and each run records
+``scheduling: normal``).
 
-Usage: python bench/deployed.py [--profiles sim,sim-can] [--repeats 2] [--controller hcc] [--ab S:F=V ...]
+With ``--ab SERVICE:FIELD=VALUE`` and/or ``--ab-env VAR=VALUE`` (repeatable) it also runs ``--ab-pairs``
+interleaved pairs on ``--ab-profile``, the default configuration against the one with those settings, so that a
+setting is compared on the same machine at the same time (e.g. ``--ab control:restart_after_s=0``: control
+restarting its cascade after any stale state, as before the dropout rule; ``--ab-env OPENBLAS_NUM_THREADS=2``:
+BLAS with a worker per core, as before ``shared/blas.py``).
+
+Usage: python bench/deployed.py [--profiles sim,sim-can] [--repeats 2] [--controller hcc] [--rt-priority 20]
+       [--ab S:F=V ...] [--ab-env VAR=VALUE ...]
 Last line: one JSON object.
 """
 
@@ -30,7 +36,9 @@ def main() -> None:
     ap.add_argument("--profiles", default="sim,sim-can")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--controller", default="hcc")
+    ap.add_argument("--rt-priority", type=int, default=20, help="SCHED_FIFO priority of the control path; 0: normal")
     ap.add_argument("--ab", action="append", default=[], metavar="SERVICE:FIELD=VALUE")
+    ap.add_argument("--ab-env", action="append", default=[], metavar="VAR=VALUE")
     ap.add_argument("--ab-pairs", type=int, default=5)
     ap.add_argument("--ab-profile", default="sim-can")
     args = ap.parse_args()
@@ -38,13 +46,14 @@ def main() -> None:
     for profile in args.profiles.split(","):
         for k in range(args.repeats):
             with tempfile.TemporaryDirectory() as tmp:
-                c = compare(profile, Path(tmp), controller=args.controller)
+                c = compare(profile, Path(tmp), controller=args.controller, rt_priority=args.rt_priority)
             lat = c.latency_ms
             print(
                 f"{profile} #{k}: exit {c.exit_code}, max deviation {c.deviation_max_cm:.2f} cm, overshoot "
                 f"{c.overshoot_rt_cm:.2f} vs {c.overshoot_in_process_cm:.2f} cm in-process "
                 f"(diff {c.overshoot_diff_cm:.2f}), state age {lat.get('control.state_age_ms_mean', float('nan')):.1f} "
-                f"ms, command delay used {lat.get('control.command_delay_used_ms', float('nan')):.0f} ms"
+                f"ms, command delay used {lat.get('control.command_delay_used_ms', float('nan')):.0f} ms, "
+                f"{c.scheduling}"
                 + (
                     f", echo {lat['canbridge.command_to_motor_ms']:.0f} ms"
                     if "canbridge.command_to_motor_ms" in lat
@@ -62,22 +71,32 @@ def main() -> None:
         for p, runs in out.items()
     }
     result: dict[str, Any] = {"controller": args.controller, "summary": summary, "runs": out}
-    if args.ab:
-        result["ab"] = ab_pairs(args.ab_profile, args.ab, pairs=args.ab_pairs, controller=args.controller)
+    if args.ab or args.ab_env:
+        env = dict(e.split("=", 1) for e in args.ab_env)
+        result["ab"] = ab_pairs(
+            args.ab_profile,
+            args.ab,
+            env=env,
+            pairs=args.ab_pairs,
+            controller=args.controller,
+            rt_priority=args.rt_priority,
+        )
     print(json.dumps(result))
 
 
-def ab_pairs(profile: str, sets: list[str], *, pairs: int, controller: str) -> dict[str, Any]:
-    """``pairs`` interleaved runs of ``profile``: the default configuration, then with ``sets``."""
+def ab_pairs(
+    profile: str, sets: list[str], *, env: dict[str, str], pairs: int, controller: str, rt_priority: int
+) -> dict[str, Any]:
+    """``pairs`` interleaved runs of ``profile``: the default configuration, then with ``sets`` and ``env``."""
     runs: dict[str, list[dict[str, object]]] = {"default": [], "changed": []}
     for k in range(pairs):
-        for arm, over in (("default", []), ("changed", sets)):
+        for arm, over, extra in (("default", [], {}), ("changed", sets, env)):
             with tempfile.TemporaryDirectory() as tmp:
-                c = compare(profile, Path(tmp), controller=controller, sets=over)
+                c = compare(profile, Path(tmp), controller=controller, sets=over, env=extra, rt_priority=rt_priority)
             dev = c.deviation_max_cm
             print(f"A/B {profile} #{k} {arm}: exit {c.exit_code}, max deviation {dev:.2f} cm", flush=True)
             runs[arm].append(c.as_dict())
-    return {"profile": profile, "sets": sets, "runs": runs}
+    return {"profile": profile, "sets": sets, "env": env, "runs": runs}
 
 
 if __name__ == "__main__":
@@ -113,8 +132,10 @@ def readme_text(fig: dict[str, Any]) -> str:
             f"{span([r['overshoot_in_process_cm'] for r in rs])} cm in-process"
         )
     echo = lat(every, "canbridge.command_to_motor_ms")
+    scheds = sorted({str(r.get("scheduling", "normal")) for r in every})
+    how = " / ".join("at the normal policy" if x == "normal" else f"under {x}" for x in scheds)
     return (
-        f"Controller {fig['controller']}. Control measured a state age of "
+        f"Controller {fig['controller']}, the control path {how}. Control measured a state age of "
         f"{span(lat(every, 'control.state_age_ms_mean'), 1)} ms (mean; p95 "
         f"{span(lat(every, 'control.state_age_ms_p95'), 0)} ms) and its own compute at "
         f"{span(lat(every, 'control.compute_ms_mean'), 1)} ms (mean)"
@@ -137,7 +158,8 @@ def ab_text(ab: dict[str, Any]) -> str:
         return f", {n} not completed" if n else ""
 
     d, c = ab["runs"]["default"], ab["runs"]["changed"]
+    changed = " ".join([*ab["sets"], *(f"{k}={v}" for k, v in ab.get("env", {}).items())])
     return (
         f" Interleaved on {ab['profile']} ({len(d)} pairs), the max deviation with the defaults was {devs(d)}"
-        f"{failed(d)}; with `{' '.join(ab['sets'])}` {devs(c)}{failed(c)}."
+        f"{failed(d)}; with `{changed}` {devs(c)}{failed(c)}."
     )

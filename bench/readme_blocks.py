@@ -24,6 +24,7 @@ BLOCKS: dict[str, tuple[str, str | tuple[str, ...], str]] = {  # marker -> (scri
     "pipeline": ("latency.py", "latency.json", "readme_pipeline"),
     "reverse": ("reverse.py", "reverse.json", "readme_text"),
     "deployed": ("deployed.py", "deployed.json", "readme_text"),
+    "deployed_normal": ("deployed.py", "deployed_normal.json", "readme_text"),
     "viewer_jitter": ("viewer_jitter.py", ("viewer_jitter.json", "viewer_jitter_rt0.json"), "readme_text"),
     "reverse_limit": ("reverse_limit.py", ("reverse_limit.json", "reverse.json"), "readme_text"),
     "reverse_saturation": ("reverse_saturation.py", "reverse_saturation.json", "readme_text"),

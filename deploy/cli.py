@@ -8,6 +8,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from uarr.shared.blas import one_blas_thread
 from uarr.shared.config import ConfigError
 
 Handler = Callable[[argparse.Namespace], int]
@@ -597,6 +598,7 @@ def _cmd_service(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    one_blas_thread()  # every command and what it starts (services, the experiment's workers): shared/blas.py
     func: Handler = args.func
     try:
         return func(args)

@@ -167,12 +167,18 @@ During = Callable[[Watch, "subprocess.Popen[str]"], None]
 
 
 def run_watched(
-    args: Sequence[str], *, timeout_s: float = 240.0, during: During | None = None, launcher: Sequence[str] = UP
+    args: Sequence[str],
+    *,
+    timeout_s: float = 240.0,
+    during: During | None = None,
+    launcher: Sequence[str] = UP,
+    env: dict[str, str] | None = None,
 ) -> tuple[int, str, Watch]:
     """``uarr up ARGS`` on a free loopback port, watched by a client session until it ends (or ``timeout_s``);
-    ``during(watch, proc)`` runs once the watcher is connected. Returns (exit code, output, watch)."""
+    ``during(watch, proc)`` runs once the watcher is connected; ``env``: added to the stack's environment.
+    Returns (exit code, output, watch)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = start_stack(args, endpoint=endpoint, launcher=launcher)
+    proc = start_stack(args, endpoint=endpoint, launcher=launcher, env=env)
     watch = Watch(endpoint)
     try:
         watch.open()

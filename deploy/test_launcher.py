@@ -14,6 +14,7 @@ import pytest
 
 from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
 from uarr.deploy.launcher import UpOptions, plan, service_sets
+from uarr.shared.blas import THREAD_VARS
 
 SERVICES = ("sim", "sensing", "estimator", "control")
 
@@ -78,7 +79,9 @@ def kill_service(name: str) -> Callable[[Watch, subprocess.Popen[str]], None]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_stops_everything_quickly_without_orphans(sig: signal.Signals) -> None:
+def test_signal_stops_everything_quickly_without_orphans(sig: signal.Signals, monkeypatch: pytest.MonkeyPatch) -> None:
+    for var in THREAD_VARS:  # the launcher sets them, not this process
+        monkeypatch.delenv(var, raising=False)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = start_stack(["--realtime"], endpoint=endpoint)
     watch = Watch(endpoint)
@@ -87,6 +90,9 @@ def test_signal_stops_everything_quickly_without_orphans(sig: signal.Signals) ->
         wait_up(watch)
         kids = children_of(proc.pid)
         assert len(kids) == len(SERVICES)
+        # every service starts with one BLAS thread (shared/blas.py: spinning BLAS workers starved control)
+        envs = {k: Path(f"/proc/{k}/environ").read_bytes().split(b"\0") for k in kids}
+        assert all(b"OPENBLAS_NUM_THREADS=1" in e for e in envs.values()), envs.keys()
         t0 = time.monotonic()
         proc.send_signal(sig)
         rc, out = stop_stack(proc, timeout_s=10)

@@ -21,6 +21,7 @@ from typing import Any
 
 from uarr.shared import cpuprof
 from uarr.shared.admission import LOCKSTEP_MAX_FUTURE_S
+from uarr.shared.blas import one_blas_thread
 from uarr.shared.bus import Bus, BusConfig, open_session
 from uarr.shared.clock import Clock, SimTime, WallClock
 from uarr.shared.lockstep import Barrier
@@ -289,6 +290,7 @@ async def serve_async(
 def serve(name: str, main: Main, *, bus: BusConfig, lockstep: bool, own_clock: Clock | None = None) -> int:
     """Run the service; with ``UARR_PROFILE_DIR`` set, under cProfile into ``<dir>/<name>.prof`` (development)."""
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    one_blas_thread()  # a service, however started (launcher, systemd, by hand): shared/blas.py says why
     prof_dir = os.environ.get("UARR_PROFILE_DIR")
 
     if not prof_dir:

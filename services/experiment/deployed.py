@@ -51,6 +51,7 @@ class Comparison:
     rmse_in_process_cm: float
     final_rt_cm: float
     latency_ms: dict[str, float]  # control's health at the end of the run (and the bridge's echo, sim-can)
+    scheduling: str = "normal"  # how the control path ran: "SCHED_FIFO N" (``uarr up --rt-priority N``) or "normal"
 
     @property
     def overshoot_diff_cm(self) -> float:
@@ -61,15 +62,28 @@ class Comparison:
 
 
 def compare(
-    profile: str, tmp: Path, *, controller: str = "hcc", length_m: float = LENGTH_M, sets: Sequence[str] = ()
+    profile: str,
+    tmp: Path,
+    *,
+    controller: str = "hcc",
+    length_m: float = LENGTH_M,
+    sets: Sequence[str] = (),
+    rt_priority: int = 0,
+    env: dict[str, str] | None = None,
 ) -> Comparison:
     """One real-time run of ``profile`` against the in-process runner (both standing starts). ``sets``: the
     services' config overrides for this run (``SERVICE:FIELD=VALUE``, as ``uarr.deploy.faultinject up`` takes
-    them), to compare a setting against the default on the same machine."""
+    them), to compare a setting against the default on the same machine; ``rt_priority`` > 0: the control path
+    under SCHED_FIFO as the vehicle's systemd units run it (``uarr up --rt-priority``); ``env``: added to the
+    stack's environment."""
     scenario = short_scenario(tmp, length_m=length_m, initial_speed_mps=0.0)
     args = ["--profile", profile, "--scenario", str(scenario), "--controller", controller]
+    if rt_priority:
+        args += ["--rt-priority", str(rt_priority)]
     launcher = faultinject.up_command(TOPOLOGY, sets) if sets else UP
-    rc, out, watch = run_watched(args, launcher=launcher)
+    rc, out, watch = run_watched(args, launcher=launcher, env=env)
+    fifo = f"under SCHED_FIFO {rt_priority}"
+    scheduling = f"SCHED_FIFO {rt_priority}" if rt_priority and fifo in out else "normal"
     sc = load_scenario(scenario)
     path = build_path(sc)
     truth = [t for t in watch.of("sim/truth") if isinstance(t, m.Truth)]
@@ -102,4 +116,5 @@ def compare(
         rmse_in_process_cm=rmse_cm(e_ref),
         final_rt_cm=abs(float(lat[-1])) * 100.0,
         latency_ms=figures,
+        scheduling=scheduling,
     )
