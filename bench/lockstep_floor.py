@@ -27,7 +27,7 @@ from pathlib import Path
 import msgspec
 
 from uarr.deploy.harness import free_port
-from uarr.services.sim.service import _wait_participants
+from uarr.services.sim.service import SimConfig, _wait_participants
 from uarr.shared import cpuprof
 from uarr.shared import messages as m
 from uarr.shared.bus import BusConfig
@@ -73,8 +73,8 @@ async def sim(ctx: Context, ticks: int, lead: int) -> int:
     bus.subscribe(keys.cmd_speed, m.SpeedCommand, on_cmd)
     bus.subscribe(keys.done("control"), m.Done, on_done)
     ctx.ready()
-    cfg = msgspec.structs.replace(_SIM_CFG, participants=("sensing", "estimator", "control"))
-    if not await _wait_participants(ctx, cfg):  # type: ignore[arg-type]
+    cfg = SimConfig(participants=("sensing", "estimator", "control"), lockstep=True)
+    if not await _wait_participants(ctx, cfg, [ctx.keys]):  # one roller: its own namespace
         return 2
     x = tuple(0.1 * i for i in range(17))
     handed = -1
@@ -162,14 +162,6 @@ async def control(ctx: Context) -> int:
 
 def _noop() -> None:
     pass
-
-
-class _SimCfg(msgspec.Struct, frozen=True):
-    participants: tuple[str, ...] = ()
-    startup_timeout_s: float = 60.0
-
-
-_SIM_CFG = _SimCfg()
 
 
 def role(argv: list[str]) -> int:
