@@ -431,6 +431,9 @@ SERVICES = {
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
+    # the stack's processes inherit it, viewers too (shared/blas.py). Not for the in-process tools: a single
+    # busy process gains from a second BLAS thread where the other core is free; the spin hurts only waits.
+    one_blas_thread()
     from uarr.deploy.launcher import UpOptions, plan, run_up
 
     opt = UpOptions(
@@ -598,7 +601,6 @@ def _cmd_service(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    one_blas_thread()  # every command and what it starts (services, the experiment's workers): shared/blas.py
     func: Handler = args.func
     try:
         return func(args)
