@@ -38,3 +38,9 @@ def test_a_thread_count_the_user_set_is_kept() -> None:
     r = probe(OPENBLAS_NUM_THREADS="2")
     assert r["limit"] == 2 and r["env"] == "2", r
     assert set(r["after"]) <= {1, 2}, r  # type: ignore[arg-type]  # never above what the user asked for
+
+
+def test_a_malformed_count_counts_as_unset() -> None:
+    """A malformed value never stops a service at its start: it counts as unset."""
+    r = probe(OPENBLAS_NUM_THREADS="lots")
+    assert r["limit"] == 1 and set(r["after"]) == {1}, r  # type: ignore[arg-type]
