@@ -135,6 +135,8 @@ def _prepare_child(nice: int, rt_priority: int) -> None:  # in the child before 
 # policy (viewers, recorder, browsers, builds): what the vehicle's systemd units do (deploy/systemd). The
 # zenoh hub in the launcher routes every message between the services, so it runs at the same priority.
 RT_PRIORITY_MAX = 98  # 99 is the kernel's own (watchdog, migration threads)
+# the launcher's log line once it is in effect (the deployed benchmark reads it to record how a run was scheduled)
+RT_IN_EFFECT = "real time: the zenoh hub and the control path under SCHED_FIFO %d"
 
 
 def enter_realtime(priority: int) -> str:
@@ -305,7 +307,7 @@ async def up(opt: UpOptions) -> int:
             log.warning("--rt-priority %d: %s; the stack runs at the normal priority", opt.rt_priority, why)
         else:
             rt = opt.rt_priority
-            log.info("real time: the zenoh hub and the control path under SCHED_FIFO %d", rt)
+            log.info(RT_IN_EFFECT, rt)
     # a site: the launcher's session is the site router every roller's processes join; one vehicle: a peer hub
     site = load_site(opt.site) if opt.site else None
     vehicles = list(site.rollers) if site else [opt.vehicle]

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from uarr.deploy.harness import Watch, free_port, start_stack, stop_stack
-from uarr.deploy.launcher import UpOptions, plan, service_sets
+from uarr.deploy.launcher import RT_IN_EFFECT, UpOptions, plan, service_sets
 from uarr.shared.blas import THREAD_VARS
 
 SERVICES = ("sim", "sensing", "estimator", "control")
@@ -187,7 +187,7 @@ def test_rt_priority_runs_the_hub_and_the_control_path_under_sched_fifo_and_the_
     finally:
         watch.close()
         _rc, out = stop_stack(proc)
-    assert "real time: the zenoh hub and the control path under SCHED_FIFO 7" in out, out[-2000:]
+    assert RT_IN_EFFECT % 7 in out, out[-2000:]
     assert launcher[:2] == (os.SCHED_FIFO, 7)
     for s in SERVICES:
         assert seen[f"uarr.services.{s}.service"][:2] == (os.SCHED_FIFO, 7), (s, seen)

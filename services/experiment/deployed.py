@@ -20,7 +20,7 @@ import numpy as np
 
 from uarr.deploy import faultinject
 from uarr.deploy.harness import UP, run_watched, short_scenario
-from uarr.deploy.launcher import TOPOLOGY
+from uarr.deploy.launcher import RT_IN_EFFECT, TOPOLOGY
 from uarr.services.experiment.runner import run_closed_loop
 from uarr.shared import messages as m
 from uarr.shared.metrics import overshoot_pct, rmse_cm
@@ -82,8 +82,7 @@ def compare(
         args += ["--rt-priority", str(rt_priority)]
     launcher = faultinject.up_command(TOPOLOGY, sets) if sets else UP
     rc, out, watch = run_watched(args, launcher=launcher, env=env)
-    fifo = f"under SCHED_FIFO {rt_priority}"
-    scheduling = f"SCHED_FIFO {rt_priority}" if rt_priority and fifo in out else "normal"
+    scheduling = f"SCHED_FIFO {rt_priority}" if rt_priority and RT_IN_EFFECT % rt_priority in out else "normal"
     sc = load_scenario(scenario)
     path = build_path(sc)
     truth = [t for t in watch.of("sim/truth") if isinstance(t, m.Truth)]
